@@ -1,0 +1,705 @@
+//! The Qolo configuration: one file, one section per process, every key typed, documented and
+//! validated. Parsing and validation are pure: [`Config::from_toml_str`] takes the text, and the
+//! caller (the mesh runtime) reads the file and turns errors into one line and exit status 2.
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
+use serde::Deserialize;
+use std::fmt;
+
+/// Number of torso channels (bar order 0..9).
+pub const CHANNELS: usize = 10;
+
+/// A configuration error: which key, and which rule it broke.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// Dotted key, e.g. `intent.v_back_mps` (empty for a whole-file error).
+    pub key: String,
+    /// What is wrong, phrased so that the user knows what to change.
+    pub rule: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.key.is_empty() {
+            write!(f, "{}", self.rule)
+        } else {
+            write!(f, "{}: {}", self.key, self.rule)
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Rates shared by every process.
+    pub mesh: MeshConfig,
+    /// Sensor acquisition.
+    pub sensors: SensorsConfig,
+    /// Zero offset and gain per torso channel.
+    pub calibration: CalibrationConfig,
+    /// Intention mapping.
+    pub intent: IntentConfig,
+    /// Safety supervisor.
+    pub safety: SafetyConfig,
+    /// Motor driver.
+    pub motor: MotorConfig,
+    /// Simulated plant.
+    pub sim: SimConfig,
+    /// MCAP logger.
+    pub logger: LoggerConfig,
+}
+
+/// `[mesh]`
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MeshConfig {
+    /// Control rate [Hz]: sensors sample, and every stage runs, at this rate.
+    pub rate_hz: f64,
+    /// Heartbeat rate [Hz].
+    pub heartbeat_hz: f64,
+}
+
+impl Default for MeshConfig {
+    fn default() -> Self {
+        MeshConfig {
+            rate_hz: 400.0,
+            heartbeat_hz: 10.0,
+        }
+    }
+}
+
+impl MeshConfig {
+    /// Control period [ns].
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz) as u64
+    }
+}
+
+/// Which hardware a process talks to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backend {
+    /// The simulated plant over `qolo/sim/`.
+    Sim,
+    /// The real hardware.
+    Hardware,
+}
+
+/// `[sensors]`
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorsConfig {
+    /// `sim` or `hardware`.
+    pub backend: Backend,
+    /// Switch debounce time [ms].
+    pub debounce_ms: f64,
+    /// Below this voltage a channel reads as open circuit [mV].
+    pub open_circuit_below_mv: f64,
+    /// At or above this voltage a channel reads as at the rail [mV].
+    pub rail_above_mv: f64,
+    /// The same raw code this many samples in a row marks a channel frozen.
+    pub frozen_after_samples: u32,
+}
+
+impl Default for SensorsConfig {
+    fn default() -> Self {
+        SensorsConfig {
+            backend: Backend::Sim,
+            debounce_ms: 10.0,
+            open_circuit_below_mv: 20.0,
+            rail_above_mv: 4950.0,
+            frozen_after_samples: 40,
+        }
+    }
+}
+
+/// `[calibration]`: pressure `x_i = max(0, gain_i * (u_i - zero_mv_i))`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// Channel voltage at rest [mV], per channel in bar order.
+    pub zero_mv: [f64; CHANNELS],
+    /// Gain per channel; 0 takes a channel out of the mapping.
+    pub gain: [f64; CHANNELS],
+}
+
+impl Default for CalibrationConfig {
+    /// The original device's calibration (reference/qolo-lasa-2019.md).
+    fn default() -> Self {
+        CalibrationConfig {
+            zero_mv: [
+                433.0, 1227.0, 803.0, 314.0, 906.0, 930.0, 1047.0, 195.0, 237.0, 159.0,
+            ],
+            gain: [0.0, 1.03, 1.07, 1.0, 1.0, 1.0, 1.0, 1.2, 1.35, 0.0],
+        }
+    }
+}
+
+impl CalibrationConfig {
+    /// Calibrated pressure of channel `i` at voltage `mv`; NaN in gives NaN out.
+    pub fn pressure(&self, i: usize, mv: f64) -> f64 {
+        let (Some(z), Some(k)) = (self.zero_mv.get(i), self.gain.get(i)) else {
+            return f64::NAN;
+        };
+        let x = k * (mv - z);
+        if x.is_nan() {
+            f64::NAN
+        } else {
+            x.max(0.0)
+        }
+    }
+}
+
+/// Intent profile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum Profile {
+    /// The original Qolo controller, constants fixed (reference/qolo-lasa-2019.md).
+    #[serde(rename = "lasa-2019")]
+    Lasa2019,
+    /// Same regions, with hysteresis, ramp, low-pass and NaN-proof maths.
+    #[serde(rename = "smooth")]
+    Smooth,
+}
+
+/// `[intent]`. The `lasa-2019` profile uses only `profile` and the fixed original constants.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IntentConfig {
+    /// `smooth` or `lasa-2019`.
+    pub profile: Profile,
+    /// Sensor positions along the bar, per channel [sensor-position units].
+    pub positions: [f64; CHANNELS],
+    /// Drive pressure at which a gesture activates.
+    pub threshold_on: f64,
+    /// Drive pressure below which an active gesture releases (hysteresis; < threshold_on).
+    pub threshold_off: f64,
+    /// Drive pressure at which the speed reaches its maximum (> threshold_on).
+    pub pressure_full: f64,
+    /// Centre sensors below this pressure count as released for the backward gesture.
+    pub backward_release: f64,
+    /// Region bounds along the bar, left outer, left inner, right inner, right outer.
+    pub bounds: [f64; 4],
+    /// Top forward speed [m/s].
+    pub v_max_mps: f64,
+    /// Top backward speed [m/s], positive (<= v_max_mps).
+    pub v_back_mps: f64,
+    /// Top yaw rate [rad/s].
+    pub omega_max_radps: f64,
+    /// Low-pass cut-off on the output [Hz].
+    pub cutoff_hz: f64,
+}
+
+impl Default for IntentConfig {
+    fn default() -> Self {
+        IntentConfig {
+            profile: Profile::Smooth,
+            positions: [
+                -3.125, -2.5, -1.875, -1.25, -0.625, 0.625, 1.25, 1.875, 2.5, 3.125,
+            ],
+            threshold_on: 700.0,
+            threshold_off: 550.0,
+            pressure_full: 2500.0,
+            backward_release: 300.0,
+            bounds: [-1.5, -0.7, 0.7, 1.5],
+            v_max_mps: 0.8,
+            v_back_mps: 0.3,
+            omega_max_radps: 1.0,
+            cutoff_hz: 4.0,
+        }
+    }
+}
+
+/// `[safety]`
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Deceleration of a controlled stop [m/s^2] (at most 1.5).
+    pub a_stop_mps2: f64,
+    /// Yaw deceleration of a controlled stop [rad/s^2].
+    pub alpha_stop_radps2: f64,
+    /// Acceleration limit while driving [m/s^2].
+    pub a_max_mps2: f64,
+    /// Yaw acceleration limit while driving [rad/s^2].
+    pub alpha_max_radps2: f64,
+    /// Forward speed limit [m/s].
+    pub v_max_mps: f64,
+    /// Backward speed limit [m/s], positive.
+    pub v_back_mps: f64,
+    /// Yaw rate limit [rad/s].
+    pub omega_max_radps: f64,
+    /// Neutral intent must be held this long before arming [s].
+    pub neutral_hold_s: f64,
+    /// Intent below this speed counts as neutral [m/s].
+    pub neutral_v_mps: f64,
+    /// Intent below this yaw rate counts as neutral [rad/s].
+    pub neutral_omega_radps: f64,
+    /// Any input older than this is missing [ms].
+    pub stale_ms: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig {
+            a_stop_mps2: 1.0,
+            alpha_stop_radps2: 2.0,
+            a_max_mps2: 0.8,
+            alpha_max_radps2: 2.0,
+            v_max_mps: 1.0,
+            v_back_mps: 0.4,
+            omega_max_radps: 1.2,
+            neutral_hold_s: 0.5,
+            neutral_v_mps: 0.02,
+            neutral_omega_radps: 0.05,
+            stale_ms: 10.0,
+        }
+    }
+}
+
+/// Wheel bus protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum CanProfile {
+    /// CANopen CiA 301 + CiA 402 velocity mode.
+    #[serde(rename = "cia402")]
+    Cia402,
+}
+
+/// `[motor]`
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotorConfig {
+    /// `sim` (the sim bus) or `hardware` (SocketCAN on `interface`).
+    pub backend: Backend,
+    /// SocketCAN interface of the wheel bus.
+    pub interface: String,
+    /// Wheel bus protocol.
+    pub profile: CanProfile,
+    /// CANopen node id of the left drive (1..=127).
+    pub node_left: u8,
+    /// CANopen node id of the right drive (1..=127).
+    pub node_right: u8,
+    /// Our own node id for the heartbeat we produce (1..=127).
+    pub master_node: u8,
+    /// Wheel radius [m].
+    pub wheel_radius_m: f64,
+    /// Motor revolutions per wheel revolution.
+    pub gear_ratio: f64,
+    /// Half the distance between the wheels [m].
+    pub half_track_m: f64,
+    /// Motor rpm per unit of the drive's target velocity object (0x60FF).
+    pub rpm_per_unit: f64,
+    /// Acceleration limit at the wheels [m/s^2] (>= safety.a_stop_mps2).
+    pub a_max_mps2: f64,
+    /// Yaw acceleration limit [rad/s^2].
+    pub alpha_max_radps2: f64,
+    /// A drive command older than this makes the motor ramp to zero on its own [ms].
+    pub watchdog_ms: f64,
+    /// Deceleration of that ramp [m/s^2].
+    pub watchdog_decel_mps2: f64,
+    /// Wheel feedback older than this is stale [ms].
+    pub feedback_stale_ms: f64,
+}
+
+impl Default for MotorConfig {
+    fn default() -> Self {
+        MotorConfig {
+            backend: Backend::Sim,
+            interface: "can0".into(),
+            profile: CanProfile::Cia402,
+            node_left: 1,
+            node_right: 2,
+            master_node: 0x7E,
+            wheel_radius_m: 0.152,
+            gear_ratio: 12.64,
+            half_track_m: 0.274,
+            rpm_per_unit: 1.0,
+            a_max_mps2: 1.5,
+            alpha_max_radps2: 4.0,
+            watchdog_ms: 10.0,
+            watchdog_decel_mps2: 1.0,
+            feedback_stale_ms: 10.0,
+        }
+    }
+}
+
+/// `[sim]`
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Time constant of the simulated drives' speed response [s].
+    pub drive_tau_s: f64,
+    /// A drive stops by itself when the master is silent this long [ms].
+    pub drive_timeout_ms: f64,
+    /// Deceleration of a drive's own quick stop [m/s^2].
+    pub drive_quick_stop_mps2: f64,
+    /// Brakes engage when the release line is not refreshed within this time [ms].
+    pub brake_hold_ms: f64,
+    /// Deceleration of a wheel held by its brake [m/s^2].
+    pub brake_decel_mps2: f64,
+    /// Duration of a sit-to-stand or stand-to-sit transition [s].
+    pub transition_s: f64,
+    /// Amplitude of the pressure noise [calibrated units].
+    pub pressure_noise: f64,
+    /// Seed of the plant's noise.
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            drive_tau_s: 0.02,
+            drive_timeout_ms: 50.0,
+            drive_quick_stop_mps2: 3.0,
+            brake_hold_ms: 20.0,
+            brake_decel_mps2: 4.0,
+            transition_s: 2.0,
+            pressure_noise: 4.0,
+            seed: 1,
+        }
+    }
+}
+
+/// `[logger]`
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoggerConfig {
+    /// Record at all.
+    pub enabled: bool,
+    /// Directory of the MCAP files (relative to the working directory).
+    pub dir: String,
+    /// Stop recording (and say so) when less than this is free on the disk [MB].
+    pub min_free_mb: u64,
+}
+
+impl Default for LoggerConfig {
+    fn default() -> Self {
+        LoggerConfig {
+            enabled: true,
+            dir: "logs".into(),
+            min_free_mb: 200,
+        }
+    }
+}
+
+/// Rule helpers; each returns the error naming the key.
+struct Check {
+    errors: Vec<ConfigError>,
+}
+
+impl Check {
+    fn fail(&mut self, key: &str, rule: String) {
+        self.errors.push(ConfigError {
+            key: key.into(),
+            rule,
+        });
+    }
+    fn range(&mut self, key: &str, v: f64, lo: f64, hi: f64) {
+        if !v.is_finite() {
+            self.fail(key, format!("must be a finite number, got {v}"));
+        } else if v < lo || v > hi {
+            self.fail(key, format!("must be within [{lo}, {hi}], got {v}"));
+        }
+    }
+    fn less(&mut self, key_a: &str, a: f64, key_b: &str, b: f64) {
+        if a.is_finite() && b.is_finite() && a >= b {
+            self.fail(key_a, format!("= {a} must be below {key_b} = {b}"));
+        }
+    }
+    fn at_most(&mut self, key_a: &str, a: f64, key_b: &str, b: f64) {
+        if a.is_finite() && b.is_finite() && a > b {
+            self.fail(key_a, format!("= {a} must not exceed {key_b} = {b}"));
+        }
+    }
+}
+
+impl Config {
+    /// Parses and validates the text of a config file.
+    pub fn from_toml_str(text: &str) -> Result<Config, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError {
+            key: String::new(),
+            rule: one_line(&e),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks ranges and cross-field rules; the first broken rule is returned.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let mut c = Check { errors: Vec::new() };
+        let m = &self.mesh;
+        c.range("mesh.rate_hz", m.rate_hz, 50.0, 1000.0);
+        c.range("mesh.heartbeat_hz", m.heartbeat_hz, 1.0, 50.0);
+
+        let s = &self.sensors;
+        c.range("sensors.debounce_ms", s.debounce_ms, 0.0, 100.0);
+        c.range("sensors.open_circuit_below_mv", s.open_circuit_below_mv, 0.0, 1000.0);
+        c.range("sensors.rail_above_mv", s.rail_above_mv, 1000.0, 5000.0);
+        if s.frozen_after_samples < 2 {
+            c.fail(
+                "sensors.frozen_after_samples",
+                format!("must be at least 2, got {}", s.frozen_after_samples),
+            );
+        }
+
+        for (i, (z, k)) in self
+            .calibration
+            .zero_mv
+            .iter()
+            .zip(self.calibration.gain.iter())
+            .enumerate()
+        {
+            c.range(&format!("calibration.zero_mv[{i}]"), *z, 0.0, 5000.0);
+            c.range(&format!("calibration.gain[{i}]"), *k, 0.0, 100.0);
+        }
+
+        let n = &self.intent;
+        for (i, p) in n.positions.iter().enumerate() {
+            c.range(&format!("intent.positions[{i}]"), *p, -100.0, 100.0);
+        }
+        if n.positions.windows(2).any(|w| w[0] >= w[1]) {
+            c.fail(
+                "intent.positions",
+                "must increase strictly in bar order".into(),
+            );
+        }
+        c.range("intent.threshold_on", n.threshold_on, 1.0, 1e6);
+        c.range("intent.threshold_off", n.threshold_off, 0.0, 1e6);
+        c.range("intent.pressure_full", n.pressure_full, 1.0, 1e6);
+        c.range("intent.backward_release", n.backward_release, 0.0, 1e6);
+        c.less(
+            "intent.threshold_off",
+            n.threshold_off,
+            "intent.threshold_on",
+            n.threshold_on,
+        );
+        c.less(
+            "intent.threshold_on",
+            n.threshold_on,
+            "intent.pressure_full",
+            n.pressure_full,
+        );
+        for (i, b) in n.bounds.iter().enumerate() {
+            c.range(&format!("intent.bounds[{i}]"), *b, -100.0, 100.0);
+        }
+        let [pl2, pl1, pr1, pr2] = n.bounds;
+        if !(pl2 < pl1 && pl1 < 0.0 && 0.0 < pr1 && pr1 < pr2) {
+            c.fail(
+                "intent.bounds",
+                format!("must be [left outer < left inner < 0 < right inner < right outer], got {:?}", n.bounds),
+            );
+        }
+        c.range("intent.v_max_mps", n.v_max_mps, 0.0, 2.0);
+        c.range("intent.v_back_mps", n.v_back_mps, 0.0, 2.0);
+        c.range("intent.omega_max_radps", n.omega_max_radps, 0.0, 5.0);
+        c.range("intent.cutoff_hz", n.cutoff_hz, 0.1, 100.0);
+        c.at_most(
+            "intent.v_back_mps",
+            n.v_back_mps,
+            "intent.v_max_mps",
+            n.v_max_mps,
+        );
+
+        let f = &self.safety;
+        c.range("safety.a_stop_mps2", f.a_stop_mps2, 0.1, 1.5);
+        c.range("safety.alpha_stop_radps2", f.alpha_stop_radps2, 0.1, 10.0);
+        c.range("safety.a_max_mps2", f.a_max_mps2, 0.05, 3.0);
+        c.range("safety.alpha_max_radps2", f.alpha_max_radps2, 0.05, 10.0);
+        c.range("safety.v_max_mps", f.v_max_mps, 0.0, 2.0);
+        c.range("safety.v_back_mps", f.v_back_mps, 0.0, 2.0);
+        c.range("safety.omega_max_radps", f.omega_max_radps, 0.0, 5.0);
+        c.range("safety.neutral_hold_s", f.neutral_hold_s, 0.1, 10.0);
+        c.range("safety.neutral_v_mps", f.neutral_v_mps, 0.0, 0.2);
+        c.range("safety.neutral_omega_radps", f.neutral_omega_radps, 0.0, 0.5);
+        c.range("safety.stale_ms", f.stale_ms, 1.0, 100.0);
+        c.at_most(
+            "safety.v_back_mps",
+            f.v_back_mps,
+            "safety.v_max_mps",
+            f.v_max_mps,
+        );
+        let period_ms = 1e3 / m.rate_hz;
+        if f.stale_ms.is_finite() && period_ms.is_finite() && f.stale_ms < 2.0 * period_ms {
+            c.fail(
+                "safety.stale_ms",
+                format!("= {} must be at least two control periods ({:.2} ms at mesh.rate_hz = {})", f.stale_ms, 2.0 * period_ms, m.rate_hz),
+            );
+        }
+
+        let o = &self.motor;
+        if o.interface.is_empty() || o.interface.len() > 15 {
+            c.fail(
+                "motor.interface",
+                format!("must be a network interface name of 1 to 15 characters, got {:?}", o.interface),
+            );
+        }
+        for (key, id) in [
+            ("motor.node_left", o.node_left),
+            ("motor.node_right", o.node_right),
+            ("motor.master_node", o.master_node),
+        ] {
+            if !(1..=127).contains(&id) {
+                c.fail(key, format!("must be a CANopen node id in [1, 127], got {id}"));
+            }
+        }
+        if o.node_left == o.node_right || o.node_left == o.master_node || o.node_right == o.master_node {
+            c.fail(
+                "motor.node_left",
+                format!(
+                    "node ids must differ: node_left = {}, node_right = {}, master_node = {}",
+                    o.node_left, o.node_right, o.master_node
+                ),
+            );
+        }
+        c.range("motor.wheel_radius_m", o.wheel_radius_m, 0.01, 1.0);
+        c.range("motor.gear_ratio", o.gear_ratio, 0.01, 1000.0);
+        c.range("motor.half_track_m", o.half_track_m, 0.01, 2.0);
+        c.range("motor.rpm_per_unit", o.rpm_per_unit, 1e-6, 1e6);
+        c.range("motor.a_max_mps2", o.a_max_mps2, 0.1, 5.0);
+        c.range("motor.alpha_max_radps2", o.alpha_max_radps2, 0.1, 20.0);
+        c.range("motor.watchdog_ms", o.watchdog_ms, 1.0, 100.0);
+        c.range("motor.watchdog_decel_mps2", o.watchdog_decel_mps2, 0.1, 5.0);
+        c.range("motor.feedback_stale_ms", o.feedback_stale_ms, 1.0, 100.0);
+        if o.a_max_mps2.is_finite() && f.a_stop_mps2.is_finite() && o.a_max_mps2 < f.a_stop_mps2 {
+            c.fail(
+                "motor.a_max_mps2",
+                format!(
+                    "= {} must be at least safety.a_stop_mps2 = {}, or the motor would slow down a controlled stop",
+                    o.a_max_mps2, f.a_stop_mps2
+                ),
+            );
+        }
+
+        let p = &self.sim;
+        c.range("sim.drive_tau_s", p.drive_tau_s, 0.001, 1.0);
+        c.range("sim.drive_timeout_ms", p.drive_timeout_ms, 5.0, 1000.0);
+        c.range("sim.drive_quick_stop_mps2", p.drive_quick_stop_mps2, 0.1, 20.0);
+        c.range("sim.brake_hold_ms", p.brake_hold_ms, 1.0, 1000.0);
+        c.range("sim.brake_decel_mps2", p.brake_decel_mps2, 0.1, 20.0);
+        c.range("sim.transition_s", p.transition_s, 0.1, 30.0);
+        c.range("sim.pressure_noise", p.pressure_noise, 0.0, 500.0);
+
+        if self.logger.dir.is_empty() {
+            c.fail("logger.dir", "must not be empty".into());
+        }
+
+        match c.errors.into_iter().next() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+}
+
+/// toml's errors span several lines with a source excerpt; keep the message and the position.
+fn one_line(e: &toml::de::Error) -> String {
+    let msg = e.message().trim().replace('\n', " ");
+    match e.span() {
+        Some(span) => format!("{msg} (at byte {})", span.start),
+        None => msg,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(text: &str) -> ConfigError {
+        match Config::from_toml_str(text) {
+            Err(e) => e,
+            Ok(_) => panic!("expected an error for {text:?}"),
+        }
+    }
+
+    #[test]
+    fn empty_file_gives_the_defaults() {
+        assert_eq!(Config::from_toml_str("").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn defaults_are_valid() {
+        Config::default().validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = err("[intent]\nv_maxx_mps = 1.0\n");
+        assert!(e.rule.contains("unknown field `v_maxx_mps`"), "{e}");
+    }
+
+    #[test]
+    fn unknown_section_is_named() {
+        let e = err("[intnet]\n");
+        assert!(e.rule.contains("unknown field `intnet`"), "{e}");
+    }
+
+    #[test]
+    fn syntax_error_is_one_line() {
+        let e = err("[intent\n");
+        assert!(!e.to_string().contains('\n'), "{e}");
+    }
+
+    #[test]
+    fn nan_is_refused_with_its_key() {
+        let e = err("[safety]\na_stop_mps2 = nan\n");
+        assert_eq!(e.key, "safety.a_stop_mps2");
+        assert!(e.rule.contains("finite"), "{e}");
+    }
+
+    #[test]
+    fn a_stop_above_limit_is_refused() {
+        let e = err("[safety]\na_stop_mps2 = 1.6\n");
+        assert_eq!(e.key, "safety.a_stop_mps2");
+    }
+
+    #[test]
+    fn backward_faster_than_forward_is_inconsistent() {
+        let e = err("[intent]\nv_max_mps = 0.5\nv_back_mps = 0.6\n");
+        assert_eq!(e.key, "intent.v_back_mps");
+        assert!(e.rule.contains("intent.v_max_mps"), "{e}");
+    }
+
+    #[test]
+    fn hysteresis_must_be_below_threshold() {
+        let e = err("[intent]\nthreshold_off = 800.0\n");
+        assert_eq!(e.key, "intent.threshold_off");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let e = err("[mesh]\nrate_hz = \"fast\"\n");
+        assert!(e.rule.contains("rate_hz") || e.rule.contains("invalid type"), "{e}");
+    }
+
+    #[test]
+    fn duplicate_node_ids_are_refused() {
+        let e = err("[motor]\nnode_left = 2\n");
+        assert_eq!(e.key, "motor.node_left");
+    }
+
+    #[test]
+    fn motor_must_not_slow_a_controlled_stop() {
+        let e = err("[motor]\na_max_mps2 = 0.5\n");
+        assert_eq!(e.key, "motor.a_max_mps2");
+    }
+
+    #[test]
+    fn calibration_never_gives_negative_pressure() {
+        let c = CalibrationConfig::default();
+        assert_eq!(c.pressure(3, 0.0), 0.0);
+        assert_eq!(c.pressure(3, 1314.0), 1000.0);
+        assert!(c.pressure(3, f64::NAN).is_nan());
+        assert!(c.pressure(42, 1.0).is_nan());
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn any_out_of_range_a_stop_is_refused(a in proptest::num::f64::ANY) {
+            let mut cfg = Config::default();
+            cfg.safety.a_stop_mps2 = a;
+            let ok = cfg.validate().is_ok();
+            proptest::prop_assert_eq!(ok, a.is_finite() && (0.1..=1.5).contains(&a));
+        }
+    }
+}

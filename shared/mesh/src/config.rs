@@ -1,0 +1,41 @@
+//! Config loading and the command-line options every Qolo process shares.
+
+use qolo_config::Config;
+use std::path::{Path, PathBuf};
+
+/// Options shared by every process.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CommonArgs {
+    /// Config file. Without it, /etc/qolo/qolo.toml if present, else built-in defaults (sim).
+    #[arg(long, env = "QOLO_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Mesh instance: processes only see others of the same instance.
+    #[arg(long, env = "QOLO_INSTANCE", default_value = "qolo")]
+    pub instance: String,
+}
+
+/// Where the device's config lives when none is named.
+pub const SYSTEM_CONFIG: &str = "/etc/qolo/qolo.toml";
+
+/// Reads and validates the config. The error is one line naming the file, the key and the rule.
+pub fn load_config(path: Option<&Path>) -> Result<Config, String> {
+    let path = match path {
+        Some(p) => p.to_path_buf(),
+        None if Path::new(SYSTEM_CONFIG).exists() => PathBuf::from(SYSTEM_CONFIG),
+        None => return Ok(Config::default()),
+    };
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| format!("config {}: cannot read: {e}", path.display()))?;
+    Config::from_toml_str(&text).map_err(|e| format!("config {}: {e}", path.display()))
+}
+
+/// Loads the config or ends the process with exit status 2 and one line on stderr.
+pub fn load_or_exit(args: &CommonArgs, program: &str) -> Config {
+    match load_config(args.config.as_deref()) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("{program}: {e}");
+            std::process::exit(2);
+        }
+    }
+}

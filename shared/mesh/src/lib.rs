@@ -1,0 +1,34 @@
+//! The runtime every Qolo process uses.
+//!
+//! A process calls [`Mesh::join`] once, opens its typed [`Pub`]s and [`Sub`]s from the service
+//! table in `qolo-msg`, and runs its loop until [`Mesh::running`] turns false (SIGINT/SIGTERM).
+//! Consumers sleep in [`Sub::wait`] until the producer notifies, so nothing polls; producers pace
+//! themselves with [`Tick`], which sleeps to absolute monotonic deadlines.
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
+pub mod clock;
+pub mod config;
+pub mod freshness;
+pub mod mesh;
+pub mod stats;
+
+pub use clock::{now_ns, Tick};
+pub use config::{load_config, load_or_exit, CommonArgs};
+pub use freshness::{Freshness, Received};
+pub use mesh::{Mesh, MeshError, Pub, Sub};
+pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};
+
+/// Sets up tracing to stderr, filtered by `QOLO_LOG` (default `info`), each line tagged with the
+/// node name so that the merged output of `qolo up` stays readable.
+pub fn init_tracing(node: &str) {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_env("QOLO_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .compact()
+        .try_init();
+    tracing::debug!(node, "tracing ready");
+}

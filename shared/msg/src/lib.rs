@@ -1,0 +1,524 @@
+//! The Qolo message contract: every payload that crosses a process boundary, and the one table
+//! of service names and QoS settings that every process agrees on.
+//!
+//! Payloads are `#[repr(C)]`, fixed-size and free of heap types so that iceoryx2 can hand them
+//! over in shared memory. Units are in field names. Fault and inhibit flags are named so that
+//! `false` (a clear bit) means healthy. No logic lives here beyond naming bits.
+#![deny(missing_docs)]
+
+use iceoryx2::prelude::ZeroCopySend;
+use serde::Serialize;
+
+mod names;
+pub use names::*;
+
+/// Number of pressure channels on the torso band (bar order 0..9).
+pub const CHANNELS: usize = 10;
+
+/// Common header of every message.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::Header")]
+pub struct Header {
+    /// +1 per message from this publisher; a jump means lost samples.
+    pub seq: u64,
+    /// Random per publisher start; a change means the publisher restarted.
+    pub epoch: u64,
+    /// CLOCK_MONOTONIC [ns] when produced.
+    pub stamp_ns: u64,
+    /// Stamp [ns] of the torso sample that started this control cycle (0 if none).
+    pub origin_ns: u64,
+}
+
+/// Calibrated torso band sample, published by `sensors` at the control rate.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::TorsoSample")]
+pub struct TorsoSample {
+    /// Common header.
+    pub header: Header,
+    /// Raw signed 24-bit ADC code per channel.
+    pub raw_code: [i32; CHANNELS],
+    /// Channel voltage [mV] as converted from the raw code.
+    pub voltage_mv: [f64; CHANNELS],
+    /// Calibrated pressure per channel [mV-equivalent units, >= 0].
+    pub pressure: [f64; CHANNELS],
+    /// Bit i set: channel i is valid. An invalid channel is never silently replaced by zero.
+    pub valid_mask: u16,
+    /// Per channel [`ChannelFault`] code (0 = healthy).
+    pub channel_fault: [u8; CHANNELS],
+    /// ADC status: 0 healthy, otherwise an [`AdcStatus`] code.
+    pub adc_status: u8,
+}
+
+/// Why a torso channel is invalid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ChannelFault {
+    /// Healthy.
+    None = 0,
+    /// Voltage below the open-circuit level: broken wire or floating input.
+    OpenCircuit = 1,
+    /// Voltage at the supply rail.
+    Rail = 2,
+    /// The same raw code too many times in a row.
+    Frozen = 3,
+    /// Not a finite number.
+    NonFinite = 4,
+}
+
+/// ADC status codes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum AdcStatus {
+    /// Conversions arrive on time.
+    Ok = 0,
+    /// The ADC did not deliver in time (DRDY timeout, or the sim plant is silent).
+    Timeout = 1,
+    /// The ADC answered with a wrong chip id or a bus error.
+    BusError = 2,
+}
+
+/// Debounced digital inputs, published by `sensors` at the control rate.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::Switches")]
+pub struct Switches {
+    /// Common header.
+    pub header: Header,
+    /// The exoskeleton lock lever is locked (gas springs blocked).
+    pub lever_locked: bool,
+    /// The standing end-switch is closed.
+    pub standing: bool,
+    /// The sitting end-switch is closed.
+    pub sitting: bool,
+    /// The reset input is pressed.
+    pub reset: bool,
+    /// The emergency input is active (unsafe when true).
+    pub emergency: bool,
+    /// Raw, undebounced lines; bit order as [`SwitchBit`].
+    pub raw_bits: u8,
+}
+
+/// Bit positions of [`Switches::raw_bits`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum SwitchBit {
+    /// Lever locked.
+    LeverLocked = 0,
+    /// Standing end-switch.
+    Standing = 1,
+    /// Sitting end-switch.
+    Sitting = 2,
+    /// Reset input.
+    Reset = 3,
+    /// Emergency input.
+    Emergency = 4,
+}
+
+/// Bar region of an intent, as decided by the intention mapper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[repr(u8)]
+pub enum Region {
+    /// Below threshold or no matching gesture.
+    Neutral = 0,
+    /// Centre region: forward.
+    Forward = 1,
+    /// Left curve band: forward and turning.
+    CurveLeft = 2,
+    /// Right curve band: forward and turning.
+    CurveRight = 3,
+    /// Left outer region: turn on the spot.
+    SpinLeft = 4,
+    /// Right outer region: turn on the spot.
+    SpinRight = 5,
+    /// Both ends pressed, centre released.
+    Backward = 6,
+}
+
+impl Region {
+    /// Decodes a wire value; unknown values read as neutral.
+    pub fn from_u8(v: u8) -> Region {
+        match v {
+            1 => Region::Forward,
+            2 => Region::CurveLeft,
+            3 => Region::CurveRight,
+            4 => Region::SpinLeft,
+            5 => Region::SpinRight,
+            6 => Region::Backward,
+            _ => Region::Neutral,
+        }
+    }
+}
+
+/// [`Intent::flags`] bit: forward and backward gestures at once; intent forced to zero.
+pub const INTENT_AMBIGUOUS: u8 = 1 << 0;
+/// [`Intent::flags`] bit: a channel needed by the gesture is invalid; intent forced to zero.
+pub const INTENT_INPUT_INVALID: u8 = 1 << 1;
+
+/// Velocity intent from the torso, published by `intent` for every torso sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::Intent")]
+pub struct Intent {
+    /// Common header; `origin_ns` is the torso sample's stamp.
+    pub header: Header,
+    /// Forward speed intent [m/s].
+    pub v_mps: f64,
+    /// Yaw rate intent [rad/s], positive counter-clockwise.
+    pub omega_radps: f64,
+    /// Centre of pressure along the bar [sensor-position units].
+    pub cop: f64,
+    /// Drive pressure: the largest calibrated pressure.
+    pub drive_pressure: f64,
+    /// [`Region`] as u8.
+    pub region: u8,
+    /// `INTENT_*` bits; 0 is healthy.
+    pub flags: u8,
+}
+
+/// Mode of the gated drive command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[repr(u8)]
+pub enum DriveMode {
+    /// No motion allowed; drives may be disabled.
+    Disabled = 0,
+    /// Motion allowed, following the user's intent within limits.
+    Drive = 1,
+    /// Decelerating at `a_stop` because a permission was lost.
+    ControlledStop = 2,
+    /// Decelerating as fast as the drives allow.
+    QuickStop = 3,
+}
+
+impl DriveMode {
+    /// Decodes a wire value; unknown values read as disabled.
+    pub fn from_u8(v: u8) -> DriveMode {
+        match v {
+            1 => DriveMode::Drive,
+            2 => DriveMode::ControlledStop,
+            3 => DriveMode::QuickStop,
+            _ => DriveMode::Disabled,
+        }
+    }
+}
+
+/// The gated drive command: the only message allowed to cause motion.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::DriveCommand")]
+pub struct DriveCommand {
+    /// Common header; `origin_ns` is carried from the intent.
+    pub header: Header,
+    /// Commanded forward speed [m/s].
+    pub v_mps: f64,
+    /// Commanded yaw rate [rad/s].
+    pub omega_radps: f64,
+    /// [`DriveMode`] as u8.
+    pub mode: u8,
+    /// Brakes released. Brakes engage whenever this is not refreshed.
+    pub brake_release: bool,
+}
+
+/// Supervisor state as published in [`SafetyStatus::state`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[repr(u8)]
+pub enum SafetyState {
+    /// Motion not permitted; see the inhibit bits.
+    Inhibited = 0,
+    /// Permissions held; waiting for neutral intent held long enough.
+    Arming = 1,
+    /// Driving allowed.
+    Armed = 2,
+    /// A permission was lost while moving: decelerating at `a_stop`.
+    Stopping = 3,
+}
+
+impl SafetyState {
+    /// Decodes a wire value.
+    pub fn from_u8(v: u8) -> Option<SafetyState> {
+        match v {
+            0 => Some(SafetyState::Inhibited),
+            1 => Some(SafetyState::Arming),
+            2 => Some(SafetyState::Armed),
+            3 => Some(SafetyState::Stopping),
+            _ => None,
+        }
+    }
+}
+
+/// Posture as derived from end-switches and lever (paper stages 1-5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[repr(u8)]
+pub enum Posture {
+    /// No evidence yet.
+    Unknown = 0,
+    /// Sitting switch on.
+    Seated = 1,
+    /// Between the switches, coming from seated.
+    StandingUp = 2,
+    /// Standing switch on.
+    Standing = 3,
+    /// Between the switches, coming from standing.
+    SittingDown = 4,
+}
+
+impl Posture {
+    /// Decodes a wire value; unknown values read as unknown.
+    pub fn from_u8(v: u8) -> Posture {
+        match v {
+            1 => Posture::Seated,
+            2 => Posture::StandingUp,
+            3 => Posture::Standing,
+            4 => Posture::SittingDown,
+            _ => Posture::Unknown,
+        }
+    }
+    /// The name used in traces and scenario files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Posture::Unknown => "unknown",
+            Posture::Seated => "seated",
+            Posture::StandingUp => "standing_up",
+            Posture::Standing => "standing",
+            Posture::SittingDown => "sitting_down",
+        }
+    }
+}
+
+/// Supervisor status, published with every drive command.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::SafetyStatus")]
+pub struct SafetyStatus {
+    /// Common header.
+    pub header: Header,
+    /// [`SafetyState`] as u8.
+    pub state: u8,
+    /// [`Posture`] as u8.
+    pub posture: u8,
+    /// Bits of [`Inhibit`] that currently withhold motion.
+    pub inhibit: u32,
+    /// Bits of [`Fault`] active now.
+    pub active_faults: u32,
+    /// Bits of [`Fault`] latched until reset.
+    pub latched_faults: u32,
+}
+
+/// Per wheel feedback.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::Wheel")]
+pub struct Wheel {
+    /// Commanded ground speed [m/s].
+    pub commanded_mps: f64,
+    /// Measured ground speed [m/s].
+    pub measured_mps: f64,
+    /// Motor current [A] (0 where the drive does not report it).
+    pub current_a: f64,
+    /// [`DriveState`] as u8.
+    pub drive_state: u8,
+    /// The drive reports a fault.
+    pub fault: bool,
+    /// Feedback from this drive is older than the freshness limit.
+    pub stale: bool,
+}
+
+/// State of one wheel drive as seen by the motor process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[repr(u8)]
+pub enum DriveState {
+    /// Nothing heard from the drive yet.
+    Unknown = 0,
+    /// Powered but not enabled (CiA 402 switch-on disabled, ready, switched on).
+    Disabled = 1,
+    /// Operation enabled: following the commanded speed.
+    Enabled = 2,
+    /// Quick stop active.
+    QuickStop = 3,
+    /// Fault or fault reaction active.
+    Fault = 4,
+}
+
+impl DriveState {
+    /// Decodes a wire value.
+    pub fn from_u8(v: u8) -> DriveState {
+        match v {
+            1 => DriveState::Disabled,
+            2 => DriveState::Enabled,
+            3 => DriveState::QuickStop,
+            4 => DriveState::Fault,
+            _ => DriveState::Unknown,
+        }
+    }
+}
+
+/// Index of the left wheel in [`WheelState::wheel`].
+pub const LEFT: usize = 0;
+/// Index of the right wheel in [`WheelState::wheel`].
+pub const RIGHT: usize = 1;
+
+/// Wheel and bus state, published by `motor` every cycle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::WheelState")]
+pub struct WheelState {
+    /// Common header; `origin_ns` is carried from the drive command.
+    pub header: Header,
+    /// Left then right wheel.
+    pub wheel: [Wheel; 2],
+    /// 0 error-active (healthy), 1 error-warning, 2 error-passive, 3 bus-off.
+    pub bus_state: u8,
+    /// The motor's own command watchdog is ramping or holding the wheels at zero.
+    pub watchdog_active: bool,
+    /// Frames we failed to send.
+    pub tx_errors: u32,
+    /// Frames received with an unknown id or wrong length.
+    pub rx_rejected: u32,
+}
+
+/// Maximum length of a node name in a heartbeat.
+pub const NODE_NAME_LEN: usize = 16;
+
+/// Liveness and loop statistics of one process, at 10 Hz.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::Heartbeat")]
+pub struct Heartbeat {
+    /// Common header.
+    pub header: Header,
+    /// Node name, NUL padded.
+    pub node: [u8; NODE_NAME_LEN],
+    /// Process id.
+    pub pid: u32,
+    /// Own state: 0 starting, 1 running, 2 degraded, 3 stopping.
+    pub state: u8,
+    /// Build id: the crate version, NUL padded.
+    pub build: [u8; 16],
+    /// Control cycles since start.
+    pub cycles: u64,
+    /// Cycles that started later than one period after their deadline.
+    pub deadline_misses: u64,
+    /// Mean work time per cycle over the last heartbeat window [ns].
+    pub cycle_mean_ns: u64,
+    /// Longest work time per cycle over the last heartbeat window [ns].
+    pub cycle_max_ns: u64,
+    /// Torso-sample-to-output latency since start, 50th percentile [ns] (0 if not measured).
+    pub latency_p50_ns: u64,
+    /// Same, 99th percentile [ns].
+    pub latency_p99_ns: u64,
+    /// Same, maximum [ns].
+    pub latency_max_ns: u64,
+    /// Cycles whose latency was measured.
+    pub latency_count: u64,
+}
+
+impl Heartbeat {
+    /// The node name as text.
+    pub fn node_name(&self) -> &str {
+        let end = self.node.iter().position(|&b| b == 0).unwrap_or(NODE_NAME_LEN);
+        core::str::from_utf8(self.node.get(..end).unwrap_or(&[])).unwrap_or("?")
+    }
+}
+
+/// Copies `text` into a NUL padded fixed-size field, truncating if needed.
+pub fn fixed_str<const N: usize>(text: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    for (dst, src) in out.iter_mut().zip(text.bytes()) {
+        *dst = src;
+    }
+    out
+}
+
+// ---- The sim's side of the hardware boundary (`qolo/sim/...`). Only sim backends read these.
+
+/// What the ADC inputs see: channel voltages from the plant.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::sim::AdcInputs")]
+pub struct SimAdc {
+    /// Common header.
+    pub header: Header,
+    /// Voltage at each channel input [mV].
+    pub channel_mv: [f64; CHANNELS],
+}
+
+/// What the GPIO inputs see: digital lines from the plant, electrical truth before debounce.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::sim::GpioLines")]
+pub struct SimGpio {
+    /// Common header.
+    pub header: Header,
+    /// Lever locked.
+    pub lever_locked: bool,
+    /// Standing end-switch closed.
+    pub standing: bool,
+    /// Sitting end-switch closed.
+    pub sitting: bool,
+    /// Reset pressed.
+    pub reset: bool,
+    /// Emergency active.
+    pub emergency: bool,
+}
+
+/// The brake-release output line as driven by the supervisor.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::sim::BrakeLine")]
+pub struct SimBrake {
+    /// Common header.
+    pub header: Header,
+    /// Release requested this cycle.
+    pub release: bool,
+}
+
+/// One classic CAN frame on the sim bus.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::sim::CanFrame")]
+pub struct SimCanFrame {
+    /// Common header.
+    pub header: Header,
+    /// 11- or 29-bit identifier.
+    pub id: u32,
+    /// 29-bit identifier.
+    pub extended: bool,
+    /// Data length 0..=8.
+    pub len: u8,
+    /// Payload; bytes past `len` are zero.
+    pub data: [u8; 8],
+}
+
+/// Ground truth of the plant, one per plant step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("qolo::sim::Truth")]
+pub struct SimTruth {
+    /// Common header.
+    pub header: Header,
+    /// Scenario time [s]; negative before the mesh was ready.
+    pub t_s: f64,
+    /// Left wheel ground speed [m/s].
+    pub v_left_mps: f64,
+    /// Right wheel ground speed [m/s].
+    pub v_right_mps: f64,
+    /// Base position x [m].
+    pub x_m: f64,
+    /// Base position y [m].
+    pub y_m: f64,
+    /// Base heading [rad], counter-clockwise from x.
+    pub theta_rad: f64,
+    /// Distance travelled by the base centre since start [m].
+    pub odometer_m: f64,
+    /// [`Posture`] as u8.
+    pub posture: u8,
+    /// Lever locked.
+    pub lever_locked: bool,
+    /// Brakes engaged.
+    pub brake_engaged: bool,
+    /// The user is on the device.
+    pub user_present: bool,
+    /// The scenario's user script has finished.
+    pub script_done: bool,
+}
