@@ -239,6 +239,8 @@ pub struct SafetyConfig {
     pub neutral_omega_radps: f64,
     /// Any input older than this is missing [ms].
     pub stale_ms: f64,
+    /// Brake-release output: `sim` (the plant's brake line) or `hardware` (GPIO).
+    pub brake: Backend,
 }
 
 impl Default for SafetyConfig {
@@ -255,6 +257,7 @@ impl Default for SafetyConfig {
             neutral_v_mps: 0.02,
             neutral_omega_radps: 0.05,
             stale_ms: 10.0,
+            brake: Backend::Sim,
         }
     }
 }
@@ -435,7 +438,12 @@ impl Config {
 
         let s = &self.sensors;
         c.range("sensors.debounce_ms", s.debounce_ms, 0.0, 100.0);
-        c.range("sensors.open_circuit_below_mv", s.open_circuit_below_mv, 0.0, 1000.0);
+        c.range(
+            "sensors.open_circuit_below_mv",
+            s.open_circuit_below_mv,
+            0.0,
+            1000.0,
+        );
         c.range("sensors.rail_above_mv", s.rail_above_mv, 1000.0, 5000.0);
         if s.frozen_after_samples < 2 {
             c.fail(
@@ -488,7 +496,10 @@ impl Config {
         if !(pl2 < pl1 && pl1 < 0.0 && 0.0 < pr1 && pr1 < pr2) {
             c.fail(
                 "intent.bounds",
-                format!("must be [left outer < left inner < 0 < right inner < right outer], got {:?}", n.bounds),
+                format!(
+                    "must be [left outer < left inner < 0 < right inner < right outer], got {:?}",
+                    n.bounds
+                ),
             );
         }
         c.range("intent.v_max_mps", n.v_max_mps, 0.0, 2.0);
@@ -512,7 +523,12 @@ impl Config {
         c.range("safety.omega_max_radps", f.omega_max_radps, 0.0, 5.0);
         c.range("safety.neutral_hold_s", f.neutral_hold_s, 0.1, 10.0);
         c.range("safety.neutral_v_mps", f.neutral_v_mps, 0.0, 0.2);
-        c.range("safety.neutral_omega_radps", f.neutral_omega_radps, 0.0, 0.5);
+        c.range(
+            "safety.neutral_omega_radps",
+            f.neutral_omega_radps,
+            0.0,
+            0.5,
+        );
         c.range("safety.stale_ms", f.stale_ms, 1.0, 100.0);
         c.at_most(
             "safety.v_back_mps",
@@ -524,7 +540,12 @@ impl Config {
         if f.stale_ms.is_finite() && period_ms.is_finite() && f.stale_ms < 2.0 * period_ms {
             c.fail(
                 "safety.stale_ms",
-                format!("= {} must be at least two control periods ({:.2} ms at mesh.rate_hz = {})", f.stale_ms, 2.0 * period_ms, m.rate_hz),
+                format!(
+                    "= {} must be at least two control periods ({:.2} ms at mesh.rate_hz = {})",
+                    f.stale_ms,
+                    2.0 * period_ms,
+                    m.rate_hz
+                ),
             );
         }
 
@@ -532,7 +553,10 @@ impl Config {
         if o.interface.is_empty() || o.interface.len() > 15 {
             c.fail(
                 "motor.interface",
-                format!("must be a network interface name of 1 to 15 characters, got {:?}", o.interface),
+                format!(
+                    "must be a network interface name of 1 to 15 characters, got {:?}",
+                    o.interface
+                ),
             );
         }
         for (key, id) in [
@@ -541,10 +565,16 @@ impl Config {
             ("motor.master_node", o.master_node),
         ] {
             if !(1..=127).contains(&id) {
-                c.fail(key, format!("must be a CANopen node id in [1, 127], got {id}"));
+                c.fail(
+                    key,
+                    format!("must be a CANopen node id in [1, 127], got {id}"),
+                );
             }
         }
-        if o.node_left == o.node_right || o.node_left == o.master_node || o.node_right == o.master_node {
+        if o.node_left == o.node_right
+            || o.node_left == o.master_node
+            || o.node_right == o.master_node
+        {
             c.fail(
                 "motor.node_left",
                 format!(
@@ -575,7 +605,12 @@ impl Config {
         let p = &self.sim;
         c.range("sim.drive_tau_s", p.drive_tau_s, 0.001, 1.0);
         c.range("sim.drive_timeout_ms", p.drive_timeout_ms, 5.0, 1000.0);
-        c.range("sim.drive_quick_stop_mps2", p.drive_quick_stop_mps2, 0.1, 20.0);
+        c.range(
+            "sim.drive_quick_stop_mps2",
+            p.drive_quick_stop_mps2,
+            0.1,
+            20.0,
+        );
         c.range("sim.brake_hold_ms", p.brake_hold_ms, 1.0, 1000.0);
         c.range("sim.brake_decel_mps2", p.brake_decel_mps2, 0.1, 20.0);
         c.range("sim.transition_s", p.transition_s, 0.1, 30.0);
@@ -669,7 +704,10 @@ mod tests {
     #[test]
     fn wrong_type_is_named() {
         let e = err("[mesh]\nrate_hz = \"fast\"\n");
-        assert!(e.rule.contains("rate_hz") || e.rule.contains("invalid type"), "{e}");
+        assert!(
+            e.rule.contains("rate_hz") || e.rule.contains("invalid type"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -90,7 +90,12 @@ impl Mesh {
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| err(format!("creating node {name:?} in instance {instance:?}"), e))?;
+            .map_err(|e| {
+                err(
+                    format!("creating node {name:?} in instance {instance:?}"),
+                    e,
+                )
+            })?;
         Ok(Mesh {
             node,
             name: name.into(),
@@ -121,8 +126,10 @@ impl Mesh {
 
     fn pubsub<T: Topic>(
         &self,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, MeshError>
-    {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        MeshError,
+    > {
         let name = service_name(T::SERVICE)?;
         let q = T::QOS;
         retry(T::SERVICE, || {
@@ -214,7 +221,10 @@ fn service_name(name: &str) -> Result<ServiceName, MeshError> {
 
 /// Opening races with a peer creating the same service, or meets a half-made service left by a
 /// crash; both clear within a few tries. Anything else fails closed with the cause.
-fn retry<R, E: fmt::Debug>(what: &str, mut f: impl FnMut() -> Result<R, E>) -> Result<R, MeshError> {
+fn retry<R, E: fmt::Debug>(
+    what: &str,
+    mut f: impl FnMut() -> Result<R, E>,
+) -> Result<R, MeshError> {
     let mut last = None;
     for attempt in 0..20 {
         match f() {
@@ -332,6 +342,19 @@ impl<T: Topic> Sub<T> {
             n += 1;
         }
         n
+    }
+
+    /// Takes the oldest queued sample, if any, handing it to `f`; returns whether one was there.
+    pub fn drain_one(&mut self, f: impl FnOnce(&T)) -> bool {
+        match self.subscriber.receive() {
+            Ok(Some(sample)) => {
+                let msg = sample.payload();
+                self.freshness.observe(msg.header());
+                f(msg);
+                true
+            }
+            _ => false,
+        }
     }
 
     /// Seq/epoch statistics of this stream.

@@ -416,7 +416,11 @@ pub struct Heartbeat {
 impl Heartbeat {
     /// The node name as text.
     pub fn node_name(&self) -> &str {
-        let end = self.node.iter().position(|&b| b == 0).unwrap_or(NODE_NAME_LEN);
+        let end = self
+            .node
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(NODE_NAME_LEN);
         core::str::from_utf8(self.node.get(..end).unwrap_or(&[])).unwrap_or("?")
     }
 }

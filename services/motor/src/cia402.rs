@@ -1,0 +1,343 @@
+//! CANopen CiA 301 / CiA 402 frames used on the wheel bus, for both sides (master and drive),
+//! so that the driver and the simulated drives share one definition of the layout.
+
+use crate::bus::CanFrame;
+
+/// NMT command (id 0x000).
+pub const NMT_ID: u32 = 0x000;
+/// SYNC (id 0x080, no data).
+pub const SYNC_ID: u32 = 0x080;
+/// EMCY base (0x080 + node).
+pub const EMCY_BASE: u32 = 0x080;
+/// TPDO1 base (0x180 + node): statusword, actual velocity.
+pub const TPDO1_BASE: u32 = 0x180;
+/// RPDO1 base (0x200 + node): controlword, target velocity.
+pub const RPDO1_BASE: u32 = 0x200;
+/// Heartbeat base (0x700 + node).
+pub const HEARTBEAT_BASE: u32 = 0x700;
+
+/// NMT start remote node.
+pub const NMT_START: u8 = 0x01;
+/// NMT reset node.
+pub const NMT_RESET: u8 = 0x81;
+
+/// Heartbeat states.
+pub mod nmt_state {
+    /// Boot-up message.
+    pub const BOOT_UP: u8 = 0x00;
+    /// Stopped.
+    pub const STOPPED: u8 = 0x04;
+    /// Operational.
+    pub const OPERATIONAL: u8 = 0x05;
+    /// Pre-operational.
+    pub const PRE_OPERATIONAL: u8 = 0x7F;
+}
+
+/// Controlword commands (0x6040).
+pub mod cw {
+    /// Disable voltage.
+    pub const DISABLE_VOLTAGE: u16 = 0x0000;
+    /// Quick stop.
+    pub const QUICK_STOP: u16 = 0x0002;
+    /// Shutdown: to ready-to-switch-on.
+    pub const SHUTDOWN: u16 = 0x0006;
+    /// Switch on.
+    pub const SWITCH_ON: u16 = 0x0007;
+    /// Enable operation.
+    pub const ENABLE_OPERATION: u16 = 0x000F;
+    /// Fault reset (acts on the rising edge of bit 7).
+    pub const FAULT_RESET: u16 = 0x0080;
+}
+
+/// CiA 402 power state machine states, decoded from the statusword (0x6041).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State402 {
+    /// Not ready to switch on.
+    NotReady,
+    /// Switch on disabled.
+    SwitchOnDisabled,
+    /// Ready to switch on.
+    ReadyToSwitchOn,
+    /// Switched on.
+    SwitchedOn,
+    /// Operation enabled.
+    OperationEnabled,
+    /// Quick stop active.
+    QuickStopActive,
+    /// Fault reaction active.
+    FaultReactionActive,
+    /// Fault.
+    Fault,
+}
+
+impl State402 {
+    /// Decodes a statusword (CiA 402 table of state bits).
+    pub fn from_statusword(sw: u16) -> State402 {
+        match (sw & 0x4F, sw & 0x6F) {
+            (0x08, _) => State402::Fault,
+            (0x0F, _) => State402::FaultReactionActive,
+            (0x40, _) => State402::SwitchOnDisabled,
+            (_, 0x21) => State402::ReadyToSwitchOn,
+            (_, 0x23) => State402::SwitchedOn,
+            (_, 0x27) => State402::OperationEnabled,
+            (_, 0x07) => State402::QuickStopActive,
+            _ => State402::NotReady,
+        }
+    }
+
+    /// The statusword a drive reports in this state.
+    pub fn statusword(self) -> u16 {
+        match self {
+            State402::NotReady => 0x0000,
+            State402::SwitchOnDisabled => 0x0040,
+            State402::ReadyToSwitchOn => 0x0021,
+            State402::SwitchedOn => 0x0023,
+            State402::OperationEnabled => 0x0027,
+            State402::QuickStopActive => 0x0007,
+            State402::FaultReactionActive => 0x000F,
+            State402::Fault => 0x0008,
+        }
+    }
+}
+
+/// NMT command frame to `node` (0 = all nodes).
+pub fn nmt(command: u8, node: u8) -> CanFrame {
+    CanFrame {
+        id: NMT_ID,
+        extended: false,
+        len: 2,
+        data: [command, node, 0, 0, 0, 0, 0, 0],
+    }
+}
+
+/// SYNC frame.
+pub fn sync() -> CanFrame {
+    CanFrame {
+        id: SYNC_ID,
+        ..CanFrame::default()
+    }
+}
+
+/// Heartbeat of `node` in `state`.
+pub fn heartbeat(node: u8, state: u8) -> CanFrame {
+    CanFrame {
+        id: HEARTBEAT_BASE + u32::from(node),
+        extended: false,
+        len: 1,
+        data: [state, 0, 0, 0, 0, 0, 0, 0],
+    }
+}
+
+/// Encodes a 16-bit word and a 32-bit value, little endian, as RPDO1/TPDO1 carry them.
+fn word_and_value(id: u32, word: u16, value: i32) -> CanFrame {
+    let w = word.to_le_bytes();
+    let v = value.to_le_bytes();
+    CanFrame {
+        id,
+        extended: false,
+        len: 6,
+        data: [w[0], w[1], v[0], v[1], v[2], v[3], 0, 0],
+    }
+}
+
+fn decode_word_and_value(f: &CanFrame) -> Option<(u16, i32)> {
+    if f.extended || f.len != 6 {
+        return None;
+    }
+    let [w0, w1, v0, v1, v2, v3, _, _] = f.data;
+    Some((
+        u16::from_le_bytes([w0, w1]),
+        i32::from_le_bytes([v0, v1, v2, v3]),
+    ))
+}
+
+/// RPDO1 to `node`: controlword and target velocity.
+pub fn rpdo1(node: u8, controlword: u16, target_velocity: i32) -> CanFrame {
+    word_and_value(RPDO1_BASE + u32::from(node), controlword, target_velocity)
+}
+
+/// TPDO1 from `node`: statusword and actual velocity.
+pub fn tpdo1(node: u8, statusword: u16, actual_velocity: i32) -> CanFrame {
+    word_and_value(TPDO1_BASE + u32::from(node), statusword, actual_velocity)
+}
+
+/// What a frame means, from either side of the bus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Message {
+    /// NMT command to a node (0 = all).
+    Nmt {
+        /// Command specifier.
+        command: u8,
+        /// Addressed node.
+        node: u8,
+    },
+    /// SYNC.
+    Sync,
+    /// Controlword and target velocity to a node.
+    Rpdo1 {
+        /// Node.
+        node: u8,
+        /// Controlword.
+        controlword: u16,
+        /// Target velocity [drive units].
+        target: i32,
+    },
+    /// Statusword and actual velocity from a node.
+    Tpdo1 {
+        /// Node.
+        node: u8,
+        /// Statusword.
+        statusword: u16,
+        /// Actual velocity [drive units].
+        actual: i32,
+    },
+    /// Heartbeat (or boot-up) of a node.
+    Heartbeat {
+        /// Node.
+        node: u8,
+        /// NMT state.
+        state: u8,
+    },
+    /// Emergency message of a node.
+    Emcy {
+        /// Node.
+        node: u8,
+        /// Error code.
+        code: u16,
+        /// Error register.
+        register: u8,
+    },
+}
+
+/// Decodes a frame; anything not in this profile's layout, or of the wrong length, is `None`.
+pub fn decode(f: &CanFrame) -> Option<Message> {
+    if f.extended {
+        return None;
+    }
+    let node = |base: u32| -> Option<u8> {
+        let n = f.id.checked_sub(base)?;
+        (1..=127).contains(&n).then_some(n as u8)
+    };
+    match f.id {
+        NMT_ID if f.len == 2 => Some(Message::Nmt {
+            command: f.data[0],
+            node: f.data[1],
+        }),
+        SYNC_ID if f.len == 0 => Some(Message::Sync),
+        0x081..=0x0FF if f.len == 8 => Some(Message::Emcy {
+            node: node(EMCY_BASE)?,
+            code: u16::from_le_bytes([f.data[0], f.data[1]]),
+            register: f.data[2],
+        }),
+        0x181..=0x1FF => {
+            let (statusword, actual) = decode_word_and_value(f)?;
+            Some(Message::Tpdo1 {
+                node: node(TPDO1_BASE)?,
+                statusword,
+                actual,
+            })
+        }
+        0x201..=0x27F => {
+            let (controlword, target) = decode_word_and_value(f)?;
+            Some(Message::Rpdo1 {
+                node: node(RPDO1_BASE)?,
+                controlword,
+                target,
+            })
+        }
+        0x701..=0x77F if f.len == 1 => Some(Message::Heartbeat {
+            node: node(HEARTBEAT_BASE)?,
+            state: f.data[0],
+        }),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rpdo1_layout_is_controlword_then_target_little_endian() {
+        let f = rpdo1(2, cw::ENABLE_OPERATION, -2);
+        assert_eq!(f.id, 0x202);
+        assert_eq!(f.payload(), &[0x0F, 0x00, 0xFE, 0xFF, 0xFF, 0xFF]);
+        assert_eq!(
+            decode(&f),
+            Some(Message::Rpdo1 {
+                node: 2,
+                controlword: 0x0F,
+                target: -2
+            })
+        );
+    }
+
+    #[test]
+    fn tpdo1_round_trips() {
+        let f = tpdo1(1, 0x0627, 123_456);
+        assert_eq!(f.id, 0x181);
+        assert_eq!(
+            decode(&f),
+            Some(Message::Tpdo1 {
+                node: 1,
+                statusword: 0x0627,
+                actual: 123_456
+            })
+        );
+    }
+
+    #[test]
+    fn nmt_sync_and_heartbeat_frames() {
+        assert_eq!(nmt(NMT_START, 0).payload(), &[0x01, 0x00]);
+        assert_eq!(decode(&sync()), Some(Message::Sync));
+        assert_eq!(heartbeat(0x7E, 5).id, 0x77E);
+        assert_eq!(
+            decode(&heartbeat(3, 0x7F)),
+            Some(Message::Heartbeat {
+                node: 3,
+                state: 0x7F
+            })
+        );
+    }
+
+    #[test]
+    fn wrong_lengths_and_unknown_ids_decode_to_nothing() {
+        let mut f = tpdo1(1, 0x27, 0);
+        f.len = 5;
+        assert_eq!(decode(&f), None);
+        assert_eq!(
+            decode(&CanFrame::new(0x123, &[1]).unwrap_or_default()),
+            None
+        );
+        let mut ext = sync();
+        ext.extended = true;
+        assert_eq!(decode(&ext), None);
+    }
+
+    #[test]
+    fn every_state_decodes_from_its_own_statusword() {
+        use State402::*;
+        for s in [
+            NotReady,
+            SwitchOnDisabled,
+            ReadyToSwitchOn,
+            SwitchedOn,
+            OperationEnabled,
+            QuickStopActive,
+            FaultReactionActive,
+            Fault,
+        ] {
+            assert_eq!(State402::from_statusword(s.statusword()), s);
+            // manufacturer bits (8, 9, 14, 15) and voltage-enabled (4) do not change the state
+            assert_eq!(State402::from_statusword(s.statusword() | 0xC310), s);
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn decode_never_panics(id in 0u32..0x800, len in 0u8..=15, data in proptest::array::uniform8(0u8..)) {
+            let f = CanFrame { id, extended: false, len, data };
+            let _ = decode(&f);
+        }
+    }
+}

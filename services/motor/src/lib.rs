@@ -1,0 +1,13 @@
+//! The motor driver's pure core: drive command and CAN frames in, CAN frames and wheel state
+//! out. It trusts nobody: a command older than the watchdog limit ramps the wheels to zero on
+//! its own, then disables the drives.
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
+pub mod bus;
+pub mod cia402;
+pub mod driver;
+pub mod kinematics;
+
+pub use bus::{BusError, CanBus, CanFrame, FrameBuf};
+pub use driver::Driver;

@@ -1,0 +1,147 @@
+//! `qolo-safety`: the only process allowed to command motion. Wakes on every intent; without
+//! one it wakes when the last intent goes stale, so a silent upstream is caught within a period.
+
+use clap::Parser;
+use qolo_config::Backend;
+use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub};
+use qolo_msg::{node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState};
+use qolo_safety::{inhibit_names, Inputs, Supervisor};
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(version, about = "Qolo safety supervisor: gates every drive command")]
+struct Cli {
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+/// The brake-release output line.
+enum BrakeLine {
+    /// The plant's brake line over `qolo/sim/brake`.
+    Sim(Pub<SimBrake>),
+}
+
+impl BrakeLine {
+    fn set(&mut self, release: bool, now: u64) -> Result<(), qolo_mesh::MeshError> {
+        match self {
+            BrakeLine::Sim(p) => p
+                .publish_quiet(
+                    SimBrake {
+                        header: Header::default(),
+                        release,
+                    },
+                    now,
+                )
+                .map(|_| ()),
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let cfg = load_or_exit(&cli.common, "qolo-safety");
+    qolo_mesh::init_tracing(node::SAFETY);
+    match run(&cfg, &cli.common.instance) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::error::Error>> {
+    let mesh = Mesh::join(node::SAFETY, instance)?;
+    let mut brake = match cfg.safety.brake {
+        Backend::Sim => BrakeLine::Sim(mesh.publisher::<SimBrake>()?),
+        Backend::Hardware => {
+            return Err("safety.brake = \"hardware\": the GPIO brake output is not in this build yet; use \"sim\"".into())
+        }
+    };
+    // The drive command admits one publisher: a second supervisor fails here, by design.
+    let mut drive = mesh.publisher::<DriveCommand>()?;
+    let mut status = mesh.publisher::<SafetyStatus>()?;
+    let mut intent_rx = mesh.subscriber::<Intent>(4, true)?;
+    let mut switches_rx = mesh.subscriber::<Switches>(4, false)?;
+    let mut wheels_rx = mesh.subscriber::<WheelState>(4, false)?;
+    let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
+    let mut sup = Supervisor::new(cfg.safety.clone());
+    let mut inputs = Inputs::default();
+    let mut stats = LoopStats::default();
+    let period = cfg.mesh.period_ns();
+    let stale = (cfg.safety.stale_ms * 1e6) as u64;
+    let mut last_cycle = now_ns();
+    let mut last_inhibit = u32::MAX;
+    tracing::info!("safety running, brakes engaged");
+    while mesh.running() {
+        let now = now_ns();
+        // Next wake: the next intent, a period and a half from the last cycle, or the moment
+        // the newest intent goes stale — whichever comes first.
+        let mut deadline = last_cycle + period + period / 2;
+        if let Some(i) = inputs.intent {
+            let stale_at = i.header.stamp_ns + stale + 1_000;
+            if stale_at > now {
+                deadline = deadline.min(stale_at);
+            }
+        }
+        intent_rx.wait(Duration::from_nanos(deadline.saturating_sub(now)));
+        let start = now_ns();
+        if let Some(rx) = intent_rx.latest() {
+            if rx.restarted {
+                tracing::warn!("intent restarted");
+            }
+            inputs.intent = Some(rx.msg);
+        }
+        if let Some(rx) = switches_rx.latest() {
+            inputs.switches = Some(rx.msg);
+        }
+        if let Some(rx) = wheels_rx.latest() {
+            inputs.wheels = Some(rx.msg);
+        }
+        let out = sup.step(&inputs, start);
+        let cmd = DriveCommand {
+            header: Header {
+                origin_ns: out.origin_ns,
+                ..Header::default()
+            },
+            v_mps: out.v_mps,
+            omega_radps: out.omega_radps,
+            mode: out.mode as u8,
+            brake_release: out.brake_release,
+        };
+        let stamp = now_ns();
+        drive.publish(cmd, stamp)?;
+        brake.set(out.brake_release, stamp)?;
+        status.publish_quiet(
+            SafetyStatus {
+                header: Header::default(),
+                state: out.state as u8,
+                posture: out.posture as u8,
+                inhibit: out.inhibit,
+                active_faults: 0,
+                latched_faults: 0,
+            },
+            stamp,
+        )?;
+        if out.inhibit != last_inhibit {
+            let why: Vec<_> = inhibit_names(out.inhibit).collect();
+            tracing::info!(state = ?out.state, "inhibit: [{}]", why.join(", "));
+            last_inhibit = out.inhibit;
+        }
+        if out.origin_ns != 0 {
+            stats.latency.record(stamp.saturating_sub(out.origin_ns));
+        }
+        if start > last_cycle + 2 * period {
+            stats.deadline_misses += 1;
+        }
+        last_cycle = start;
+        stats.cycle(now_ns().saturating_sub(start));
+        heartbeat.maybe_send(now_ns(), 1, &mut stats);
+    }
+    // Last word before exit: brakes engaged, no motion.
+    let _ = brake.set(false, now_ns());
+    let _ = drive.publish(DriveCommand::default(), now_ns());
+    tracing::info!("safety stopped, brakes engaged");
+    Ok(())
+}
