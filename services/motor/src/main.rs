@@ -75,11 +75,13 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             tx: mesh.publisher::<CanToDrives>()?,
             rx: mesh.subscriber::<CanToMaster>(256, false)?,
         },
-        Backend::Hardware => return Err(format!(
+        Backend::Hardware => {
+            return Err(format!(
             "motor.backend = \"hardware\" (SocketCAN on {}): not in this build yet; use \"sim\"",
             cfg.motor.interface
         )
-        .into()),
+            .into())
+        }
     };
     let mut drive_rx = mesh.subscriber::<DriveCommand>(4, true)?;
     let mut wheels_tx = mesh.publisher::<WheelState>()?;
@@ -102,13 +104,14 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             last_cycle + period
         };
         drive_rx.wait(Duration::from_nanos(deadline.saturating_sub(now)));
-        let start = now_ns();
         if let Some(rx) = drive_rx.latest() {
             if rx.restarted {
                 tracing::warn!("drive command publisher restarted");
             }
             cmd = Some(rx.msg);
         }
+        // `now` after receiving: the command in hand is then never from the future.
+        let start = now_ns();
         loop {
             match bus.try_recv() {
                 Ok(Some(f)) => driver.receive(&f, start),

@@ -86,7 +86,6 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             }
         }
         intent_rx.wait(Duration::from_nanos(deadline.saturating_sub(now)));
-        let start = now_ns();
         if let Some(rx) = intent_rx.latest() {
             if rx.restarted {
                 tracing::warn!("intent restarted");
@@ -99,6 +98,8 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         if let Some(rx) = wheels_rx.latest() {
             inputs.wheels = Some(rx.msg);
         }
+        // `now` after receiving: every sample in hand is then at most as new as `now`.
+        let start = now_ns();
         let out = sup.step(&inputs, start);
         let cmd = DriveCommand {
             header: Header {
@@ -126,7 +127,19 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         )?;
         if out.inhibit != last_inhibit {
             let why: Vec<_> = inhibit_names(out.inhibit).collect();
-            tracing::info!(state = ?out.state, "inhibit: [{}]", why.join(", "));
+            let age_ms = |stamp: Option<u64>| {
+                stamp
+                    .map(|s| format!("{:.1}", start.saturating_sub(s) as f64 * 1e-6))
+                    .unwrap_or_else(|| "-".into())
+            };
+            tracing::info!(
+                state = ?out.state,
+                "inhibit: [{}] (input ages ms: switches {}, intent {}, wheels {})",
+                why.join(", "),
+                age_ms(inputs.switches.map(|s| s.header.stamp_ns)),
+                age_ms(inputs.intent.map(|s| s.header.stamp_ns)),
+                age_ms(inputs.wheels.map(|s| s.header.stamp_ns)),
+            );
             last_inhibit = out.inhibit;
         }
         if out.origin_ns != 0 {

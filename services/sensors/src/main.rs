@@ -45,8 +45,9 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mut acq = Acquisition::new(cfg.sensors.clone(), cfg.calibration.clone());
     let mut stats = LoopStats::default();
     let mut lines: Option<Lines> = None;
-    let timeout = Duration::from_nanos(4 * cfg.mesh.period_ns());
+    let timeout = Duration::from_nanos((cfg.sensors.adc_timeout_ms * 1e6) as u64);
     let mut adc_silent = false;
+    let mut last_conversion_ns = now_ns();
     tracing::info!("sensors running (sim backend)");
     while mesh.running() {
         // The ADC's data-ready paces us: here, the plant's sample event.
@@ -62,8 +63,16 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 emergency: g.emergency,
             });
         }
-        match adc.latest() {
+        // A wake without a new sample (its event came with an earlier one) is not a timeout:
+        // only the age of the last conversion is.
+        let sample = adc.latest();
+        if sample.is_none() && now.saturating_sub(last_conversion_ns) < timeout.as_nanos() as u64 {
+            heartbeat.maybe_send(now_ns(), 1, &mut stats);
+            continue;
+        }
+        match sample {
             Some(rx) => {
+                last_conversion_ns = now;
                 if adc_silent {
                     tracing::info!("ADC delivering again");
                     adc_silent = false;

@@ -103,6 +103,8 @@ pub struct SensorsConfig {
     pub rail_above_mv: f64,
     /// The same raw code this many samples in a row marks a channel frozen.
     pub frozen_after_samples: u32,
+    /// No conversion for this long marks every channel invalid (ADC timeout) [ms].
+    pub adc_timeout_ms: f64,
 }
 
 impl Default for SensorsConfig {
@@ -113,6 +115,7 @@ impl Default for SensorsConfig {
             open_circuit_below_mv: 20.0,
             rail_above_mv: 4950.0,
             frozen_after_samples: 40,
+            adc_timeout_ms: 10.0,
         }
     }
 }
@@ -445,6 +448,7 @@ impl Config {
             1000.0,
         );
         c.range("sensors.rail_above_mv", s.rail_above_mv, 1000.0, 5000.0);
+        c.range("sensors.adc_timeout_ms", s.adc_timeout_ms, 1.0, 100.0);
         if s.frozen_after_samples < 2 {
             c.fail(
                 "sensors.frozen_after_samples",

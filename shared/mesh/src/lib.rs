@@ -16,7 +16,7 @@ pub mod stats;
 pub use clock::{now_ns, Tick};
 pub use config::{load_config, load_or_exit, CommonArgs};
 pub use freshness::{Freshness, Received};
-pub use mesh::{Mesh, MeshError, Pub, Sub};
+pub use mesh::{cleanup_dead_nodes, instance_config, Mesh, MeshError, Pub, Sub};
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};
 
 /// Sets up tracing to stderr, filtered by `QOLO_LOG` (default `info`), each line tagged with the
@@ -30,5 +30,7 @@ pub fn init_tracing(node: &str) {
         .with_target(false)
         .compact()
         .try_init();
+    // iceoryx2's own logger speaks at warn about using its default config; keep it to errors.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     tracing::debug!(node, "tracing ready");
 }

@@ -1,0 +1,90 @@
+//! `qolo`: the developer's entry point to the mesh.
+#![forbid(unsafe_code)]
+
+mod record;
+mod up;
+mod verdict;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Qolo control software: launch the mesh, run scenarios, watch its health"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Start every process (sim backends unless the config names hardware), supervise them
+    /// (a crashed child is reported and restarted) and show a live status line. Ctrl-C stops
+    /// everything cleanly. With --scenario, runs it to its end and exits 0 if its assertions held.
+    Up(UpArgs),
+    /// Remove shared memory left behind by crashed processes of an instance.
+    Clean {
+        #[command(flatten)]
+        common: qolo_mesh::CommonArgs,
+    },
+    /// List the shipped scenarios.
+    Scenarios,
+}
+
+/// Options of `qolo up`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct UpArgs {
+    #[command(flatten)]
+    pub common: qolo_mesh::CommonArgs,
+    /// Scenario to run: a shipped name (see `qolo scenarios`) or a TOML file.
+    #[arg(long)]
+    pub scenario: Option<String>,
+    /// Write the run's summary as JSON (passed, and each assertion with its measured value).
+    #[arg(long)]
+    pub json_summary: Option<PathBuf>,
+    /// Ground-truth trace of the sim as CSV (passed through to qolo-sim).
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// Stop after this many seconds (default: the scenario's end, or Ctrl-C).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Directory of the processes' logs and the MCAP recording.
+    #[arg(long, default_value = "logs")]
+    pub log_dir: PathBuf,
+    /// Print the status line this often [s]; 0 turns it off.
+    #[arg(long, default_value_t = 0.25)]
+    pub status_every_s: f64,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Up(args) => up::run(args),
+        Cmd::Clean { common } => match qolo_mesh::instance_config(&common.instance) {
+            Ok(cfg) => {
+                let n = qolo_mesh::cleanup_dead_nodes(&cfg);
+                println!(
+                    "qolo clean: removed the resources of {n} dead node(s) in instance {:?}",
+                    common.instance
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("qolo clean: {e}");
+                ExitCode::from(2)
+            }
+        },
+        Cmd::Scenarios => {
+            for name in qolo_sim::scenario::shipped() {
+                match qolo_sim::scenario::Scenario::load(&name) {
+                    Ok((s, _)) => println!("{name:28} {}", s.description),
+                    Err(e) => println!("{name:28} (broken: {e})"),
+                }
+            }
+            ExitCode::SUCCESS
+        }
+    }
+}

@@ -1,0 +1,145 @@
+//! What `qolo up` records of a run: enough to judge a scenario and to report rates.
+
+use qolo_mesh::{Mesh, MeshError, Sub};
+use qolo_msg::*;
+use std::collections::BTreeMap;
+
+/// Rate of one topic, from its sequence numbers and stamps.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Rate {
+    first: Option<(u64, u64, u64)>,
+    last: Option<(u64, u64, u64)>,
+}
+
+impl Rate {
+    fn observe(&mut self, h: &Header) {
+        let v = (h.epoch, h.seq, h.stamp_ns);
+        match self.first {
+            Some((e, _, _)) if e == h.epoch => {}
+            _ => self.first = Some(v), // restarted publisher: measure the new run
+        }
+        self.last = Some(v);
+    }
+
+    /// Messages per second between the first and last sample of the current publisher.
+    pub fn hz(&self) -> f64 {
+        match (self.first, self.last) {
+            (Some((_, s0, t0)), Some((_, s1, t1))) if t1 > t0 => {
+                (s1 - s0) as f64 / ((t1 - t0) as f64 * 1e-9)
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+/// The recording.
+pub struct Recorder {
+    truth_rx: Sub<SimTruth>,
+    drive_rx: Sub<DriveCommand>,
+    intent_rx: Sub<Intent>,
+    torso_rx: Sub<TorsoSample>,
+    switches_rx: Sub<Switches>,
+    status_rx: Sub<SafetyStatus>,
+    wheels_rx: Sub<WheelState>,
+    heartbeat_rx: Sub<Heartbeat>,
+    /// Every truth sample.
+    pub truth: Vec<SimTruth>,
+    /// Every drive command.
+    pub drive: Vec<DriveCommand>,
+    /// Stamps of every intent.
+    pub intent_stamps: Vec<u64>,
+    /// Newest safety status.
+    pub status: Option<SafetyStatus>,
+    /// Newest wheel state.
+    pub wheels: Option<WheelState>,
+    /// Newest heartbeat per node.
+    pub heartbeats: BTreeMap<String, Heartbeat>,
+    /// Rates per topic.
+    pub rates: BTreeMap<&'static str, Rate>,
+}
+
+impl Recorder {
+    /// Subscribes to everything it records. Buffers hold more than a polling period's worth.
+    pub fn new(mesh: &Mesh) -> Result<Recorder, MeshError> {
+        Ok(Recorder {
+            truth_rx: mesh.subscriber(64, false)?,
+            drive_rx: mesh.subscriber(64, false)?,
+            intent_rx: mesh.subscriber(64, false)?,
+            torso_rx: mesh.subscriber(64, false)?,
+            switches_rx: mesh.subscriber(64, false)?,
+            status_rx: mesh.subscriber(64, false)?,
+            wheels_rx: mesh.subscriber(64, false)?,
+            heartbeat_rx: mesh.subscriber(64, false)?,
+            truth: Vec::new(),
+            drive: Vec::new(),
+            intent_stamps: Vec::new(),
+            status: None,
+            wheels: None,
+            heartbeats: BTreeMap::new(),
+            rates: BTreeMap::new(),
+        })
+    }
+
+    /// Drains every subscription.
+    pub fn poll(&mut self) {
+        let rates = &mut self.rates;
+        let truth = &mut self.truth;
+        self.truth_rx.drain(|m| {
+            rates
+                .entry(SimTruth::SERVICE)
+                .or_default()
+                .observe(&m.header);
+            truth.push(*m);
+        });
+        let drive = &mut self.drive;
+        self.drive_rx.drain(|m| {
+            rates
+                .entry(DriveCommand::SERVICE)
+                .or_default()
+                .observe(&m.header);
+            drive.push(*m);
+        });
+        let intent = &mut self.intent_stamps;
+        self.intent_rx.drain(|m| {
+            rates.entry(Intent::SERVICE).or_default().observe(&m.header);
+            intent.push(m.header.stamp_ns);
+        });
+        self.torso_rx.drain(|m| {
+            rates
+                .entry(TorsoSample::SERVICE)
+                .or_default()
+                .observe(&m.header)
+        });
+        self.switches_rx.drain(|m| {
+            rates
+                .entry(Switches::SERVICE)
+                .or_default()
+                .observe(&m.header)
+        });
+        let status = &mut self.status;
+        self.status_rx.drain(|m| {
+            rates
+                .entry(SafetyStatus::SERVICE)
+                .or_default()
+                .observe(&m.header);
+            *status = Some(*m);
+        });
+        let wheels = &mut self.wheels;
+        self.wheels_rx.drain(|m| {
+            rates
+                .entry(WheelState::SERVICE)
+                .or_default()
+                .observe(&m.header);
+            *wheels = Some(*m);
+        });
+        let hbs = &mut self.heartbeats;
+        self.heartbeat_rx.drain(|m| {
+            hbs.insert(m.node_name().to_string(), *m);
+        });
+    }
+
+    /// The newest truth sample.
+    pub fn last_truth(&self) -> Option<&SimTruth> {
+        self.truth.last()
+    }
+}

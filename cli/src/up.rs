@@ -1,0 +1,456 @@
+//! `qolo up`: launch, supervise, inject faults, watch, stop cleanly, judge.
+
+use crate::record::Recorder;
+use crate::verdict::{self, FaultRecord};
+use crate::UpArgs;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use qolo_mesh::{load_config, now_ns, Mesh};
+use qolo_msg::{node, Posture, SafetyState};
+use qolo_sim::scenario::{FaultAction, Scenario};
+use std::fs::File;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::time::{Duration, Instant};
+
+/// Start order: the plant first (it stands in for the hardware), the logger before the
+/// control processes so that it records their start.
+const ORDER: [&str; 6] = [
+    node::SIM,
+    node::LOGGER,
+    node::SENSORS,
+    node::INTENT,
+    node::SAFETY,
+    node::MOTOR,
+];
+/// Wait before restarting a crashed child.
+const RESTART_BACKOFF: Duration = Duration::from_millis(500);
+
+struct Proc {
+    name: &'static str,
+    child: Option<Child>,
+    /// When it died, if it is waiting for its restart.
+    died_at: Option<Instant>,
+    restarts: u32,
+    /// CPU time of earlier incarnations [clock ticks].
+    cpu_ticks_before: u64,
+    /// CPU time of the current incarnation when last read [clock ticks].
+    cpu_ticks_now: u64,
+    stopped: bool,
+}
+
+fn fail(msg: impl std::fmt::Display) -> ExitCode {
+    eprintln!("qolo up: {msg}");
+    ExitCode::from(2)
+}
+
+fn bin_dir() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find my own binary: {e}"))?;
+    exe.parent()
+        .map(Path::to_path_buf)
+        .ok_or_else(|| "cannot find the directory of my own binary".into())
+}
+
+/// CPU time (user + system) of a process [clock ticks], from /proc.
+fn cpu_ticks(pid: u32) -> u64 {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return 0;
+    };
+    // fields after the parenthesised command name; utime and stime are fields 14 and 15
+    let Some(rest) = stat.rsplit(')').next() else {
+        return 0;
+    };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let get = |i: usize| f.get(i).and_then(|s| s.parse::<u64>().ok()).unwrap_or(0);
+    get(11) + get(12)
+}
+
+fn clk_tck() -> f64 {
+    nix::unistd::sysconf(nix::unistd::SysconfVar::CLK_TCK)
+        .ok()
+        .flatten()
+        .map(|v| v as f64)
+        .unwrap_or(100.0)
+}
+
+pub fn run(args: UpArgs) -> ExitCode {
+    // Everything that can be wrong with the input is refused before anything starts.
+    let cfg = match load_config(args.common.config.as_deref()) {
+        Ok(c) => c,
+        Err(e) => return fail(e),
+    };
+    let scenario = match args.scenario.as_deref().map(Scenario::load).transpose() {
+        Ok(s) => s,
+        Err(e) => return fail(e),
+    };
+    if let Some(d) = args.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            return fail(format!(
+                "--duration-s must be a positive number of seconds, got {d}"
+            ));
+        }
+    }
+    if !(args.status_every_s.is_finite() && args.status_every_s >= 0.0) {
+        return fail(format!(
+            "--status-every-s must be 0 or more, got {}",
+            args.status_every_s
+        ));
+    }
+    let bins = match bin_dir() {
+        Ok(b) => b,
+        Err(e) => return fail(e),
+    };
+    for name in ORDER {
+        let p = bins.join(format!("qolo-{name}"));
+        if !p.exists() {
+            return fail(format!(
+                "{} is missing: build the workspace first (cargo build --release)",
+                p.display()
+            ));
+        }
+    }
+    let run_dir = args.log_dir.join(&args.common.instance);
+    if let Err(e) = std::fs::create_dir_all(&run_dir) {
+        return fail(format!("log dir {}: {e}", run_dir.display()));
+    }
+    let mesh = match Mesh::join("qolo-up", &args.common.instance) {
+        Ok(m) => m,
+        Err(e) => return fail(e),
+    };
+    let mut rec = match Recorder::new(&mesh) {
+        Ok(r) => r,
+        Err(e) => return fail(e),
+    };
+
+    let spawn = |name: &str| -> Result<Child, String> {
+        let log = run_dir.join(format!("{name}.log"));
+        let out = File::options()
+            .create(true)
+            .append(true)
+            .open(&log)
+            .map_err(|e| format!("{}: {e}", log.display()))?;
+        let err = out
+            .try_clone()
+            .map_err(|e| format!("{}: {e}", log.display()))?;
+        let mut cmd = Command::new(bins.join(format!("qolo-{name}")));
+        cmd.env("QOLO_INSTANCE", &args.common.instance)
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err);
+        match &args.common.config {
+            Some(c) => {
+                cmd.env("QOLO_CONFIG", c);
+            }
+            None => {
+                cmd.env_remove("QOLO_CONFIG");
+            }
+        }
+        if name == node::SIM {
+            if let Some(s) = &args.scenario {
+                cmd.arg("--scenario").arg(s);
+            }
+            if let Some(t) = &args.truth {
+                cmd.arg("--truth").arg(t);
+            }
+        }
+        if name == node::LOGGER {
+            cmd.arg("--out").arg(run_dir.join("run.mcap"));
+        }
+        cmd.spawn()
+            .map_err(|e| format!("starting qolo-{name}: {e}"))
+    };
+
+    let started = Instant::now();
+    let mut procs: Vec<Proc> = Vec::new();
+    for name in ORDER {
+        match spawn(name) {
+            Ok(child) => procs.push(Proc {
+                name,
+                child: Some(child),
+                died_at: None,
+                restarts: 0,
+                cpu_ticks_before: 0,
+                cpu_ticks_now: 0,
+                stopped: false,
+            }),
+            Err(e) => {
+                stop_all(&mut procs);
+                return fail(e);
+            }
+        }
+    }
+    println!(
+        "qolo up: instance {:?}, {} processes, logs in {}{}",
+        args.common.instance,
+        procs.len(),
+        run_dir.display(),
+        scenario
+            .as_ref()
+            .map(|(s, _)| format!(", scenario {}", s.name))
+            .unwrap_or_default()
+    );
+
+    let tty = std::io::stdout().is_terminal();
+    let status_every = Duration::from_secs_f64(args.status_every_s.max(0.01));
+    let mut next_status = Instant::now() + status_every;
+    let faults = scenario
+        .as_ref()
+        .map(|(s, _)| s.faults.clone())
+        .unwrap_or_default();
+    let mut fault_log: Vec<Option<FaultRecord>> = vec![None; faults.len()];
+    let mut ready_at: Option<Instant> = None;
+    let mut done_since: Option<Instant> = None;
+    let mut outcome = "stopped by Ctrl-C";
+    let limit = args
+        .duration_s
+        .or(scenario.as_ref().map(|(s, _)| s.duration_s));
+    let ready_timeout = Duration::from_secs(20);
+
+    while mesh.running() {
+        std::thread::sleep(Duration::from_millis(5));
+        rec.poll();
+        // Supervise: a child that exits is reported and restarted after a pause.
+        for p in procs.iter_mut() {
+            if let Some(child) = p.child.as_mut() {
+                if let Ok(Some(status)) = child.try_wait() {
+                    let pid = child.id();
+                    eprintln!(
+                        "\nqolo up: {} (pid {pid}) exited: {status}; restarting",
+                        p.name
+                    );
+                    // a reaped child is gone from /proc: keep what it had used
+                    p.cpu_ticks_before += p.cpu_ticks_now;
+                    p.cpu_ticks_now = 0;
+                    p.child = None;
+                    p.died_at = Some(Instant::now());
+                }
+            }
+            if p.child.is_none() && p.died_at.is_some_and(|t| t.elapsed() >= RESTART_BACKOFF) {
+                match spawn(p.name) {
+                    Ok(c) => {
+                        p.child = Some(c);
+                        p.died_at = None;
+                        p.restarts += 1;
+                        p.stopped = false;
+                    }
+                    Err(e) => eprintln!("\nqolo up: {e}"),
+                }
+            }
+        }
+        let t = rec.last_truth().copied();
+        let t_s = t.map(|t| t.t_s).unwrap_or(0.0);
+        if ready_at.is_none() && t.is_some_and(|t| t.t_s > 0.0) {
+            ready_at = Some(Instant::now());
+            println!(
+                "qolo up: mesh ready in {:.2} s",
+                started.elapsed().as_secs_f64()
+            );
+        }
+        if ready_at.is_none() && started.elapsed() > ready_timeout {
+            outcome = "the mesh did not become ready (see the logs)";
+            break;
+        }
+        // Faults.
+        for (i, f) in faults.iter().enumerate() {
+            let speed = t
+                .map(|t| ((t.v_left_mps + t.v_right_mps) / 2.0).abs())
+                .unwrap_or(0.0);
+            if fault_log.get(i).is_some_and(|r| r.is_none())
+                && ready_at.is_some()
+                && t_s >= f.at_s
+                && speed >= f.when_speed_above_mps
+            {
+                let Some(p) = procs.iter_mut().find(|p| p.name == f.process) else {
+                    continue;
+                };
+                let Some(child) = p.child.as_ref() else {
+                    continue;
+                };
+                let pid = Pid::from_raw(child.id() as i32);
+                let sig = match f.action {
+                    FaultAction::Kill => Signal::SIGKILL,
+                    FaultAction::Stop => Signal::SIGSTOP,
+                    FaultAction::Cont => Signal::SIGCONT,
+                };
+                let at_ns = now_ns();
+                if let Err(e) = kill(pid, sig) {
+                    eprintln!("\nqolo up: fault {i}: {sig} to {}: {e}", p.name);
+                }
+                p.stopped = f.action == FaultAction::Stop;
+                println!(
+                    "\nqolo up: fault {i}: {sig} to {} at t = {t_s:.2} s (base at {speed:.2} m/s)",
+                    p.name
+                );
+                if let Some(slot) = fault_log.get_mut(i) {
+                    *slot = Some(FaultRecord {
+                        at_ns,
+                        speed_mps: speed,
+                    });
+                }
+            }
+        }
+        if Instant::now() >= next_status {
+            for p in procs.iter_mut() {
+                if let Some(c) = p.child.as_ref() {
+                    p.cpu_ticks_now = cpu_ticks(c.id()).max(p.cpu_ticks_now);
+                }
+            }
+        }
+        if Instant::now() >= next_status && args.status_every_s > 0.0 {
+            next_status = Instant::now() + status_every;
+            let line = status_line(&rec, &procs);
+            if tty {
+                print!("\r\x1b[2K{line}");
+                let _ = std::io::stdout().flush();
+            } else if next_status.duration_since(started).as_millis() % 1000
+                < status_every.as_millis().max(1)
+            {
+                println!("{line}");
+            }
+        }
+        // End of run.
+        if scenario.is_some() && t.is_some_and(|t| t.script_done) {
+            let since = *done_since.get_or_insert_with(Instant::now);
+            if since.elapsed() > Duration::from_secs(1) {
+                outcome = "scenario script finished";
+                break;
+            }
+        }
+        if let (Some(limit), Some(r)) = (limit, ready_at) {
+            if r.elapsed().as_secs_f64() >= limit {
+                outcome = "time limit reached";
+                break;
+            }
+        }
+    }
+    if tty {
+        println!();
+    }
+    rec.poll();
+    let elapsed = started.elapsed().as_secs_f64();
+    let tck = clk_tck();
+    let cpu: Vec<(&str, f64)> = procs
+        .iter()
+        .map(|p| {
+            let now = p
+                .child
+                .as_ref()
+                .map(|c| cpu_ticks(c.id()))
+                .unwrap_or(0)
+                .max(p.cpu_ticks_now);
+            let ticks = p.cpu_ticks_before + now;
+            (p.name, 100.0 * ticks as f64 / tck / elapsed)
+        })
+        .collect();
+    let restarts: Vec<(&str, u32)> = procs.iter().map(|p| (p.name, p.restarts)).collect();
+    stop_all(&mut procs);
+    let leftover = cleanup(&args.common.instance);
+    println!(
+        "qolo up: {outcome}; all processes stopped{}",
+        if leftover > 0 {
+            format!(", removed {leftover} stale node(s)")
+        } else {
+            String::new()
+        }
+    );
+
+    let summary = verdict::summarise(
+        &cfg,
+        scenario.as_ref().map(|(s, _)| s),
+        &rec,
+        &fault_log,
+        &cpu,
+        &restarts,
+        outcome,
+    );
+    verdict::print(&summary);
+    if let Some(path) = &args.json_summary {
+        match serde_json::to_string_pretty(&summary) {
+            Ok(text) => {
+                if let Err(e) = std::fs::write(path, text + "\n") {
+                    eprintln!("qolo up: --json-summary {}: {e}", path.display());
+                }
+            }
+            Err(e) => eprintln!("qolo up: summary: {e}"),
+        }
+    }
+    if summary.passed {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}
+
+fn cleanup(instance: &str) -> usize {
+    qolo_mesh::instance_config(instance)
+        .map(|c| qolo_mesh::cleanup_dead_nodes(&c))
+        .unwrap_or(0)
+}
+
+/// SIGCONT (for stopped ones), SIGTERM, then SIGKILL after a grace period; reaps everyone.
+fn stop_all(procs: &mut [Proc]) {
+    for p in procs.iter().rev() {
+        if let Some(c) = p.child.as_ref() {
+            let pid = Pid::from_raw(c.id() as i32);
+            let _ = kill(pid, Signal::SIGCONT);
+            let _ = kill(pid, Signal::SIGTERM);
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(3);
+    for p in procs.iter_mut() {
+        if let Some(mut c) = p.child.take() {
+            loop {
+                match c.try_wait() {
+                    Ok(Some(_)) => break,
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(10))
+                    }
+                    _ => {
+                        eprintln!("qolo up: {} did not stop within 3 s; killed", p.name);
+                        let _ = c.kill();
+                        let _ = c.wait();
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn status_line(rec: &Recorder, procs: &[Proc]) -> String {
+    let t = rec.last_truth();
+    let posture = t.map(|t| Posture::from_u8(t.posture).name()).unwrap_or("?");
+    let state = rec
+        .status
+        .and_then(|s| SafetyState::from_u8(s.state))
+        .map(|s| format!("{s:?}"))
+        .unwrap_or_else(|| "?".into());
+    let inhibit: Vec<&str> = rec
+        .status
+        .map(|s| qolo_safety::inhibit_names(s.inhibit).collect())
+        .unwrap_or_default();
+    let v = t
+        .map(|t| (t.v_left_mps + t.v_right_mps) / 2.0)
+        .unwrap_or(0.0);
+    let alive = procs
+        .iter()
+        .filter(|p| p.child.is_some() && !p.stopped)
+        .count();
+    format!(
+        "t={:6.2}s {:12} {:9} v={:+.2}m/s odo={:5.2}m hdg={:+6.1}° procs {}/{} {}",
+        t.map(|t| t.t_s).unwrap_or(0.0),
+        posture,
+        state,
+        v,
+        t.map(|t| t.odometer_m).unwrap_or(0.0),
+        t.map(|t| t.theta_rad.to_degrees()).unwrap_or(0.0),
+        alive,
+        procs.len(),
+        if inhibit.is_empty() {
+            String::new()
+        } else {
+            format!("[{}]", inhibit.join(","))
+        }
+    )
+}

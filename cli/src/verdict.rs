@@ -1,0 +1,369 @@
+//! Judging a run: each assertion of the scenario with its measured value and bound, plus the
+//! run's figures (topic rates, end-to-end latency, CPU per process).
+
+use crate::record::Recorder;
+use qolo_config::Config;
+use qolo_msg::{node, DriveMode, Posture, SimTruth, Topic};
+use qolo_sim::scenario::{Assert, Scenario};
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// When and at what speed a fault was injected.
+#[derive(Debug, Clone, Copy)]
+pub struct FaultRecord {
+    /// CLOCK_MONOTONIC [ns].
+    pub at_ns: u64,
+    /// Base speed then [m/s].
+    pub speed_mps: f64,
+}
+
+/// One assertion's outcome.
+#[derive(Debug, Serialize)]
+pub struct Outcome {
+    /// The assertion, as in the scenario.
+    pub name: String,
+    /// It held.
+    pub passed: bool,
+    /// What was measured (units in `unit`); None if it could not be measured.
+    pub measured: Option<f64>,
+    /// The bound it was compared with.
+    pub bound: String,
+    /// Unit of `measured`.
+    pub unit: &'static str,
+}
+
+/// Figures of the end-to-end latency, torso sample to CAN frame [us].
+#[derive(Debug, Serialize, Default)]
+pub struct Latency {
+    /// 50th percentile [us].
+    pub p50_us: f64,
+    /// 99th percentile [us].
+    pub p99_us: f64,
+    /// Maximum [us].
+    pub max_us: f64,
+    /// Cycles measured.
+    pub count: u64,
+}
+
+/// The run's summary.
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    /// Every assertion held (and a scenario ran to its end), or no scenario.
+    pub passed: bool,
+    /// Scenario name.
+    pub scenario: Option<String>,
+    /// Why the run ended.
+    pub outcome: String,
+    /// Assertions.
+    pub assertions: Vec<Outcome>,
+    /// Messages per second per topic.
+    pub rates_hz: BTreeMap<String, f64>,
+    /// Torso sample to CAN frame, as measured by the motor process.
+    pub latency: Latency,
+    /// CPU per process [% of one core].
+    pub cpu_percent: BTreeMap<String, f64>,
+    /// Restarts per process.
+    pub restarts: BTreeMap<String, u32>,
+}
+
+const REST_MPS: f64 = 0.02;
+
+fn speed(t: &SimTruth) -> f64 {
+    t.v_left_mps.abs().max(t.v_right_mps.abs())
+}
+
+/// First truth sample at or after `from_ns` with both wheels at rest.
+fn rest_after(truth: &[SimTruth], from_ns: u64) -> Option<u64> {
+    truth
+        .iter()
+        .find(|t| t.header.stamp_ns >= from_ns && speed(t) <= REST_MPS)
+        .map(|t| t.header.stamp_ns)
+}
+
+/// The instant the supervisor's intent went stale after a fault: last intent before it + limit.
+fn stale_at(rec: &Recorder, fault_ns: u64, cfg: &Config) -> Option<u64> {
+    let last = rec
+        .intent_stamps
+        .iter()
+        .copied()
+        .filter(|&s| s <= fault_ns)
+        .max()?;
+    Some(last + (cfg.safety.stale_ms * 1e6) as u64)
+}
+
+fn judge(a: &Assert, cfg: &Config, rec: &Recorder, faults: &[Option<FaultRecord>]) -> Outcome {
+    let last = rec.truth.last();
+    let fault = |i: usize| faults.get(i).copied().flatten();
+    let out = |name: String, measured: Option<f64>, bound: String, unit: &'static str, ok: bool| {
+        Outcome {
+            name,
+            passed: ok && measured.is_some_and(f64::is_finite),
+            measured,
+            bound,
+            unit,
+        }
+    };
+    match a {
+        Assert::NoMotionUnlessStanding { max_mps } => {
+            let m = rec
+                .truth
+                .iter()
+                .filter(|t| Posture::from_u8(t.posture) != Posture::Standing)
+                .map(speed)
+                .fold(0.0, f64::max);
+            out(
+                "no_motion_unless_standing".into(),
+                Some(m),
+                format!("<= {max_mps}"),
+                "m/s",
+                m <= *max_mps,
+            )
+        }
+        Assert::Odometer { min_m, max_m } => {
+            let m = last.map(|t| t.odometer_m);
+            out(
+                "odometer".into(),
+                m,
+                format!("[{min_m}, {max_m}]"),
+                "m",
+                m.is_some_and(|m| m >= *min_m && m <= *max_m),
+            )
+        }
+        Assert::Heading { min_deg, max_deg } => {
+            let m = last.map(|t| t.theta_rad.to_degrees());
+            out(
+                "heading".into(),
+                m,
+                format!("[{min_deg}, {max_deg}]"),
+                "deg",
+                m.is_some_and(|m| m >= *min_deg && m <= *max_deg),
+            )
+        }
+        Assert::FinalPosture { posture } => {
+            let got = last
+                .map(|t| Posture::from_u8(t.posture).name())
+                .unwrap_or("none");
+            out(
+                format!("final_posture {posture} (got {got})"),
+                Some(0.0),
+                posture.clone(),
+                "",
+                got == posture,
+            )
+        }
+        Assert::ScriptDone => {
+            let done = last.is_some_and(|t| t.script_done);
+            out(
+                "script_done".into(),
+                Some(f64::from(u8::from(done))),
+                "1".into(),
+                "",
+                done,
+            )
+        }
+        Assert::MovingAtFault { fault: i, min_mps } => {
+            let m = fault(*i).map(|f| f.speed_mps);
+            out(
+                format!("moving_at_fault[{i}]"),
+                m,
+                format!(">= {min_mps}"),
+                "m/s",
+                m.is_some_and(|m| m >= *min_mps),
+            )
+        }
+        Assert::DeceleratesAfterStale {
+            fault: i,
+            stream,
+            within_ms,
+        } => {
+            let m = fault(*i).and_then(|f| {
+                let stale = stale_at(rec, f.at_ns, cfg)?;
+                let decel = rec.drive.iter().find(|d| {
+                    d.header.stamp_ns >= f.at_ns && DriveMode::from_u8(d.mode) != DriveMode::Drive
+                })?;
+                Some((decel.header.stamp_ns as f64 - stale as f64) * 1e-6)
+            });
+            out(
+                format!("decelerates_after_stale[{i}] ({stream})"),
+                m,
+                format!("<= {within_ms}"),
+                "ms",
+                m.is_some_and(|m| m <= *within_ms),
+            )
+        }
+        Assert::AtRestAfterStale {
+            fault: i,
+            stream,
+            margin_ms,
+        } => {
+            let r = fault(*i).and_then(|f| {
+                let stale = stale_at(rec, f.at_ns, cfg)?;
+                let v0 = rec
+                    .truth
+                    .iter()
+                    .find(|t| t.header.stamp_ns >= stale)
+                    .map(|t| ((t.v_left_mps + t.v_right_mps) / 2.0).abs())?;
+                let rest = rest_after(&rec.truth, stale)?;
+                let bound = v0 / cfg.safety.a_stop_mps2 * 1e3 + margin_ms;
+                Some(((rest as f64 - stale as f64) * 1e-6, bound))
+            });
+            let (m, b) = (r.map(|r| r.0), r.map(|r| r.1).unwrap_or(f64::NAN));
+            out(
+                format!("at_rest_after_stale[{i}] ({stream})"),
+                m,
+                format!("<= v/a_stop + {margin_ms} ms = {b:.1}"),
+                "ms",
+                m.is_some_and(|m| m <= b),
+            )
+        }
+        Assert::AtRestAfterFault {
+            fault: i,
+            within_ms,
+        } => {
+            let m = fault(*i).and_then(|f| {
+                Some((rest_after(&rec.truth, f.at_ns)? as f64 - f.at_ns as f64) * 1e-6)
+            });
+            out(
+                format!("at_rest_after_fault[{i}]"),
+                m,
+                format!("<= {within_ms}"),
+                "ms",
+                m.is_some_and(|m| m <= *within_ms),
+            )
+        }
+        Assert::StaysAtRestAfterFault { fault: i, for_s } => {
+            let m = fault(*i).and_then(|f| {
+                let rest = rest_after(&rec.truth, f.at_ns)?;
+                let until = rest + (for_s * 1e9) as u64;
+                Some(
+                    rec.truth
+                        .iter()
+                        .filter(|t| t.header.stamp_ns >= rest && t.header.stamp_ns <= until)
+                        .map(speed)
+                        .fold(0.0, f64::max),
+                )
+            });
+            out(
+                format!("stays_at_rest_after_fault[{i}] for {for_s} s"),
+                m,
+                format!("<= {REST_MPS}"),
+                "m/s",
+                m.is_some_and(|m| m <= REST_MPS),
+            )
+        }
+    }
+}
+
+/// Builds the summary of a run.
+pub fn summarise(
+    cfg: &Config,
+    scenario: Option<&Scenario>,
+    rec: &Recorder,
+    faults: &[Option<FaultRecord>],
+    cpu: &[(&str, f64)],
+    restarts: &[(&str, u32)],
+    outcome: &str,
+) -> Summary {
+    let assertions: Vec<Outcome> = scenario
+        .map(|s| {
+            s.asserts
+                .iter()
+                .map(|a| judge(a, cfg, rec, faults))
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut assertions = assertions;
+    if let Some(s) = scenario {
+        for (i, f) in faults.iter().enumerate() {
+            if f.is_none() {
+                assertions.push(Outcome {
+                    name: format!(
+                        "fault[{i}] injected ({:?} {})",
+                        s.faults.get(i).map(|f| f.action),
+                        s.faults.get(i).map(|f| f.process.as_str()).unwrap_or("?")
+                    ),
+                    passed: false,
+                    measured: None,
+                    bound: "injected".into(),
+                    unit: "",
+                });
+            }
+        }
+    }
+    let ran_to_end =
+        scenario.is_none() || outcome != "the mesh did not become ready (see the logs)";
+    let latency = rec
+        .heartbeats
+        .get(node::MOTOR)
+        .map(|h| Latency {
+            p50_us: h.latency_p50_ns as f64 / 1e3,
+            p99_us: h.latency_p99_ns as f64 / 1e3,
+            max_us: h.latency_max_ns as f64 / 1e3,
+            count: h.latency_count,
+        })
+        .unwrap_or_default();
+    let mut rates_hz = BTreeMap::new();
+    for (topic, r) in &rec.rates {
+        rates_hz.insert((*topic).to_string(), (r.hz() * 10.0).round() / 10.0);
+    }
+    let _ = qolo_msg::SimTruth::SERVICE;
+    Summary {
+        passed: ran_to_end && assertions.iter().all(|a| a.passed),
+        scenario: scenario.map(|s| s.name.clone()),
+        outcome: outcome.into(),
+        assertions,
+        rates_hz,
+        latency,
+        cpu_percent: cpu
+            .iter()
+            .map(|(n, c)| ((*n).to_string(), (c * 10.0).round() / 10.0))
+            .collect(),
+        restarts: restarts
+            .iter()
+            .map(|(n, r)| ((*n).to_string(), *r))
+            .collect(),
+    }
+}
+
+/// Prints the summary for a person.
+pub fn print(s: &Summary) {
+    if let Some(name) = &s.scenario {
+        println!(
+            "scenario {name}: {}",
+            if s.passed { "PASSED" } else { "FAILED" }
+        );
+        for a in &s.assertions {
+            let m = a
+                .measured
+                .map(|m| format!("{m:.3} {}", a.unit))
+                .unwrap_or_else(|| "not measured".into());
+            println!(
+                "  [{}] {:48} {m:>16}  (bound {})",
+                if a.passed { "ok" } else { "FAIL" },
+                a.name,
+                a.bound
+            );
+        }
+    }
+    let rates: Vec<String> = s.rates_hz.iter().map(|(t, r)| format!("{t} {r}")).collect();
+    println!("  rates [Hz]: {}", rates.join(", "));
+    println!(
+        "  latency torso->CAN: p50 {:.0} us, p99 {:.0} us, max {:.0} us over {} cycles",
+        s.latency.p50_us, s.latency.p99_us, s.latency.max_us, s.latency.count
+    );
+    let cpu: Vec<String> = s
+        .cpu_percent
+        .iter()
+        .map(|(n, c)| format!("{n} {c}%"))
+        .collect();
+    println!("  cpu: {}", cpu.join(", "));
+    let restarted: Vec<String> = s
+        .restarts
+        .iter()
+        .filter(|(_, r)| **r > 0)
+        .map(|(n, r)| format!("{n} x{r}"))
+        .collect();
+    if !restarted.is_empty() {
+        println!("  restarted: {}", restarted.join(", "));
+    }
+}

@@ -1,0 +1,194 @@
+//! `qolo-logger`: records every topic to an MCAP file (JSON-encoded, readable by Foxglove and
+//! the `mcap` tools). It is a subscriber like any other: publishers never wait for it, so a
+//! slow disk can lose log samples (counted) but never delays a control cycle. Chunks are small,
+//! so a killed logger loses at most the last ~64 KiB (`mcap recover` reads the rest).
+
+use clap::Parser;
+use mcap::records::MessageHeader;
+use mcap::{WriteOptions, Writer};
+use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Sub, Tick};
+use qolo_msg::*;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(version, about = "Qolo logger: records every topic to MCAP")]
+struct Cli {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Output file (default: <logger.dir>/qolo-<instance>-<pid>.mcap).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let cfg = load_or_exit(&cli.common, "qolo-logger");
+    qolo_mesh::init_tracing(node::LOGGER);
+    match run(&cfg, &cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// One recorded topic.
+struct Channel<T: Topic> {
+    sub: Sub<T>,
+    id: u16,
+    seq: u32,
+}
+
+type McapWriter = Writer<BufWriter<File>>;
+
+/// Everything the logger does with one topic, whatever its type.
+trait Record {
+    /// Drains the topic into the file; returns samples written, or the write error.
+    fn record(&mut self, w: &mut Option<McapWriter>, buf: &mut Vec<u8>) -> Result<usize, String>;
+}
+
+impl<T: Topic> Record for Channel<T> {
+    fn record(&mut self, w: &mut Option<McapWriter>, buf: &mut Vec<u8>) -> Result<usize, String> {
+        let mut n = 0;
+        let mut err = None;
+        let (id, seq) = (self.id, &mut self.seq);
+        self.sub.drain(|msg| {
+            n += 1;
+            let Some(writer) = w.as_mut() else { return };
+            if err.is_some() {
+                return;
+            }
+            buf.clear();
+            if let Err(e) = serde_json::to_writer(&mut *buf, msg) {
+                err = Some(format!("encoding {}: {e}", T::SERVICE));
+                return;
+            }
+            *seq = seq.wrapping_add(1);
+            let stamp = msg.header().stamp_ns;
+            let header = MessageHeader {
+                channel_id: id,
+                sequence: *seq,
+                log_time: now_ns(),
+                publish_time: stamp,
+            };
+            if let Err(e) = writer.write_to_known_channel(&header, buf) {
+                err = Some(format!("writing {}: {e}", T::SERVICE));
+            }
+        });
+        match err {
+            Some(e) => Err(e),
+            None => Ok(n),
+        }
+    }
+}
+
+fn channel<T: Topic>(
+    mesh: &Mesh,
+    w: &mut McapWriter,
+) -> Result<Box<dyn Record>, Box<dyn std::error::Error>> {
+    let name = T::SERVICE.rsplit('/').next().unwrap_or(T::SERVICE);
+    let schema = w.add_schema(name, "jsonschema", br#"{"type":"object"}"#)?;
+    let id = w.add_channel(
+        schema,
+        &format!("/{}", T::SERVICE),
+        "json",
+        &BTreeMap::new(),
+    )?;
+    Ok(Box::new(Channel::<T> {
+        sub: mesh.subscriber::<T>(64, false)?,
+        id,
+        seq: 0,
+    }))
+}
+
+fn free_mb(dir: &Path) -> Option<u64> {
+    let s = nix::sys::statvfs::statvfs(dir).ok()?;
+    Some((s.blocks_available() as u64).saturating_mul(s.fragment_size() as u64) / 1_000_000)
+}
+
+fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
+    let mesh = Mesh::join(node::LOGGER, &cli.common.instance)?;
+    let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
+    let mut stats = LoopStats::default();
+    let mut tick = Tick::new(20_000_000);
+    if !cfg.logger.enabled {
+        tracing::info!("logger.enabled = false: not recording");
+        while mesh.running() {
+            tick.wait();
+            heartbeat.maybe_send(now_ns(), 1, &mut stats);
+        }
+        return Ok(());
+    }
+    let path = cli.out.clone().unwrap_or_else(|| {
+        PathBuf::from(&cfg.logger.dir).join(format!(
+            "qolo-{}-{}.mcap",
+            cli.common.instance,
+            std::process::id()
+        ))
+    });
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    std::fs::create_dir_all(&dir).map_err(|e| format!("log dir {}: {e}", dir.display()))?;
+    let file = File::create(&path).map_err(|e| format!("log file {}: {e}", path.display()))?;
+    let mut w = WriteOptions::new()
+        .compression(None)
+        .chunk_size(Some(64 * 1024))
+        .profile("qolo")
+        .create(BufWriter::new(file))?;
+    let mut channels: Vec<Box<dyn Record>> = vec![
+        channel::<TorsoSample>(&mesh, &mut w)?,
+        channel::<Switches>(&mesh, &mut w)?,
+        channel::<Intent>(&mesh, &mut w)?,
+        channel::<DriveCommand>(&mesh, &mut w)?,
+        channel::<SafetyStatus>(&mesh, &mut w)?,
+        channel::<WheelState>(&mesh, &mut w)?,
+        channel::<Heartbeat>(&mesh, &mut w)?,
+        channel::<SimTruth>(&mesh, &mut w)?,
+    ];
+    let mut writer = Some(w);
+    let mut buf = Vec::with_capacity(4096);
+    let mut next_disk_check = 0;
+    let mut recorded: u64 = 0;
+    tracing::info!(file = %path.display(), "recording");
+    while mesh.running() {
+        tick.wait();
+        let now = now_ns();
+        if now >= next_disk_check && writer.is_some() {
+            next_disk_check = now + 1_000_000_000;
+            if free_mb(&dir).is_some_and(|mb| mb < cfg.logger.min_free_mb) {
+                tracing::error!(
+                    "less than logger.min_free_mb = {} MB free in {}: recording stopped, control unaffected",
+                    cfg.logger.min_free_mb,
+                    dir.display()
+                );
+                if let Some(mut w) = writer.take() {
+                    let _ = w.finish();
+                }
+            }
+        }
+        for c in channels.iter_mut() {
+            match c.record(&mut writer, &mut buf) {
+                Ok(n) => recorded += n as u64,
+                Err(e) => {
+                    tracing::error!("{e}: recording stopped, control unaffected");
+                    writer = None;
+                }
+            }
+        }
+        stats.cycle(now_ns().saturating_sub(now));
+        heartbeat.maybe_send(now_ns(), if writer.is_some() { 1 } else { 2 }, &mut stats);
+    }
+    if let Some(mut w) = writer {
+        w.finish()?;
+    }
+    tracing::info!(recorded, file = %path.display(), "logger stopped");
+    Ok(())
+}

@@ -1,0 +1,11 @@
+//! The simulated plant that stands in for the hardware, and the scenario format.
+//!
+//! Everything here is pure and stepped with explicit time, so the plant runs the same in a
+//! unit test as behind `qolo-sim` on the mesh.
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
+pub mod drive;
+pub mod plant;
+pub mod scenario;
+pub mod user;

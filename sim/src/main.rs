@@ -1,0 +1,224 @@
+//! `qolo-sim`: the plant on the mesh. Steps at the control rate on absolute deadlines and
+//! publishes what the ADC and GPIO would see; its drives answer the motor process on the sim
+//! bus. The scenario clock starts once every control process has sent a heartbeat.
+
+use clap::Parser;
+use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Tick};
+use qolo_motor::CanFrame;
+use qolo_msg::{
+    node, CanToDrives, CanToMaster, Header, Heartbeat, Posture, SimAdc, SimBrake, SimCanFrame,
+    SimGpio, SimTruth,
+};
+use qolo_sim::plant::Plant;
+use qolo_sim::scenario::Scenario;
+use qolo_sim::user::Script;
+use std::collections::BTreeSet;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Qolo simulated plant: user, exoskeleton, brakes, CAN wheel drives, base"
+)]
+struct Cli {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Scenario to play (a shipped name or a TOML file). Without one the user sits still.
+    #[arg(long)]
+    scenario: Option<String>,
+    /// Write the ground truth as CSV, one row per plant step, flushed every 100 ms.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Start the scenario clock at once instead of waiting for the control processes.
+    #[arg(long)]
+    no_wait: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let cfg = load_or_exit(&cli.common, "qolo-sim");
+    let scenario = match cli.scenario.as_deref().map(Scenario::load).transpose() {
+        Ok(s) => s.map(|(s, _)| s),
+        Err(e) => {
+            eprintln!("qolo-sim: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    qolo_mesh::init_tracing(node::SIM);
+    match run(&cfg, &cli, scenario) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn open_truth(path: &PathBuf) -> Result<BufWriter<File>, String> {
+    let f = File::create(path).map_err(|e| format!("--truth {}: {e}", path.display()))?;
+    let mut w = BufWriter::new(f);
+    writeln!(
+        w,
+        "t_s,v_left,v_right,x,y,theta,posture,lever_locked,brake_engaged,odometer_m,step"
+    )
+    .map_err(|e| format!("--truth {}: {e}", path.display()))?;
+    Ok(w)
+}
+
+fn run(
+    cfg: &qolo_config::Config,
+    cli: &Cli,
+    scenario: Option<Scenario>,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let mut truth_csv = cli.truth.as_ref().map(open_truth).transpose()?;
+    let mesh = Mesh::join(node::SIM, &cli.common.instance)?;
+    let mut adc_tx = mesh.publisher::<SimAdc>()?;
+    let mut gpio_tx = mesh.publisher::<SimGpio>()?;
+    let mut truth_tx = mesh.publisher::<SimTruth>()?;
+    let mut can_tx = mesh.publisher::<CanToMaster>()?;
+    let mut can_rx = mesh.subscriber::<CanToDrives>(256, false)?;
+    let mut brake_rx = mesh.subscriber::<SimBrake>(4, false)?;
+    let mut heartbeats = mesh.subscriber::<Heartbeat>(64, false)?;
+    let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
+    let steps = scenario
+        .as_ref()
+        .map(|s| s.steps.clone())
+        .unwrap_or_default();
+    let mut plant = Plant::new(cfg.clone(), Script::new(steps, Plant::anticipation(cfg)));
+    let mut stats = LoopStats::default();
+    let mut tick = Tick::new(cfg.mesh.period_ns());
+    let dt_s = cfg.mesh.period_ns() as f64 * 1e-9;
+    let brake_hold_ns = (cfg.sim.brake_hold_ms * 1e6) as u64;
+    let mut brake_line: Option<SimBrake> = None;
+    let mut seen: BTreeSet<String> = BTreeSet::new();
+    let mut start_ns: Option<u64> = if cli.no_wait { Some(now_ns()) } else { None };
+    let mut frames_in: Vec<CanFrame> = Vec::with_capacity(64);
+    let mut frames_out: Vec<CanFrame> = Vec::with_capacity(64);
+    let mut next_flush = 0u64;
+    tracing::info!(
+        scenario = scenario.as_ref().map(|s| s.name.as_str()).unwrap_or("none"),
+        "sim running"
+    );
+    while mesh.running() {
+        let deadline = tick.wait();
+        let now = now_ns();
+        if start_ns.is_none() {
+            heartbeats.drain(|hb| {
+                seen.insert(hb.node_name().to_string());
+            });
+            if node::CONTROL.iter().all(|n| seen.contains(*n)) {
+                tracing::info!("control processes up: scenario clock starts");
+                start_ns = Some(deadline);
+            }
+        } else {
+            heartbeats.drain(|_| {});
+        }
+        frames_in.clear();
+        can_rx.drain(|m| {
+            frames_in.push(CanFrame {
+                id: m.0.id,
+                extended: m.0.extended,
+                len: m.0.len.min(8),
+                data: m.0.data,
+            })
+        });
+        frames_out.clear();
+        for f in &frames_in {
+            plant.can_in(f, now, &mut frames_out);
+        }
+        if let Some(b) = brake_rx.latest() {
+            brake_line = Some(b.msg);
+        }
+        // The brake is released only while the line was set within the hold time.
+        let release = brake_line
+            .is_some_and(|b| b.release && now.saturating_sub(b.header.stamp_ns) <= brake_hold_ns);
+        let t_s = start_ns.map(|s| deadline.saturating_sub(s) as f64 * 1e-9);
+        let io = plant.step(dt_s, now, t_s, release, &mut frames_out);
+        for f in &frames_out {
+            let msg = CanToMaster(SimCanFrame {
+                header: Header::default(),
+                id: f.id,
+                extended: f.extended,
+                len: f.len,
+                data: f.data,
+            });
+            can_tx.publish_quiet(msg, now)?;
+        }
+        let stamp = now_ns();
+        gpio_tx.publish_quiet(
+            SimGpio {
+                header: Header::default(),
+                lever_locked: io.lever_locked,
+                standing: io.standing,
+                sitting: io.sitting,
+                reset: false,
+                emergency: false,
+            },
+            stamp,
+        )?;
+        // Published last: this is the ADC's data-ready that wakes the sensors.
+        adc_tx.publish(
+            SimAdc {
+                header: Header::default(),
+                channel_mv: io.channel_mv,
+            },
+            stamp,
+        )?;
+        let tr = plant.truth();
+        let posture = tr.posture.unwrap_or(Posture::Unknown);
+        let msg = SimTruth {
+            header: Header::default(),
+            t_s: t_s.unwrap_or(0.0),
+            v_left_mps: tr.wheel_mps[0],
+            v_right_mps: tr.wheel_mps[1],
+            x_m: tr.x_m,
+            y_m: tr.y_m,
+            theta_rad: tr.theta_rad,
+            odometer_m: tr.odometer_m,
+            posture: posture as u8,
+            lever_locked: tr.lever_locked,
+            brake_engaged: tr.brake_engaged,
+            user_present: true,
+            script_done: t_s.is_some() && plant.script().done(),
+        };
+        truth_tx.publish_quiet(msg, stamp)?;
+        if let Some(w) = truth_csv.as_mut() {
+            let row = writeln!(
+                w,
+                "{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5},{}",
+                msg.t_s,
+                msg.v_left_mps,
+                msg.v_right_mps,
+                msg.x_m,
+                msg.y_m,
+                msg.theta_rad,
+                posture.name(),
+                u8::from(msg.lever_locked),
+                u8::from(msg.brake_engaged),
+                msg.odometer_m,
+                plant.script().index()
+            );
+            let flushed = if now >= next_flush {
+                next_flush = now + 100_000_000;
+                w.flush()
+            } else {
+                Ok(())
+            };
+            if let Err(e) = row.and(flushed) {
+                tracing::error!("truth trace: {e}; no longer written");
+                truth_csv = None;
+            }
+        }
+        stats.deadline_misses = tick.misses();
+        stats.cycle(now_ns().saturating_sub(now));
+        heartbeat.maybe_send(now_ns(), 1, &mut stats);
+    }
+    if let Some(mut w) = truth_csv {
+        let _ = w.flush();
+    }
+    tracing::info!("sim stopped");
+    Ok(())
+}

@@ -1,0 +1,274 @@
+//! The plant: exoskeleton and lever, end-switches, brakes, two wheel drives on the CAN bus and
+//! the base kinematics, driven by the scripted user.
+
+use crate::drive::SimDrive;
+use crate::user::{pressures, Anticipation, Feel, Goal, Script};
+use qolo_config::Config;
+use qolo_motor::kinematics::base_motion;
+use qolo_motor::CanFrame;
+use qolo_msg::{Posture, CHANNELS};
+
+/// Electrical inputs the sensors see.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Io {
+    /// Channel voltages [mV].
+    pub channel_mv: [f64; CHANNELS],
+    /// Lever locked.
+    pub lever_locked: bool,
+    /// Standing end-switch.
+    pub standing: bool,
+    /// Sitting end-switch.
+    pub sitting: bool,
+}
+
+/// Ground truth.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Truth {
+    /// Left, right wheel ground speed [m/s].
+    pub wheel_mps: [f64; 2],
+    /// Pose [m, m, rad].
+    pub x_m: f64,
+    /// Pose y [m].
+    pub y_m: f64,
+    /// Heading [rad], unwrapped.
+    pub theta_rad: f64,
+    /// Distance travelled [m].
+    pub odometer_m: f64,
+    /// Posture.
+    pub posture: Option<Posture>,
+    /// Lever locked.
+    pub lever_locked: bool,
+    /// Brakes engaged.
+    pub brake_engaged: bool,
+}
+
+/// The plant.
+pub struct Plant {
+    cfg: Config,
+    script: Script,
+    progress: f64,
+    rising: bool,
+    lever_locked: bool,
+    drives: [SimDrive; 2],
+    truth: Truth,
+    rng: u64,
+}
+
+impl Plant {
+    /// A plant with the user seated, lever locked, brakes engaged, drives just powered.
+    pub fn new(cfg: Config, script: Script) -> Plant {
+        let drives = [
+            SimDrive::new(cfg.motor.node_left),
+            SimDrive::new(cfg.motor.node_right),
+        ];
+        let rng = cfg.sim.seed.max(1);
+        Plant {
+            cfg,
+            script,
+            progress: 0.0,
+            rising: false,
+            lever_locked: true,
+            drives,
+            truth: Truth {
+                posture: Some(Posture::Seated),
+                lever_locked: true,
+                brake_engaged: true,
+                ..Truth::default()
+            },
+            rng,
+        }
+    }
+
+    /// The anticipation an experienced user has of this configuration.
+    pub fn anticipation(cfg: &Config) -> Anticipation {
+        Anticipation {
+            a_mps2: cfg.safety.a_max_mps2,
+            alpha_radps2: cfg.safety.alpha_max_radps2,
+            lag_s: 1.0 / (2.0 * std::f64::consts::PI * cfg.intent.cutoff_hz),
+        }
+    }
+
+    /// Ground truth now.
+    pub fn truth(&self) -> &Truth {
+        &self.truth
+    }
+
+    /// The user's script.
+    pub fn script(&self) -> &Script {
+        &self.script
+    }
+
+    /// Hands a frame from the master to both drives; answers go to `out`.
+    pub fn can_in(&mut self, f: &CanFrame, now_ns: u64, out: &mut Vec<CanFrame>) {
+        for d in self.drives.iter_mut() {
+            d.on_frame(f, now_ns, &self.cfg.motor, out);
+        }
+    }
+
+    fn noise(&mut self) -> f64 {
+        // xorshift64*: deterministic per seed
+        self.rng ^= self.rng >> 12;
+        self.rng ^= self.rng << 25;
+        self.rng ^= self.rng >> 27;
+        let r = self.rng.wrapping_mul(0x2545_F491_4F6C_DD1D);
+        (r >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    }
+
+    /// Advances by `dt_s` to `now_ns` (scenario time `t_s`, None before the scenario started).
+    /// `brake_release` is the state of the release line. Returns what the sensors see.
+    pub fn step(
+        &mut self,
+        dt_s: f64,
+        now_ns: u64,
+        t_s: Option<f64>,
+        brake_release: bool,
+        out: &mut Vec<CanFrame>,
+    ) -> Io {
+        let feel = {
+            let (v, w) = base_motion(
+                self.truth.wheel_mps[0],
+                self.truth.wheel_mps[1],
+                self.cfg.motor.half_track_m,
+            );
+            Feel {
+                progress: self.progress,
+                lever_locked: self.lever_locked,
+                odometer_m: self.truth.odometer_m,
+                heading_rad: self.truth.theta_rad,
+                v_mps: v,
+                omega_radps: w,
+            }
+        };
+        let wish = match t_s {
+            Some(t) => self.script.wish(t, &feel),
+            None => crate::user::Wish {
+                gesture: Default::default(),
+                goal: Goal::Hold,
+                lever_locked: true,
+            },
+        };
+        // The lever blocks the gas springs: posture changes only while it is unlocked.
+        self.lever_locked = wish.lever_locked;
+        if !self.lever_locked {
+            let rate = dt_s / self.cfg.sim.transition_s;
+            match wish.goal {
+                Goal::Stand => {
+                    self.progress = (self.progress + rate).min(1.0);
+                    self.rising = true;
+                }
+                Goal::Sit => {
+                    self.progress = (self.progress - rate).max(0.0);
+                    self.rising = false;
+                }
+                Goal::Hold => {}
+            }
+        }
+        let standing = self.progress >= 0.98;
+        let sitting = self.progress <= 0.02;
+
+        // Brakes: engaged unless released this instant (the supervisor refreshes the line).
+        let brake_engaged = !brake_release;
+        for d in self.drives.iter_mut() {
+            d.step(
+                dt_s,
+                now_ns,
+                brake_engaged,
+                &self.cfg.sim,
+                &self.cfg.motor,
+                out,
+            );
+        }
+        let wheel = [self.drives[0].speed_mps, self.drives[1].speed_mps];
+        let (v, w) = base_motion(wheel[0], wheel[1], self.cfg.motor.half_track_m);
+        let t = &mut self.truth;
+        t.x_m += v * t.theta_rad.cos() * dt_s;
+        t.y_m += v * t.theta_rad.sin() * dt_s;
+        t.theta_rad += w * dt_s;
+        t.odometer_m += v.abs() * dt_s;
+        t.wheel_mps = wheel;
+        t.lever_locked = self.lever_locked;
+        t.brake_engaged = brake_engaged;
+        t.posture = Some(if standing {
+            Posture::Standing
+        } else if sitting {
+            Posture::Seated
+        } else if self.rising {
+            Posture::StandingUp
+        } else {
+            Posture::SittingDown
+        });
+
+        // Torso band: only a standing user leans on it to drive.
+        let gesture = if standing {
+            wish.gesture
+        } else {
+            Default::default()
+        };
+        let x = pressures(&gesture, &self.cfg.intent.positions);
+        let mut io = Io {
+            lever_locked: self.lever_locked,
+            standing,
+            sitting,
+            ..Io::default()
+        };
+        for i in 0..CHANNELS {
+            let noisy = (x.get(i).copied().unwrap_or(0.0)
+                + self.cfg.sim.pressure_noise * self.noise())
+            .max(0.0);
+            let z = self.cfg.calibration.zero_mv.get(i).copied().unwrap_or(0.0);
+            let k = self.cfg.calibration.gain.get(i).copied().unwrap_or(0.0);
+            let mv = if k > 0.0 { z + noisy / k } else { z + noisy };
+            if let Some(slot) = io.channel_mv.get_mut(i) {
+                *slot = mv;
+            }
+        }
+        io
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Step;
+
+    #[test]
+    fn standing_up_takes_the_transition_time_and_needs_the_lever_unlocked() {
+        let cfg = Config::default();
+        let antic = Plant::anticipation(&cfg);
+        let mut p = Plant::new(cfg.clone(), Script::new(vec![Step::StandUp], antic));
+        let mut out = Vec::new();
+        let mut t = 0.0;
+        let mut first_standing = None;
+        while t < 5.0 {
+            let io = p.step(0.0025, (t * 1e9) as u64, Some(t), false, &mut out);
+            if io.standing && first_standing.is_none() {
+                first_standing = Some(t);
+                assert!(!io.sitting);
+            }
+            t += 0.0025;
+        }
+        let ts = first_standing.unwrap_or(f64::MAX);
+        assert!((ts - 0.98 * cfg.sim.transition_s).abs() < 0.05, "{ts}");
+        assert!(p.script().done());
+        assert!(p.truth().lever_locked);
+    }
+
+    #[test]
+    fn braked_wheels_do_not_turn() {
+        let cfg = Config::default();
+        let antic = Plant::anticipation(&cfg);
+        let mut p = Plant::new(cfg, Script::new(vec![], antic));
+        let mut out = Vec::new();
+        for k in 0..400u64 {
+            p.step(
+                0.0025,
+                k * 2_500_000,
+                Some(k as f64 * 0.0025),
+                false,
+                &mut out,
+            );
+        }
+        assert_eq!(p.truth().wheel_mps, [0.0, 0.0]);
+        assert!(p.truth().brake_engaged);
+    }
+}

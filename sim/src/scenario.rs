@@ -1,0 +1,440 @@
+//! Scenario files (TOML): the scripted user's steps, timed fault injections, and assertions
+//! with their bounds. Parsed here, run by the sim (steps) and by `qolo up` (faults, asserts).
+
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// A whole scenario.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name.
+    pub name: String,
+    /// What it shows.
+    #[serde(default)]
+    pub description: String,
+    /// Hard time limit of the run [s]; a script still running then fails `script_done`.
+    pub duration_s: f64,
+    /// The user's steps, run one after the other.
+    #[serde(default, rename = "step")]
+    pub steps: Vec<Step>,
+    /// Faults injected by `qolo up`.
+    #[serde(default, rename = "fault")]
+    pub faults: Vec<Fault>,
+    /// Checks made on the recorded run.
+    #[serde(default, rename = "assert")]
+    pub asserts: Vec<Assert>,
+}
+
+/// One step of the scripted user. Each step ends when its goal is reached.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "action", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Step {
+    /// Stay relaxed (neutral torso) for `hold_s`.
+    Wait {
+        /// Duration [s].
+        hold_s: f64,
+    },
+    /// Unlock the lever, stand up, lock the lever.
+    StandUp,
+    /// Unlock the lever, sit down, lock the lever.
+    SitDown,
+    /// Lock the lever.
+    LockLever,
+    /// Unlock the lever.
+    UnlockLever,
+    /// Lean with the torso for `hold_s`: `forward` 0..1, `rotate` -1 (left) ..1 (right).
+    Lean {
+        /// Lean amount 0..1.
+        forward: f64,
+        /// Rotation -1..1.
+        #[serde(default)]
+        rotate: f64,
+        /// Duration [s].
+        hold_s: f64,
+    },
+    /// Press both ends of the bar (backward gesture) with `amount` 0..1 for `hold_s`.
+    PressEnds {
+        /// Amount 0..1.
+        amount: f64,
+        /// Duration [s].
+        hold_s: f64,
+    },
+    /// Lean forward until the base has travelled `distance_m`, then relax and wait for standstill.
+    Drive {
+        /// Distance [m].
+        distance_m: f64,
+        /// Lean amount 0..1.
+        lean: f64,
+    },
+    /// Rotate the torso until the heading changed by `angle_deg` (positive: counter-clockwise),
+    /// then relax and wait for standstill.
+    Turn {
+        /// Heading change [deg].
+        angle_deg: f64,
+        /// Lean amount 0..1.
+        lean: f64,
+    },
+}
+
+/// What `qolo up` does to a process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultAction {
+    /// SIGKILL.
+    Kill,
+    /// SIGSTOP.
+    Stop,
+    /// SIGCONT.
+    Cont,
+}
+
+/// A timed fault injection.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fault {
+    /// Not before this scenario time [s].
+    pub at_s: f64,
+    /// And not before the base moves faster than this [m/s] (0: at once).
+    #[serde(default)]
+    pub when_speed_above_mps: f64,
+    /// What to do.
+    pub action: FaultAction,
+    /// To which process: sensors, intent, safety, motor, logger.
+    pub process: String,
+}
+
+/// A check on the recorded run.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Assert {
+    /// No wheel turns faster than `max_mps` while the posture is not standing.
+    NoMotionUnlessStanding {
+        /// Limit [m/s].
+        #[serde(default = "default_rest_mps")]
+        max_mps: f64,
+    },
+    /// Distance travelled by the base centre over the run [m].
+    Odometer {
+        /// Lower bound [m].
+        min_m: f64,
+        /// Upper bound [m].
+        max_m: f64,
+    },
+    /// Final heading [deg], counter-clockwise from the start.
+    Heading {
+        /// Lower bound [deg].
+        min_deg: f64,
+        /// Upper bound [deg].
+        max_deg: f64,
+    },
+    /// Final posture.
+    FinalPosture {
+        /// seated, standing_up, standing, sitting_down.
+        posture: String,
+    },
+    /// The user's script ran to its end within the duration.
+    ScriptDone,
+    /// The base was moving at least this fast when fault `fault` was injected.
+    MovingAtFault {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// Speed [m/s].
+        min_mps: f64,
+    },
+    /// After fault `fault`, the first decelerating drive command comes within `within_ms` of
+    /// the supervisor's input `stream` going stale (its last sample + the stale limit).
+    DeceleratesAfterStale {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// The stream that goes stale: intent.
+        stream: String,
+        /// Bound [ms].
+        within_ms: f64,
+    },
+    /// After fault `fault`, the wheels are at rest within `v / a_stop + margin_ms` of the
+    /// stream going stale (v: base speed then).
+    AtRestAfterStale {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// The stream that goes stale: intent.
+        stream: String,
+        /// Margin [ms].
+        margin_ms: f64,
+    },
+    /// After fault `fault`, the wheels are at rest within `within_ms`.
+    AtRestAfterFault {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// Bound [ms].
+        within_ms: f64,
+    },
+    /// After the wheels came to rest following fault `fault`, they stay at rest for the rest of
+    /// the run unless the script drives again (checked up to `for_s`).
+    StaysAtRestAfterFault {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// How long [s].
+        for_s: f64,
+    },
+}
+
+fn default_rest_mps() -> f64 {
+    0.02
+}
+
+/// The processes a fault may target.
+pub const PROCESSES: [&str; 5] = ["sensors", "intent", "safety", "motor", "logger"];
+/// The streams a stale assertion may name.
+pub const STREAMS: [&str; 1] = ["intent"];
+/// Postures a scenario may name.
+pub const POSTURES: [&str; 4] = ["seated", "standing_up", "standing", "sitting_down"];
+
+fn finite_in(what: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(format!("{what} must be within [{lo}, {hi}], got {v}"))
+    }
+}
+
+impl Scenario {
+    /// Parses and checks a scenario; the error is one line naming what is wrong.
+    pub fn from_toml_str(text: &str) -> Result<Scenario, String> {
+        let s: Scenario = toml::from_str(text).map_err(|e| {
+            let msg = e.message().trim().replace('\n', " ");
+            match e.span() {
+                Some(sp) => format!("{msg} (at byte {})", sp.start),
+                None => msg,
+            }
+        })?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Loads a scenario by file path, or by name from the shipped scenarios.
+    pub fn load(name_or_file: &str) -> Result<(Scenario, PathBuf), String> {
+        let path = resolve(name_or_file)?;
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| format!("scenario {}: cannot read: {e}", path.display()))?;
+        let s = Scenario::from_toml_str(&text)
+            .map_err(|e| format!("scenario {}: {e}", path.display()))?;
+        Ok((s, path))
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        finite_in("duration_s", self.duration_s, 0.1, 3600.0)?;
+        for (i, st) in self.steps.iter().enumerate() {
+            let at = |what: &str| format!("step[{i}].{what}");
+            match st {
+                Step::Wait { hold_s } => finite_in(&at("hold_s"), *hold_s, 0.0, 3600.0)?,
+                Step::Lean {
+                    forward,
+                    rotate,
+                    hold_s,
+                } => {
+                    finite_in(&at("forward"), *forward, 0.0, 1.0)?;
+                    finite_in(&at("rotate"), *rotate, -1.0, 1.0)?;
+                    finite_in(&at("hold_s"), *hold_s, 0.0, 3600.0)?;
+                }
+                Step::PressEnds { amount, hold_s } => {
+                    finite_in(&at("amount"), *amount, 0.0, 1.0)?;
+                    finite_in(&at("hold_s"), *hold_s, 0.0, 3600.0)?;
+                }
+                Step::Drive { distance_m, lean } => {
+                    finite_in(&at("distance_m"), *distance_m, 0.0, 1000.0)?;
+                    finite_in(&at("lean"), *lean, 0.1, 1.0)?;
+                }
+                Step::Turn { angle_deg, lean } => {
+                    finite_in(&at("angle_deg"), *angle_deg, -3600.0, 3600.0)?;
+                    finite_in(&at("lean"), *lean, 0.1, 1.0)?;
+                }
+                Step::StandUp | Step::SitDown | Step::LockLever | Step::UnlockLever => {}
+            }
+        }
+        for (i, f) in self.faults.iter().enumerate() {
+            finite_in(&format!("fault[{i}].at_s"), f.at_s, 0.0, self.duration_s)?;
+            finite_in(
+                &format!("fault[{i}].when_speed_above_mps"),
+                f.when_speed_above_mps,
+                0.0,
+                5.0,
+            )?;
+            if !PROCESSES.contains(&f.process.as_str()) {
+                return Err(format!(
+                    "fault[{i}].process {:?} is not one of {}",
+                    f.process,
+                    PROCESSES.join(", ")
+                ));
+            }
+        }
+        for (i, a) in self.asserts.iter().enumerate() {
+            let fault_ok = |f: usize| {
+                if f < self.faults.len() {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "assert[{i}] names fault {f}, but the scenario has {} fault(s)",
+                        self.faults.len()
+                    ))
+                }
+            };
+            let stream_ok = |s: &str| {
+                if STREAMS.contains(&s) {
+                    Ok(())
+                } else {
+                    Err(format!(
+                        "assert[{i}].stream {s:?} is not one of {}",
+                        STREAMS.join(", ")
+                    ))
+                }
+            };
+            match a {
+                Assert::NoMotionUnlessStanding { max_mps } => {
+                    finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 1.0)?
+                }
+                Assert::Odometer { min_m, max_m } if !(min_m <= max_m) => {
+                    return Err(format!(
+                        "assert[{i}]: min_m = {min_m} must not exceed max_m = {max_m}"
+                    ))
+                }
+                Assert::Heading { min_deg, max_deg } if !(min_deg <= max_deg) => {
+                    return Err(format!(
+                        "assert[{i}]: min_deg = {min_deg} must not exceed max_deg = {max_deg}"
+                    ))
+                }
+                Assert::FinalPosture { posture } if !POSTURES.contains(&posture.as_str()) => {
+                    return Err(format!(
+                        "assert[{i}].posture {posture:?} is not one of {}",
+                        POSTURES.join(", ")
+                    ))
+                }
+                Assert::MovingAtFault { fault, .. }
+                | Assert::AtRestAfterFault { fault, .. }
+                | Assert::StaysAtRestAfterFault { fault, .. } => fault_ok(*fault)?,
+                Assert::DeceleratesAfterStale { fault, stream, .. }
+                | Assert::AtRestAfterStale { fault, stream, .. } => {
+                    fault_ok(*fault)?;
+                    stream_ok(stream)?;
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Where shipped scenarios live: `sim/scenarios/` in the source tree, or beside the binary.
+pub fn scenario_dirs() -> Vec<PathBuf> {
+    let mut dirs = vec![PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/scenarios"
+    ))];
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(d) = exe.parent() {
+            dirs.push(d.join("scenarios"));
+        }
+    }
+    dirs.push(PathBuf::from("/usr/share/qolo/scenarios"));
+    dirs
+}
+
+/// The shipped scenario names.
+pub fn shipped() -> Vec<String> {
+    let mut names: Vec<String> = scenario_dirs()
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flatten()
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let p = e.path();
+            (p.extension()? == "toml").then(|| p.file_stem()?.to_str().map(String::from))?
+        })
+        .collect();
+    names.sort();
+    names.dedup();
+    names
+}
+
+fn resolve(name_or_file: &str) -> Result<PathBuf, String> {
+    let p = Path::new(name_or_file);
+    if p.exists() {
+        return Ok(p.to_path_buf());
+    }
+    if !name_or_file.contains('/') && !name_or_file.ends_with(".toml") {
+        for d in scenario_dirs() {
+            let candidate = d.join(format!("{name_or_file}.toml"));
+            if candidate.exists() {
+                return Ok(candidate);
+            }
+        }
+    }
+    Err(format!(
+        "scenario {name_or_file:?}: no such file, and not a shipped scenario (shipped: {})",
+        shipped().join(", ")
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_scenarios_parse() {
+        let names = shipped();
+        assert!(names.contains(&"stand-drive-sit".to_string()), "{names:?}");
+        for n in names {
+            Scenario::load(&n).unwrap();
+        }
+    }
+
+    #[test]
+    fn unknown_action_is_named() {
+        let e = Scenario::from_toml_str("name='x'\nduration_s=1\n[[step]]\naction='fly'\n")
+            .unwrap_err();
+        assert!(e.contains("unknown variant `fly`"), "{e}");
+    }
+
+    #[test]
+    fn unknown_step_field_is_refused() {
+        let e = Scenario::from_toml_str(
+            "name='x'\nduration_s=1\n[[step]]\naction='wait'\nhold_s=1\nspeed=3\n",
+        )
+        .unwrap_err();
+        assert!(e.contains("speed"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_are_named() {
+        let e = Scenario::from_toml_str(
+            "name='x'\nduration_s=1\n[[step]]\naction='lean'\nforward=2.0\nhold_s=1\n",
+        )
+        .unwrap_err();
+        assert!(e.contains("step[0].forward"), "{e}");
+        let e = Scenario::from_toml_str(
+            "name='x'\nduration_s=10\n[[fault]]\nat_s=1\naction='kill'\nprocess='init'\n",
+        )
+        .unwrap_err();
+        assert!(e.contains("fault[0].process"), "{e}");
+    }
+
+    #[test]
+    fn an_assert_naming_a_missing_fault_is_refused() {
+        let e = Scenario::from_toml_str(
+            "name='x'\nduration_s=10\n[[assert]]\nkind='at_rest_after_fault'\nwithin_ms=10\n",
+        )
+        .unwrap_err();
+        assert!(e.contains("names fault 0"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_file_says_what_is_shipped() {
+        let e = Scenario::load("no-such-scenario").unwrap_err();
+        assert!(e.contains("stand-drive-sit"), "{e}");
+    }
+}
