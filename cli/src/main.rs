@@ -32,6 +32,11 @@ enum Cmd {
     },
     /// List the shipped scenarios.
     Scenarios,
+    /// Validate a config file and say what is wrong, without starting anything.
+    CheckConfig {
+        #[command(flatten)]
+        common: qolo_mesh::CommonArgs,
+    },
 }
 
 /// Options of `qolo up`.
@@ -74,6 +79,20 @@ fn main() -> ExitCode {
             }
             Err(e) => {
                 eprintln!("qolo clean: {e}");
+                ExitCode::from(2)
+            }
+        },
+        Cmd::CheckConfig { common } => match qolo_mesh::load_config(common.config.as_deref()) {
+            Ok(_) => {
+                let what = common
+                    .config
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_else(|| "built-in defaults".into());
+                println!("qolo check-config: {what}: valid");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("qolo check-config: {e}");
                 ExitCode::from(2)
             }
         },

@@ -142,4 +142,29 @@ impl Recorder {
     pub fn last_truth(&self) -> Option<&SimTruth> {
         self.truth.last()
     }
+
+    /// What was recorded, detached from the subscriptions (which then can be closed).
+    pub fn take_report(&mut self) -> Report {
+        Report {
+            truth: std::mem::take(&mut self.truth),
+            drive: std::mem::take(&mut self.drive),
+            intent_stamps: std::mem::take(&mut self.intent_stamps),
+            heartbeats: std::mem::take(&mut self.heartbeats),
+            rates: std::mem::take(&mut self.rates),
+        }
+    }
+}
+
+/// A finished recording.
+pub struct Report {
+    /// Every truth sample.
+    pub truth: Vec<SimTruth>,
+    /// Every drive command.
+    pub drive: Vec<DriveCommand>,
+    /// Stamps of every intent.
+    pub intent_stamps: Vec<u64>,
+    /// Newest heartbeat per node.
+    pub heartbeats: BTreeMap<String, Heartbeat>,
+    /// Rates per topic.
+    pub rates: BTreeMap<&'static str, Rate>,
 }

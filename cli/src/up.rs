@@ -344,8 +344,12 @@ pub fn run(args: UpArgs) -> ExitCode {
         })
         .collect();
     let restarts: Vec<(&str, u32)> = procs.iter().map(|p| (p.name, p.restarts)).collect();
+    let report = rec.take_report();
     stop_all(&mut procs);
+    drop(rec);
+    drop(mesh);
     let leftover = cleanup(&args.common.instance);
+    qolo_mesh::remove_instance_leftovers(&args.common.instance);
     println!(
         "qolo up: {outcome}; all processes stopped{}",
         if leftover > 0 {
@@ -358,7 +362,7 @@ pub fn run(args: UpArgs) -> ExitCode {
     let summary = verdict::summarise(
         &cfg,
         scenario.as_ref().map(|(s, _)| s),
-        &rec,
+        &report,
         &fault_log,
         &cpu,
         &restarts,

@@ -1,9 +1,9 @@
 //! Judging a run: each assertion of the scenario with its measured value and bound, plus the
 //! run's figures (topic rates, end-to-end latency, CPU per process).
 
-use crate::record::Recorder;
+use crate::record::Report as Recorder;
 use qolo_config::Config;
-use qolo_msg::{node, DriveMode, Posture, SimTruth, Topic};
+use qolo_msg::{node, DriveMode, Posture, SimTruth};
 use qolo_sim::scenario::{Assert, Scenario};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -306,7 +306,6 @@ pub fn summarise(
     for (topic, r) in &rec.rates {
         rates_hz.insert((*topic).to_string(), (r.hz() * 10.0).round() / 10.0);
     }
-    let _ = qolo_msg::SimTruth::SERVICE;
     Summary {
         passed: ran_to_end && assertions.iter().all(|a| a.passed),
         scenario: scenario.map(|s| s.name.clone()),

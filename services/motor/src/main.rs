@@ -91,7 +91,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mut cmd: Option<DriveCommand> = None;
     let period = cfg.mesh.period_ns();
     let mut last_cycle = now_ns();
-    let mut measured_seq = 0;
+    let mut measured_origin = 0;
     tracing::info!(profile = ?cfg.motor.profile, "motor running");
     while mesh.running() {
         let now = now_ns();
@@ -135,12 +135,14 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             driver.tx_failed();
         }
         wheels_tx.publish_quiet(state, sent)?;
-        if let Some(c) = cmd.filter(|c| c.header.origin_ns != 0 && c.header.seq != measured_seq) {
-            // torso sample to the CAN frame on the bus, once per command
+        if let Some(c) =
+            cmd.filter(|c| c.header.origin_ns != 0 && c.header.origin_ns != measured_origin)
+        {
+            // once per torso sample: a supervisor stopping on stale input repeats the old origin
             stats
                 .latency
                 .record(sent.saturating_sub(c.header.origin_ns));
-            measured_seq = c.header.seq;
+            measured_origin = c.header.origin_ns;
         }
         if start > last_cycle + 2 * period {
             stats.deadline_misses += 1;

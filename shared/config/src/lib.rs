@@ -657,6 +657,13 @@ mod tests {
     }
 
     #[test]
+    fn the_documented_device_file_holds_exactly_the_defaults() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/config/qolo.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        assert_eq!(Config::from_toml_str(&text).unwrap(), Config::default());
+    }
+
+    #[test]
     fn defaults_are_valid() {
         Config::default().validate().unwrap();
     }

@@ -4,7 +4,8 @@
 //! table in `qolo-msg`, and runs its loop until [`Mesh::running`] turns false (SIGINT/SIGTERM).
 //! Consumers sleep in [`Sub::wait`] until the producer notifies, so nothing polls; producers pace
 //! themselves with [`Tick`], which sleeps to absolute monotonic deadlines.
-#![forbid(unsafe_code)]
+// One unsafe call in the whole runtime: borrowing the listener's fd for ppoll (mesh.rs).
+#![deny(unsafe_code)]
 #![deny(missing_docs)]
 
 pub mod clock;
@@ -16,7 +17,9 @@ pub mod stats;
 pub use clock::{now_ns, Tick};
 pub use config::{load_config, load_or_exit, CommonArgs};
 pub use freshness::{Freshness, Received};
-pub use mesh::{cleanup_dead_nodes, instance_config, Mesh, MeshError, Pub, Sub};
+pub use mesh::{
+    cleanup_dead_nodes, instance_config, remove_instance_leftovers, Mesh, MeshError, Pub, Sub,
+};
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};
 
 /// Sets up tracing to stderr, filtered by `QOLO_LOG` (default `info`), each line tagged with the

@@ -70,6 +70,30 @@ pub fn cleanup_dead_nodes(config: &Config) -> usize {
     cleaned
 }
 
+/// Once no node of the instance is left (alive or dead), removes the segment iceoryx2 keeps
+/// per prefix, so that a finished run leaves nothing in /dev/shm. Returns files removed.
+pub fn remove_instance_leftovers(instance: &str) -> usize {
+    let Ok(config) = instance_config(instance) else {
+        return 0;
+    };
+    let mut nodes = 0;
+    let _ = Node::<ipc::Service>::list(&config, |_| {
+        nodes += 1;
+        CallbackProgression::Continue
+    });
+    if nodes > 0 {
+        return 0;
+    }
+    let prefix = format!("iox2_{instance}_");
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return 0;
+    };
+    dir.filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .filter(|e| std::fs::remove_file(e.path()).is_ok())
+        .count()
+}
+
 impl Mesh {
     /// Joins the mesh of `instance` as `name`: cleans up what dead nodes left behind, installs
     /// the SIGINT/SIGTERM handler and creates the node.
@@ -215,6 +239,22 @@ impl Mesh {
     }
 }
 
+/// Waits until the listener's socket is readable or `timeout` passes.
+#[allow(unsafe_code)]
+fn wait_readable(listener: &Listener<ipc::Service>, timeout: Duration) -> bool {
+    use iceoryx2::prelude::FileDescriptorBased;
+    use nix::poll::{ppoll, PollFd, PollFlags};
+    use nix::sys::time::TimeSpec;
+    use std::os::fd::BorrowedFd;
+    // SAFETY: the descriptor belongs to `listener`, which is borrowed for the whole call and so
+    // stays open; we only poll it and never close it.
+    let fd = unsafe { BorrowedFd::borrow_raw(listener.file_descriptor().native_handle()) };
+    let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+    let ts = TimeSpec::from_duration(timeout);
+    // EINTR or an error: report "not readable"; the caller's loop re-checks its deadlines.
+    matches!(ppoll(&mut fds, Some(ts), None), Ok(n) if n > 0)
+}
+
 fn service_name(name: &str) -> Result<ServiceName, MeshError> {
     ServiceName::new(name).map_err(|e| err(format!("service name {name:?}"), e))
 }
@@ -301,11 +341,19 @@ pub struct Sub<T: Topic> {
 }
 
 impl<T: Topic> Sub<T> {
-    /// Sleeps until the producer notifies or `timeout` passes (microsecond resolution).
-    /// Returns true if woken by a notification.
+    /// Sleeps until the producer notifies or `timeout` passes. Returns true if woken by a
+    /// notification. The timeout is precise to tens of microseconds: it is a ppoll() on the
+    /// listener's socket (high-resolution timer), where the listener's own timed wait uses a
+    /// socket receive timeout that the kernel rounds up to whole jiffies (4 ms here).
     pub fn wait(&self, timeout: Duration) -> bool {
         match &self.listener {
-            Some(l) => matches!(l.timed_wait(|_| {}, timeout), Ok(n) if n > 0),
+            Some(l) => {
+                if wait_readable(l, timeout) {
+                    matches!(l.try_wait(|_| {}), Ok(n) if n > 0)
+                } else {
+                    false
+                }
+            }
             None => {
                 std::thread::sleep(timeout);
                 false
