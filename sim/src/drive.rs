@@ -81,8 +81,9 @@ impl SimDrive {
                 self.last_master_ns = Some(now_ns);
                 out.push(cia402::tpdo1(
                     self.node,
+                    // bit 4: voltage enabled, set while operating
                     self.state.statusword()
-                        | 0x0010 * u16::from(self.state == State402::OperationEnabled),
+                        | (u16::from(self.state == State402::OperationEnabled) << 4),
                     to_drive_units(self.speed_mps, motor),
                 ));
             }

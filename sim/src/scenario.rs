@@ -298,14 +298,14 @@ impl Scenario {
                 Assert::NoMotionUnlessStanding { max_mps } => {
                     finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 1.0)?
                 }
-                Assert::Odometer { min_m, max_m } if !(min_m <= max_m) => {
+                Assert::Odometer { min_m, max_m } if !(min_m.is_finite() && max_m.is_finite()) || min_m > max_m => {
                     return Err(format!(
-                        "assert[{i}]: min_m = {min_m} must not exceed max_m = {max_m}"
+                        "assert[{i}]: min_m = {min_m} and max_m = {max_m} must be finite with min_m <= max_m"
                     ))
                 }
-                Assert::Heading { min_deg, max_deg } if !(min_deg <= max_deg) => {
+                Assert::Heading { min_deg, max_deg } if !(min_deg.is_finite() && max_deg.is_finite()) || min_deg > max_deg => {
                     return Err(format!(
-                        "assert[{i}]: min_deg = {min_deg} must not exceed max_deg = {max_deg}"
+                        "assert[{i}]: min_deg = {min_deg} and max_deg = {max_deg} must be finite with min_deg <= max_deg"
                     ))
                 }
                 Assert::FinalPosture { posture } if !POSTURES.contains(&posture.as_str()) => {

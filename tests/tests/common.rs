@@ -1,3 +1,4 @@
+#![allow(dead_code)] // each test file uses a different subset of these helpers
 //! Helpers: find the workspace's binaries, run them, give each run its own mesh instance.
 
 use std::path::{Path, PathBuf};

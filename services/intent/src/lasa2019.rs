@@ -3,6 +3,10 @@
 //! intermediate scale (2500 = zero) and its conversion to m/s and rad/s. Do not "improve" this
 //! file: users of the old device depend on its feel. Improvements go in `smooth`.
 
+// The region tests are written as in the reference (`pl1 <= rho <= pr1`) so that they can be
+// checked against it line by line.
+#![allow(clippy::manual_range_contains)]
+
 use crate::{cop_and_drive, used, Mapped};
 use qolo_msg::Region;
 use std::f64::consts::PI;

@@ -2,6 +2,16 @@
 //! Pure: no I/O, no clock; time arrives as `now_ns`.
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
+// A panic in a core is a stopped device: none of these may fail at run time.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        clippy::indexing_slicing
+    )
+)]
 
 pub mod lasa2019;
 pub mod smooth;
@@ -47,8 +57,10 @@ pub const USED: core::ops::RangeInclusive<usize> = 1..=8;
 /// Bit mask of the used channels.
 pub const USED_MASK: u16 = 0b01_1111_1110;
 
-/// The configured mapper, either profile behind one `step`.
+/// The configured mapper, either profile behind one `step`. One lives per process, so the
+/// size difference of the variants costs nothing worth a heap allocation.
 #[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)]
 pub enum Mapper {
     /// The original controller.
     Lasa2019,

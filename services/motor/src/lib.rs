@@ -3,6 +3,16 @@
 //! its own, then disables the drives.
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
+// A panic in a core is a stopped device: none of these may fail at run time.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        clippy::indexing_slicing
+    )
+)]
 
 pub mod bus;
 pub mod cia402;

@@ -6,6 +6,16 @@
 //! while moving starts a controlled stop at `a_stop`; nothing ever resumes by itself.
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
+// A panic in a core is a stopped device: none of these may fail at run time.
+#![cfg_attr(
+    not(test),
+    deny(
+        clippy::unwrap_used,
+        clippy::expect_used,
+        clippy::panic,
+        clippy::indexing_slicing
+    )
+)]
 
 use qolo_config::SafetyConfig;
 use qolo_msg::{

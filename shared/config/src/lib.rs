@@ -471,7 +471,11 @@ impl Config {
         for (i, p) in n.positions.iter().enumerate() {
             c.range(&format!("intent.positions[{i}]"), *p, -100.0, 100.0);
         }
-        if n.positions.windows(2).any(|w| w[0] >= w[1]) {
+        if n.positions
+            .iter()
+            .zip(n.positions.iter().skip(1))
+            .any(|(a, b)| a >= b)
+        {
             c.fail(
                 "intent.positions",
                 "must increase strictly in bar order".into(),
