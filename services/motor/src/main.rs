@@ -3,7 +3,7 @@
 
 use clap::Parser;
 use qolo_config::Backend;
-use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub, Sub};
+use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub, Sub};
 use qolo_motor::{BusError, CanBus, CanFrame, Driver};
 use qolo_msg::{node, CanToDrives, CanToMaster, DriveCommand, Header, SimCanFrame, WheelState};
 use std::process::ExitCode;
@@ -57,15 +57,7 @@ impl CanBus for SimBus {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let cfg = load_or_exit(&cli.common, "qolo-motor");
-    qolo_mesh::init_tracing(node::MOTOR);
-    match run(&cfg, &cli.common.instance) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e}");
-            ExitCode::FAILURE
-        }
-    }
+    qolo_mesh::service_main("qolo-motor", node::MOTOR, &cli.common, run)
 }
 
 fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::error::Error>> {

@@ -3,7 +3,7 @@
 
 use clap::Parser;
 use qolo_config::Backend;
-use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub};
+use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub};
 use qolo_msg::{node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState};
 use qolo_safety::{inhibit_names, Inputs, Supervisor};
 use std::process::ExitCode;
@@ -40,15 +40,7 @@ impl BrakeLine {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let cfg = load_or_exit(&cli.common, "qolo-safety");
-    qolo_mesh::init_tracing(node::SAFETY);
-    match run(&cfg, &cli.common.instance) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e}");
-            ExitCode::FAILURE
-        }
-    }
+    qolo_mesh::service_main("qolo-safety", node::SAFETY, &cli.common, run)
 }
 
 fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::error::Error>> {

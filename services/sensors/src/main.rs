@@ -3,7 +3,7 @@
 
 use clap::Parser;
 use qolo_config::{Backend, CHANNELS};
-use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh};
+use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh};
 use qolo_msg::{node, AdcStatus, SimAdc, SimGpio, Switches, TorsoSample};
 use qolo_sensors::{mv_to_code, Acquisition, Lines};
 use std::process::ExitCode;
@@ -21,15 +21,7 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let cfg = load_or_exit(&cli.common, "qolo-sensors");
-    qolo_mesh::init_tracing(node::SENSORS);
-    match run(&cfg, &cli.common.instance) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e}");
-            ExitCode::FAILURE
-        }
-    }
+    qolo_mesh::service_main("qolo-sensors", node::SENSORS, &cli.common, run)
 }
 
 fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::error::Error>> {

@@ -39,3 +39,22 @@ pub fn load_or_exit(args: &CommonArgs, program: &str) -> Config {
         }
     }
 }
+
+/// The `main` of every service: load the config (one line and exit 2 if it is bad), set up
+/// tracing, run, and turn a failure into one logged line and exit status 1.
+pub fn service_main(
+    program: &str,
+    node: &str,
+    args: &CommonArgs,
+    run: impl FnOnce(&Config, &str) -> Result<(), Box<dyn std::error::Error>>,
+) -> std::process::ExitCode {
+    let cfg = load_or_exit(args, program);
+    crate::init_tracing(node);
+    match run(&cfg, &args.instance) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -15,7 +15,7 @@ pub mod mesh;
 pub mod stats;
 
 pub use clock::{now_ns, Tick};
-pub use config::{load_config, load_or_exit, CommonArgs};
+pub use config::{load_config, load_or_exit, service_main, CommonArgs};
 pub use freshness::{Freshness, Received};
 pub use mesh::{
     cleanup_dead_nodes, instance_config, remove_instance_leftovers, Mesh, MeshError, Pub, Sub,
