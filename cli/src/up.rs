@@ -200,6 +200,7 @@ pub fn run(args: UpArgs) -> ExitCode {
         .unwrap_or_default();
     let mut fault_log: Vec<Option<FaultRecord>> = vec![None; faults.len()];
     let mut ready_at: Option<Instant> = None;
+    let mut ready_timed_out = false;
     let mut done_since: Option<Instant> = None;
     let mut outcome = "stopped by Ctrl-C";
     let limit = args
@@ -249,6 +250,7 @@ pub fn run(args: UpArgs) -> ExitCode {
         }
         if ready_at.is_none() && started.elapsed() > ready_timeout {
             outcome = "the mesh did not become ready (see the logs)";
+            ready_timed_out = true;
             break;
         }
         // Faults.
@@ -363,10 +365,13 @@ pub fn run(args: UpArgs) -> ExitCode {
         &cfg,
         scenario.as_ref().map(|(s, _)| s),
         &report,
-        &fault_log,
-        &cpu,
-        &restarts,
-        outcome,
+        &verdict::Run {
+            faults: &fault_log,
+            cpu: &cpu,
+            restarts: &restarts,
+            mesh_ready: scenario.is_none() || !ready_timed_out,
+            outcome,
+        },
     );
     verdict::print(&summary);
     if let Some(path) = &args.json_summary {

@@ -1,7 +1,7 @@
 //! Judging a run: each assertion of the scenario with its measured value and bound, plus the
 //! run's figures (topic rates, end-to-end latency, CPU per process).
 
-use crate::record::Report as Recorder;
+use crate::record::Report;
 use qolo_config::Config;
 use qolo_msg::{node, DriveMode, Posture, SimTruth};
 use qolo_sim::scenario::{Assert, Scenario};
@@ -81,7 +81,7 @@ fn rest_after(truth: &[SimTruth], from_ns: u64) -> Option<u64> {
 }
 
 /// The instant the supervisor's intent went stale after a fault: last intent before it + limit.
-fn stale_at(rec: &Recorder, fault_ns: u64, cfg: &Config) -> Option<u64> {
+fn stale_at(rec: &Report, fault_ns: u64, cfg: &Config) -> Option<u64> {
     let last = rec
         .intent_stamps
         .iter()
@@ -91,7 +91,7 @@ fn stale_at(rec: &Recorder, fault_ns: u64, cfg: &Config) -> Option<u64> {
     Some(last + (cfg.safety.stale_ms * 1e6) as u64)
 }
 
-fn judge(a: &Assert, cfg: &Config, rec: &Recorder, faults: &[Option<FaultRecord>]) -> Outcome {
+fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>]) -> Outcome {
     let last = rec.truth.last();
     let fault = |i: usize| faults.get(i).copied().flatten();
     let out = |name: String, measured: Option<f64>, bound: String, unit: &'static str, ok: bool| {
@@ -254,16 +254,29 @@ fn judge(a: &Assert, cfg: &Config, rec: &Recorder, faults: &[Option<FaultRecord>
     }
 }
 
+/// What `qolo up` knows of a run besides the recording.
+pub struct Run<'a> {
+    /// Each scenario fault, if it was injected.
+    pub faults: &'a [Option<FaultRecord>],
+    /// CPU per process [% of one core].
+    pub cpu: &'a [(&'a str, f64)],
+    /// Restarts per process.
+    pub restarts: &'a [(&'a str, u32)],
+    /// False when a scenario's mesh never came up: nothing it asserts was really run.
+    pub mesh_ready: bool,
+    /// Why the run ended.
+    pub outcome: &'a str,
+}
+
 /// Builds the summary of a run.
-pub fn summarise(
-    cfg: &Config,
-    scenario: Option<&Scenario>,
-    rec: &Recorder,
-    faults: &[Option<FaultRecord>],
-    cpu: &[(&str, f64)],
-    restarts: &[(&str, u32)],
-    outcome: &str,
-) -> Summary {
+pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &Run) -> Summary {
+    let Run {
+        faults,
+        cpu,
+        restarts,
+        mesh_ready,
+        outcome,
+    } = *run;
     let assertions: Vec<Outcome> = scenario
         .map(|s| {
             s.asserts
@@ -290,8 +303,6 @@ pub fn summarise(
             }
         }
     }
-    let ran_to_end =
-        scenario.is_none() || outcome != "the mesh did not become ready (see the logs)";
     let latency = rec
         .heartbeats
         .get(node::MOTOR)
@@ -307,7 +318,7 @@ pub fn summarise(
         rates_hz.insert((*topic).to_string(), (r.hz() * 10.0).round() / 10.0);
     }
     Summary {
-        passed: ran_to_end && assertions.iter().all(|a| a.passed),
+        passed: mesh_ready && assertions.iter().all(|a| a.passed),
         scenario: scenario.map(|s| s.name.clone()),
         outcome: outcome.into(),
         assertions,

@@ -115,9 +115,8 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             }
         }
         let (frames, state) = driver.step(cmd.as_ref(), start);
-        let frames = frames.to_owned_array();
         let mut failed = 0;
-        for f in frames.iter() {
+        for f in frames {
             if bus.send(f).is_err() {
                 failed += 1;
             }
@@ -145,24 +144,9 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     }
     // Leaving: command zero and disable, so the drives do not wait for their bus timeout.
     let (frames, _) = driver.step(None, now_ns() + 1_000_000_000);
-    for f in frames.to_owned_array().iter() {
+    for f in frames {
         let _ = bus.send(f);
     }
     tracing::info!("motor stopped");
     Ok(())
-}
-
-/// Copies a cycle's frames out of the driver so that the bus can be used while sending.
-trait ToOwnedArray {
-    fn to_owned_array(&self) -> qolo_motor::FrameBuf;
-}
-
-impl ToOwnedArray for [CanFrame] {
-    fn to_owned_array(&self) -> qolo_motor::FrameBuf {
-        let mut b = qolo_motor::FrameBuf::default();
-        for f in self {
-            b.push(*f);
-        }
-        b
-    }
 }

@@ -199,7 +199,6 @@ impl Supervisor {
 
     /// One cycle at `now_ns`.
     pub fn step(&mut self, inputs: &Inputs, now_ns: u64) -> Output {
-        let c = self.cfg.clone();
         let dt_s = match self.last_ns {
             // A long gap (or a clock oddity) must not turn into a large speed step.
             Some(last) => (now_ns.saturating_sub(last) as f64 * 1e-9).min(0.01),
@@ -207,6 +206,7 @@ impl Supervisor {
         };
         self.last_ns = Some(now_ns);
         self.update_posture(inputs.switches.as_ref());
+        let c = &self.cfg;
         let bits = self.permissions(inputs, now_ns);
         let permitted = bits == 0;
         let neutral = self.neutral(inputs.intent.as_ref());

@@ -301,17 +301,8 @@ pub struct Pub<T: Topic> {
 impl<T: Topic> Pub<T> {
     /// Publishes `msg` with the next seq, this publisher's epoch and `stamp_ns` (its
     /// `origin_ns` is kept), then notifies. Never blocks: a full subscriber loses its oldest.
-    pub fn publish(&mut self, mut msg: T, stamp_ns: u64) -> Result<T, MeshError> {
-        self.seq += 1;
-        {
-            let h = msg.header_mut();
-            h.seq = self.seq;
-            h.epoch = self.epoch;
-            h.stamp_ns = stamp_ns;
-        }
-        self.publisher
-            .send_copy(msg)
-            .map_err(|e| err(format!("sending on {}", T::SERVICE), e))?;
+    pub fn publish(&mut self, msg: T, stamp_ns: u64) -> Result<T, MeshError> {
+        let msg = self.publish_quiet(msg, stamp_ns)?;
         // notify() may report MissedDeadline although delivered (DESIGN.md 9): not an error here.
         let _ = self.notifier.notify();
         Ok(msg)
