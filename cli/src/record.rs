@@ -50,6 +50,8 @@ pub struct Recorder {
     pub intent_stamps: Vec<u64>,
     /// Newest safety status.
     pub status: Option<SafetyStatus>,
+    /// Every status that differs from the one before in state, inhibit or faults.
+    pub status_changes: Vec<SafetyStatus>,
     /// Newest wheel state.
     pub wheels: Option<WheelState>,
     /// Newest heartbeat per node.
@@ -74,6 +76,7 @@ impl Recorder {
             drive: Vec::new(),
             intent_stamps: Vec::new(),
             status: None,
+            status_changes: Vec::new(),
             wheels: None,
             heartbeats: BTreeMap::new(),
             rates: BTreeMap::new(),
@@ -117,11 +120,16 @@ impl Recorder {
                 .observe(&m.header)
         });
         let status = &mut self.status;
+        let changes = &mut self.status_changes;
         self.status_rx.drain(|m| {
             rates
                 .entry(SafetyStatus::SERVICE)
                 .or_default()
                 .observe(&m.header);
+            let why = |s: &SafetyStatus| (s.state, s.inhibit, s.active_faults, s.latched_faults);
+            if changes.last().is_none_or(|l| why(l) != why(m)) {
+                changes.push(*m);
+            }
             *status = Some(*m);
         });
         let wheels = &mut self.wheels;
@@ -149,6 +157,8 @@ impl Recorder {
             truth: std::mem::take(&mut self.truth),
             drive: std::mem::take(&mut self.drive),
             intent_stamps: std::mem::take(&mut self.intent_stamps),
+            status_changes: std::mem::take(&mut self.status_changes),
+            wheels: self.wheels,
             heartbeats: std::mem::take(&mut self.heartbeats),
             rates: std::mem::take(&mut self.rates),
         }
@@ -163,6 +173,10 @@ pub struct Report {
     pub drive: Vec<DriveCommand>,
     /// Stamps of every intent.
     pub intent_stamps: Vec<u64>,
+    /// Every change of the safety status.
+    pub status_changes: Vec<SafetyStatus>,
+    /// Newest wheel state.
+    pub wheels: Option<WheelState>,
     /// Newest heartbeat per node.
     pub heartbeats: BTreeMap<String, Heartbeat>,
     /// Rates per topic.

@@ -6,7 +6,7 @@ use crate::UpArgs;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use qolo_mesh::{load_config, now_ns, Mesh};
-use qolo_msg::{node, Posture, SafetyState};
+use qolo_msg::{node, CanToMaster, DriveCommand, Header, Posture, SafetyState, SimCanFrame};
 use qolo_sim::scenario::{FaultAction, Scenario};
 use std::fs::File;
 use std::io::{IsTerminal, Write};
@@ -199,6 +199,8 @@ pub fn run(args: UpArgs) -> ExitCode {
         .map(|(s, _)| s.faults.clone())
         .unwrap_or_default();
     let mut fault_log: Vec<Option<FaultRecord>> = vec![None; faults.len()];
+    let mut resume: Vec<(Instant, Pid, &'static str)> = Vec::new();
+    let mut flood: Option<Flood> = None;
     let mut ready_at: Option<Instant> = None;
     let mut ready_timed_out = false;
     let mut done_since: Option<Instant> = None;
@@ -253,43 +255,102 @@ pub fn run(args: UpArgs) -> ExitCode {
             ready_timed_out = true;
             break;
         }
-        // Faults.
+        // Faults: process and mesh faults here; plant faults are the sim's.
+        let speed = t
+            .map(|t| ((t.v_left_mps + t.v_right_mps) / 2.0).abs())
+            .unwrap_or(0.0);
         for (i, f) in faults.iter().enumerate() {
-            let speed = t
-                .map(|t| ((t.v_left_mps + t.v_right_mps) / 2.0).abs())
-                .unwrap_or(0.0);
-            if fault_log.get(i).is_some_and(|r| r.is_none())
-                && ready_at.is_some()
-                && t_s >= f.at_s
-                && speed >= f.when_speed_above_mps
+            if f.action.by_sim()
+                || fault_log.get(i).is_none_or(|r| r.is_some())
+                || ready_at.is_none()
+                || t_s < f.at_s
+                || speed < f.when_speed_above_mps
             {
-                let Some(p) = procs.iter_mut().find(|p| p.name == f.process) else {
-                    continue;
-                };
-                let Some(child) = p.child.as_ref() else {
-                    continue;
-                };
-                let pid = Pid::from_raw(child.id() as i32);
-                let sig = match f.action {
-                    FaultAction::Kill => Signal::SIGKILL,
-                    FaultAction::Stop => Signal::SIGSTOP,
-                    FaultAction::Cont => Signal::SIGCONT,
-                };
-                let at_ns = now_ns();
-                if let Err(e) = kill(pid, sig) {
-                    eprintln!("\nqolo up: fault {i}: {sig} to {}: {e}", p.name);
+                continue;
+            }
+            let at_ns = now_ns();
+            let mut refused = None;
+            match f.action {
+                FaultAction::Kill | FaultAction::Stop | FaultAction::Cont => {
+                    let name = f.process.as_deref().unwrap_or("");
+                    let Some(p) = procs.iter_mut().find(|p| p.name == name) else {
+                        continue;
+                    };
+                    let Some(child) = p.child.as_ref() else {
+                        continue;
+                    };
+                    let pid = Pid::from_raw(child.id() as i32);
+                    let sig = match f.action {
+                        FaultAction::Kill => Signal::SIGKILL,
+                        FaultAction::Stop => Signal::SIGSTOP,
+                        _ => Signal::SIGCONT,
+                    };
+                    if let Err(e) = kill(pid, sig) {
+                        eprintln!("\nqolo up: fault {i}: {sig} to {}: {e}", p.name);
+                    }
+                    p.stopped = f.action == FaultAction::Stop;
+                    if let Some(d) = f.for_s.filter(|_| sig == Signal::SIGSTOP) {
+                        resume.push((Instant::now() + Duration::from_secs_f64(d), pid, p.name));
+                    }
+                    println!(
+                        "\nqolo up: fault {i}: {sig} to {} at t = {t_s:.2} s (base at {speed:.2} m/s)",
+                        p.name
+                    );
                 }
-                p.stopped = f.action == FaultAction::Stop;
-                println!(
-                    "\nqolo up: fault {i}: {sig} to {} at t = {t_s:.2} s (base at {speed:.2} m/s)",
-                    p.name
-                );
-                if let Some(slot) = fault_log.get_mut(i) {
-                    *slot = Some(FaultRecord {
-                        at_ns,
-                        speed_mps: speed,
-                    });
+                FaultAction::SecondDrivePublisher => {
+                    // The mesh must refuse us: the drive command admits one publisher.
+                    match mesh.publisher::<DriveCommand>() {
+                        Err(e) => {
+                            refused = Some(true);
+                            println!(
+                                "\nqolo up: fault {i}: a second drive-command publisher was refused: {e}"
+                            );
+                        }
+                        Ok(p) => {
+                            refused = Some(false);
+                            drop(p);
+                            eprintln!(
+                                "\nqolo up: fault {i}: a second drive-command publisher was ACCEPTED: \
+                                 the single-publisher rule is broken"
+                            );
+                        }
+                    }
                 }
+                FaultAction::CanFlood => match mesh.publisher::<CanToMaster>() {
+                    Ok(p) => {
+                        let rate = f.rate_hz.unwrap_or(1000.0);
+                        let until = f.for_s.map(|d| Instant::now() + Duration::from_secs_f64(d));
+                        println!(
+                            "\nqolo up: fault {i}: flooding the wheel bus at {rate:.0} frames/s at t = {t_s:.2} s"
+                        );
+                        flood = Some(Flood::new(p, rate, until));
+                    }
+                    Err(e) => {
+                        eprintln!("\nqolo up: fault {i}: cannot publish on the wheel bus: {e}")
+                    }
+                },
+                _ => continue,
+            }
+            if let Some(slot) = fault_log.get_mut(i) {
+                *slot = Some(FaultRecord {
+                    at_ns,
+                    speed_mps: speed,
+                    refused,
+                });
+            }
+        }
+        let now_i = Instant::now();
+        for (_, pid, name) in resume.iter().filter(|(when, _, _)| now_i >= *when) {
+            let _ = kill(*pid, Signal::SIGCONT);
+            println!("\nqolo up: SIGCONT to {name}");
+            if let Some(p) = procs.iter_mut().find(|p| p.name == *name) {
+                p.stopped = false;
+            }
+        }
+        resume.retain(|(when, _, _)| now_i < *when);
+        if let Some(fl) = flood.as_mut() {
+            if !fl.pump() {
+                flood = None;
             }
         }
         if Instant::now() >= next_status {
@@ -347,6 +408,9 @@ pub fn run(args: UpArgs) -> ExitCode {
         .collect();
     let restarts: Vec<(&str, u32)> = procs.iter().map(|p| (p.name, p.restarts)).collect();
     let report = rec.take_report();
+    if let Some((s, _)) = scenario.as_ref() {
+        verdict::add_plant_faults(s, &report, &mut fault_log);
+    }
     stop_all(&mut procs);
     drop(rec);
     drop(mesh);
@@ -388,6 +452,57 @@ pub fn run(args: UpArgs) -> ExitCode {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
+    }
+}
+
+/// Junk on the wheel bus: unknown ids, known ids with wrong lengths, extended ids.
+struct Flood {
+    tx: qolo_mesh::Pub<CanToMaster>,
+    rate_hz: f64,
+    until: Option<Instant>,
+    started: Instant,
+    sent: u64,
+}
+
+impl Flood {
+    fn new(tx: qolo_mesh::Pub<CanToMaster>, rate_hz: f64, until: Option<Instant>) -> Flood {
+        Flood {
+            tx,
+            rate_hz,
+            until,
+            started: Instant::now(),
+            sent: 0,
+        }
+    }
+
+    /// Sends what is due; false once the flood is over.
+    fn pump(&mut self) -> bool {
+        if self.until.is_some_and(|u| Instant::now() >= u) {
+            println!("\nqolo up: flood over after {} frames", self.sent);
+            return false;
+        }
+        let due = (self.started.elapsed().as_secs_f64() * self.rate_hz) as u64;
+        // at most a burst's worth per call: a late call must not send a storm at once
+        let n = due.saturating_sub(self.sent).min(2_000);
+        for k in 0..n {
+            let (id, extended, len) = match (self.sent + k) % 3 {
+                0 => (0x7E5, false, 8),      // nobody's id
+                1 => (0x181, false, 3),      // a drive's TPDO with a wrong length
+                _ => (0x1FF1_2021, true, 8), // an extended id on a CANopen bus
+            };
+            let frame = CanToMaster(SimCanFrame {
+                header: Header::default(),
+                id,
+                extended,
+                len,
+                data: [0xA5; 8],
+            });
+            if self.tx.publish_quiet(frame, now_ns()).is_err() {
+                return false;
+            }
+        }
+        self.sent += n;
+        true
     }
 }
 

@@ -3,7 +3,7 @@
 
 use crate::record::Report;
 use qolo_config::Config;
-use qolo_msg::{node, DriveMode, Posture, SimTruth};
+use qolo_msg::{node, DriveMode, Posture, SafetyStatus, SimTruth};
 use qolo_sim::scenario::{Assert, Scenario};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -15,6 +15,33 @@ pub struct FaultRecord {
     pub at_ns: u64,
     /// Base speed then [m/s].
     pub speed_mps: f64,
+    /// For a second publisher: whether the mesh refused it.
+    pub refused: Option<bool>,
+}
+
+/// Completes the fault log with the plant faults: each took effect at the first truth sample
+/// that marks it injected.
+pub fn add_plant_faults(scenario: &Scenario, rec: &Report, log: &mut [Option<FaultRecord>]) {
+    for (i, (f, slot)) in scenario.faults.iter().zip(log.iter_mut()).enumerate() {
+        if !f.action.by_sim() || slot.is_some() {
+            continue;
+        }
+        *slot = rec
+            .truth
+            .iter()
+            .find(|t| t.injected & (1 << i) != 0)
+            .map(|t| FaultRecord {
+                at_ns: t.header.stamp_ns,
+                speed_mps: ((t.v_left_mps + t.v_right_mps) / 2.0).abs(),
+                refused: None,
+            });
+    }
+}
+
+/// The status names `name` (a fault, active or latched, or an inhibit reason).
+fn names(s: &SafetyStatus, name: &str) -> bool {
+    qolo_safety::fault_names(s.active_faults | s.latched_faults).any(|n| n == name)
+        || qolo_safety::inhibit_names(s.inhibit).any(|n| n == name)
 }
 
 /// One assertion's outcome.
@@ -64,6 +91,8 @@ pub struct Summary {
     pub cpu_percent: BTreeMap<String, f64>,
     /// Restarts per process.
     pub restarts: BTreeMap<String, u32>,
+    /// Frames the motor process rejected from the wheel bus (unknown id, wrong length).
+    pub can_rx_rejected: u32,
 }
 
 const REST_MPS: f64 = 0.02;
@@ -231,6 +260,112 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 m.is_some_and(|m| m <= *within_ms),
             )
         }
+        Assert::DeceleratesAfterFault {
+            fault: i,
+            within_ms,
+        } => {
+            let m = fault(*i).and_then(|f| {
+                let d = rec.drive.iter().find(|d| {
+                    d.header.stamp_ns >= f.at_ns && DriveMode::from_u8(d.mode) != DriveMode::Drive
+                })?;
+                Some((d.header.stamp_ns - f.at_ns) as f64 * 1e-6)
+            });
+            out(
+                format!("decelerates_after_fault[{i}]"),
+                m,
+                format!("<= {within_ms}"),
+                "ms",
+                m.is_some_and(|m| m <= *within_ms),
+            )
+        }
+        Assert::ReportsFault {
+            fault: i,
+            name,
+            within_ms,
+        } => {
+            let m = fault(*i).and_then(|f| {
+                // the status in force at the injection, then every change after it
+                let before = rec
+                    .status_changes
+                    .iter()
+                    .rev()
+                    .find(|s| s.header.stamp_ns < f.at_ns)
+                    .filter(|s| names(s, name));
+                if before.is_some() {
+                    return Some(0.0);
+                }
+                let s = rec
+                    .status_changes
+                    .iter()
+                    .find(|s| s.header.stamp_ns >= f.at_ns && names(s, name))?;
+                Some((s.header.stamp_ns - f.at_ns) as f64 * 1e-6)
+            });
+            out(
+                format!("reports_fault[{i}] {name}"),
+                m,
+                format!("<= {within_ms}"),
+                "ms",
+                m.is_some_and(|m| m <= *within_ms),
+            )
+        }
+        Assert::NeverReports { name } => {
+            let n = rec.status_changes.iter().filter(|s| names(s, name)).count();
+            out(
+                format!("never_reports {name}"),
+                Some(n as f64),
+                "0".into(),
+                "statuses",
+                n == 0 && !rec.status_changes.is_empty(),
+            )
+        }
+        Assert::BrakesEngagedAfterFault {
+            fault: i,
+            within_ms,
+        } => {
+            let m = fault(*i).and_then(|f| {
+                let t = rec
+                    .truth
+                    .iter()
+                    .find(|t| t.header.stamp_ns >= f.at_ns && t.brake_engaged)?;
+                Some((t.header.stamp_ns - f.at_ns) as f64 * 1e-6)
+            });
+            out(
+                format!("brakes_engaged_after_fault[{i}]"),
+                m,
+                format!("<= {within_ms}"),
+                "ms",
+                m.is_some_and(|m| m <= *within_ms),
+            )
+        }
+        Assert::InjectionRefused { fault: i } => {
+            let r = fault(*i).and_then(|f| f.refused);
+            out(
+                format!("injection_refused[{i}]"),
+                r.map(|r| f64::from(u8::from(r))),
+                "1".into(),
+                "",
+                r == Some(true),
+            )
+        }
+        Assert::MaxSpeedBetween {
+            from_s,
+            to_s,
+            max_mps,
+        } => {
+            let m = rec
+                .truth
+                .iter()
+                .filter(|t| t.t_s >= *from_s && t.t_s <= *to_s)
+                .map(speed)
+                .fold(0.0, f64::max);
+            out(
+                format!("max_speed_between {from_s}..{to_s} s"),
+                Some(m),
+                format!("<= {max_mps}"),
+                "m/s",
+                m <= *max_mps,
+            )
+        }
         Assert::StaysAtRestAfterFault { fault: i, for_s } => {
             let m = fault(*i).and_then(|f| {
                 let rest = rest_after(&rec.truth, f.at_ns)?;
@@ -291,9 +426,9 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
             if f.is_none() {
                 assertions.push(Outcome {
                     name: format!(
-                        "fault[{i}] injected ({:?} {})",
-                        s.faults.get(i).map(|f| f.action),
-                        s.faults.get(i).map(|f| f.process.as_str()).unwrap_or("?")
+                        "fault[{i}] injected ({}{})",
+                        s.faults.get(i).map(|f| f.label()).unwrap_or_default(),
+                        ""
                     ),
                     passed: false,
                     measured: None,
@@ -332,6 +467,7 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
             .iter()
             .map(|(n, r)| ((*n).to_string(), *r))
             .collect(),
+        can_rx_rejected: rec.wheels.map(|w| w.rx_rejected).unwrap_or(0),
     }
 }
 
@@ -375,5 +511,8 @@ pub fn print(s: &Summary) {
         .collect();
     if !restarted.is_empty() {
         println!("  restarted: {}", restarted.join(", "));
+    }
+    if s.can_rx_rejected > 0 {
+        println!("  wheel bus frames rejected: {}", s.can_rx_rejected);
     }
 }

@@ -43,6 +43,18 @@ impl SimDrive {
         }
     }
 
+    /// Goes to the fault state at once (an internal drive fault: overcurrent, encoder...).
+    pub fn inject_fault(&mut self) {
+        self.state = State402::Fault;
+    }
+
+    /// Reboots: power state and NMT as at power-on, the wheel keeps rolling.
+    pub fn reboot(&mut self) {
+        let speed = self.speed_mps;
+        *self = SimDrive::new(self.node);
+        self.speed_mps = speed;
+    }
+
     /// The power state.
     pub fn state(&self) -> State402 {
         self.state

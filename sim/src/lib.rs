@@ -6,6 +6,7 @@
 #![deny(missing_docs)]
 
 pub mod drive;
+pub mod inject;
 pub mod plant;
 pub mod scenario;
 pub mod user;

@@ -9,6 +9,7 @@ use qolo_msg::{
     node, CanToDrives, CanToMaster, Header, Heartbeat, Posture, SimAdc, SimBrake, SimCanFrame,
     SimGpio, SimTruth,
 };
+use qolo_sim::inject::Injector;
 use qolo_sim::plant::Plant;
 use qolo_sim::scenario::Scenario;
 use qolo_sim::user::Script;
@@ -88,6 +89,12 @@ fn run(
         .map(|s| s.steps.clone())
         .unwrap_or_default();
     let mut plant = Plant::new(cfg.clone(), Script::new(steps, Plant::anticipation(cfg)));
+    let mut injector = Injector::new(
+        scenario
+            .as_ref()
+            .map(|s| s.faults.as_slice())
+            .unwrap_or(&[]),
+    );
     let mut stats = LoopStats::default();
     let mut tick = Tick::new(cfg.mesh.period_ns());
     let dt_s = cfg.mesh.period_ns() as f64 * 1e-9;
@@ -136,6 +143,12 @@ fn run(
         let release = brake_line
             .is_some_and(|b| b.release && now.saturating_sub(b.header.stamp_ns) <= brake_hold_ns);
         let t_s = start_ns.map(|s| deadline.saturating_sub(s) as f64 * 1e-9);
+        if let Some(t) = t_s {
+            let w = plant.truth().wheel_mps;
+            for line in injector.tick(t, ((w[0] + w[1]) / 2.0).abs(), &mut plant) {
+                tracing::warn!("{line}");
+            }
+        }
         let io = plant.step(dt_s, now, t_s, release, &mut frames_out);
         for f in &frames_out {
             let msg = CanToMaster(SimCanFrame {
@@ -155,7 +168,8 @@ fn run(
                 standing: io.standing,
                 sitting: io.sitting,
                 reset: false,
-                emergency: false,
+                emergency: io.emergency,
+                brake_engaged: io.brake_engaged,
             },
             stamp,
         )?;
@@ -181,8 +195,9 @@ fn run(
             posture: posture as u8,
             lever_locked: tr.lever_locked,
             brake_engaged: tr.brake_engaged,
-            user_present: true,
+            user_present: tr.user_present,
             script_done: t_s.is_some() && plant.script().done(),
+            injected: injector.injected(),
         };
         truth_tx.publish_quiet(msg, stamp)?;
         if let Some(w) = truth_csv.as_mut() {

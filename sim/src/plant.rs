@@ -2,6 +2,7 @@
 //! the base kinematics, driven by the scripted user.
 
 use crate::drive::SimDrive;
+use crate::scenario::FaultAction;
 use crate::user::{pressures, Anticipation, Feel, Goal, Script};
 use qolo_config::Config;
 use qolo_motor::kinematics::base_motion;
@@ -19,6 +20,37 @@ pub struct Io {
     pub standing: bool,
     /// Sitting end-switch.
     pub sitting: bool,
+    /// Emergency input.
+    pub emergency: bool,
+    /// Brake feedback line: engaged.
+    pub brake_engaged: bool,
+}
+
+/// What is broken in the plant now (scenario fault injection).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Broken {
+    /// Per torso channel: the voltage it reads instead of the truth [mV].
+    pub channel_mv: [Option<f64>; CHANNELS],
+    /// The sitting end-switch reads closed.
+    pub sitting_closed: bool,
+    /// The standing end-switch reads open.
+    pub standing_open: bool,
+    /// The standing end-switch bounces open one step in eight.
+    pub chatter: bool,
+    /// The lever is pulled open.
+    pub lever_open: bool,
+    /// The exoskeleton does not move.
+    pub jammed: bool,
+    /// The brake feedback reads this (engaged) whatever the brake does.
+    pub brake_feedback: Option<bool>,
+    /// Per wheel: blocked.
+    pub stalled: [bool; 2],
+    /// The user's torso is relaxed whatever the script wants.
+    pub let_go: bool,
+    /// The user has left: no pressure at all.
+    pub gone: bool,
+    /// The emergency input is pressed.
+    pub emergency: bool,
 }
 
 /// Ground truth.
@@ -40,6 +72,8 @@ pub struct Truth {
     pub lever_locked: bool,
     /// Brakes engaged.
     pub brake_engaged: bool,
+    /// The user is on the device.
+    pub user_present: bool,
 }
 
 /// The plant.
@@ -52,6 +86,10 @@ pub struct Plant {
     drives: [SimDrive; 2],
     truth: Truth,
     rng: u64,
+    /// What is broken now.
+    pub broken: Broken,
+    last_mv: [f64; CHANNELS],
+    steps: u64,
 }
 
 impl Plant {
@@ -73,10 +111,64 @@ impl Plant {
                 posture: Some(Posture::Seated),
                 lever_locked: true,
                 brake_engaged: true,
+                user_present: true,
                 ..Truth::default()
             },
             rng,
+            broken: Broken::default(),
+            last_mv: [0.0; CHANNELS],
+            steps: 0,
         }
+    }
+
+    /// Injects (`on`) or clears a plant fault. Returns false for actions the plant does not
+    /// know (process and mesh faults).
+    pub fn set_fault(
+        &mut self,
+        action: FaultAction,
+        on: bool,
+        channel: usize,
+        wheel: usize,
+    ) -> bool {
+        use FaultAction as A;
+        let b = &mut self.broken;
+        let held = self.last_mv.get(channel).copied().unwrap_or(0.0);
+        let ch = |v: f64| on.then_some(v);
+        match action {
+            A::SensorOpen => set(&mut b.channel_mv, channel, ch(0.0)),
+            A::SensorRail => set(&mut b.channel_mv, channel, ch(5000.0)),
+            A::SensorNan => set(&mut b.channel_mv, channel, ch(f64::NAN)),
+            A::SensorInf => set(&mut b.channel_mv, channel, ch(f64::INFINITY)),
+            A::SensorStuck => set(&mut b.channel_mv, channel, ch(held)),
+            A::AdcFrozen => {
+                for (slot, mv) in b.channel_mv.iter_mut().zip(self.last_mv) {
+                    *slot = on.then_some(mv);
+                }
+            }
+            A::BothEndSwitches => b.sitting_closed = on,
+            A::StandingSwitchOpen => b.standing_open = on,
+            A::SwitchChatter => b.chatter = on,
+            A::LeverUnlock => b.lever_open = on,
+            A::ExoJam => b.jammed = on,
+            A::BrakeFeedbackEngaged => b.brake_feedback = on.then_some(true),
+            A::BrakeFeedbackReleased => b.brake_feedback = on.then_some(false),
+            A::WheelStall => set(&mut b.stalled, wheel, on),
+            A::UserLetsGo => b.let_go = on,
+            A::UserLeaves => b.gone = on,
+            A::Emergency => b.emergency = on,
+            A::DriveFault => {
+                if let (true, Some(d)) = (on, self.drives.get_mut(wheel)) {
+                    d.inject_fault();
+                }
+            }
+            A::DriveReboot => {
+                if let (true, Some(d)) = (on, self.drives.get_mut(wheel)) {
+                    d.reboot();
+                }
+            }
+            A::Kill | A::Stop | A::Cont | A::SecondDrivePublisher | A::CanFlood => return false,
+        }
+        true
     }
 
     /// The anticipation an experienced user has of this configuration.
@@ -148,8 +240,9 @@ impl Plant {
             },
         };
         // The lever blocks the gas springs: posture changes only while it is unlocked.
-        self.lever_locked = wish.lever_locked;
-        if !self.lever_locked {
+        self.lever_locked = wish.lever_locked && !self.broken.lever_open;
+        self.steps += 1;
+        if !self.lever_locked && !self.broken.jammed {
             let rate = dt_s / self.cfg.sim.transition_s;
             match wish.goal {
                 Goal::Stand => {
@@ -178,6 +271,11 @@ impl Plant {
                 out,
             );
         }
+        for (d, stalled) in self.drives.iter_mut().zip(self.broken.stalled) {
+            if stalled {
+                d.speed_mps = 0.0;
+            }
+        }
         let wheel = [self.drives[0].speed_mps, self.drives[1].speed_mps];
         let (v, w) = base_motion(wheel[0], wheel[1], self.cfg.motor.half_track_m);
         let t = &mut self.truth;
@@ -188,6 +286,7 @@ impl Plant {
         t.wheel_mps = wheel;
         t.lever_locked = self.lever_locked;
         t.brake_engaged = brake_engaged;
+        t.user_present = !self.broken.gone;
         t.posture = Some(if standing {
             Posture::Standing
         } else if sitting {
@@ -198,17 +297,26 @@ impl Plant {
             Posture::SittingDown
         });
 
-        // Torso band: only a standing user leans on it to drive.
-        let gesture = if standing {
+        // Torso band: only a standing user leans on it to drive; a user who left touches
+        // nothing.
+        let b = &self.broken;
+        let gesture = if standing && !b.let_go {
             wish.gesture
         } else {
             Default::default()
         };
-        let x = pressures(&gesture, &self.cfg.intent.positions);
+        let x = if b.gone {
+            [0.0; CHANNELS]
+        } else {
+            pressures(&gesture, &self.cfg.intent.positions)
+        };
+        let bounce = b.chatter && self.steps.is_multiple_of(8);
         let mut io = Io {
             lever_locked: self.lever_locked,
-            standing,
-            sitting,
+            standing: standing && !b.standing_open && !bounce,
+            sitting: sitting || b.sitting_closed,
+            emergency: b.emergency,
+            brake_engaged: b.brake_feedback.unwrap_or(brake_engaged),
             ..Io::default()
         };
         for i in 0..CHANNELS {
@@ -218,11 +326,25 @@ impl Plant {
             let z = self.cfg.calibration.zero_mv.get(i).copied().unwrap_or(0.0);
             let k = self.cfg.calibration.gain.get(i).copied().unwrap_or(0.0);
             let mv = if k > 0.0 { z + noisy / k } else { z + noisy };
+            let mv = self
+                .broken
+                .channel_mv
+                .get(i)
+                .copied()
+                .flatten()
+                .unwrap_or(mv);
             if let Some(slot) = io.channel_mv.get_mut(i) {
                 *slot = mv;
             }
         }
+        self.last_mv = io.channel_mv;
         io
+    }
+}
+
+fn set<T>(slots: &mut [T], i: usize, v: T) {
+    if let Some(slot) = slots.get_mut(i) {
+        *slot = v;
     }
 }
 

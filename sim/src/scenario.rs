@@ -77,16 +77,112 @@ pub enum Step {
     },
 }
 
-/// What `qolo up` does to a process.
+/// A fault to inject. Process and mesh faults are injected by `qolo up`; plant faults by the
+/// sim, which marks each in `SimTruth::injected` at the step it takes effect.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FaultAction {
-    /// SIGKILL.
+    /// SIGKILL to `process`.
     Kill,
-    /// SIGSTOP.
+    /// SIGSTOP to `process`.
     Stop,
-    /// SIGCONT.
+    /// SIGCONT to `process`.
     Cont,
+    /// A second process tries to publish drive commands (it must be refused).
+    SecondDrivePublisher,
+    /// Frames with unknown ids and wrong lengths flood the wheel bus at `rate_hz`.
+    CanFlood,
+    /// Torso channel `channel` reads 0 V (broken wire).
+    SensorOpen,
+    /// Torso channel `channel` reads the supply rail.
+    SensorRail,
+    /// Torso channel `channel` reads NaN.
+    SensorNan,
+    /// Torso channel `channel` reads +Inf.
+    SensorInf,
+    /// Torso channel `channel` holds its value exactly (a stuck sensor, no noise).
+    SensorStuck,
+    /// Every channel holds its value exactly (the ADC repeats its last frame).
+    AdcFrozen,
+    /// The sitting end-switch closes while the standing one is closed.
+    BothEndSwitches,
+    /// The standing end-switch opens (lever still locked).
+    StandingSwitchOpen,
+    /// The standing end-switch bounces open for one plant step in every eight.
+    SwitchChatter,
+    /// The user pulls the lock lever open.
+    LeverUnlock,
+    /// The exoskeleton jams where it is (no posture change any more).
+    ExoJam,
+    /// The brake feedback reads engaged whatever the brake does.
+    BrakeFeedbackEngaged,
+    /// The brake feedback reads released whatever the brake does.
+    BrakeFeedbackReleased,
+    /// Wheel drive `wheel` goes to its fault state.
+    DriveFault,
+    /// Wheel `wheel` is blocked: it does not turn whatever it is commanded.
+    WheelStall,
+    /// Wheel drive `wheel` reboots (boot-up, pre-operational, switch-on disabled).
+    DriveReboot,
+    /// The user relaxes the torso (lets go of the gesture).
+    UserLetsGo,
+    /// The user leaves the device: no torso contact at all.
+    UserLeaves,
+    /// The emergency input is pressed.
+    Emergency,
+}
+
+impl FaultAction {
+    /// Injected by the sim (in the plant), not by `qolo up`.
+    pub fn by_sim(self) -> bool {
+        !matches!(
+            self,
+            FaultAction::Kill
+                | FaultAction::Stop
+                | FaultAction::Cont
+                | FaultAction::SecondDrivePublisher
+                | FaultAction::CanFlood
+        )
+    }
+
+    fn needs_process(self) -> bool {
+        matches!(
+            self,
+            FaultAction::Kill | FaultAction::Stop | FaultAction::Cont
+        )
+    }
+
+    fn needs_channel(self) -> bool {
+        matches!(
+            self,
+            FaultAction::SensorOpen
+                | FaultAction::SensorRail
+                | FaultAction::SensorNan
+                | FaultAction::SensorInf
+                | FaultAction::SensorStuck
+        )
+    }
+}
+
+/// A wheel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Side {
+    /// Left wheel.
+    #[default]
+    Left,
+    /// Right wheel.
+    Right,
+}
+
+impl Side {
+    /// Index in `WheelState::wheel`.
+    pub fn index(self) -> usize {
+        match self {
+            Side::Left => 0,
+            Side::Right => 1,
+        }
+    }
 }
 
 /// A timed fault injection.
@@ -100,8 +196,33 @@ pub struct Fault {
     pub when_speed_above_mps: f64,
     /// What to do.
     pub action: FaultAction,
-    /// To which process: sensors, intent, safety, motor, logger.
-    pub process: String,
+    /// kill, stop, cont: to which process (sensors, intent, safety, motor, logger).
+    #[serde(default)]
+    pub process: Option<String>,
+    /// sensor_*: which torso channel, 0..9.
+    #[serde(default)]
+    pub channel: Option<usize>,
+    /// drive_fault, wheel_stall, drive_reboot: which wheel.
+    #[serde(default)]
+    pub wheel: Side,
+    /// The fault lasts this long, then clears [s]; without it, to the end of the run.
+    #[serde(default)]
+    pub for_s: Option<f64>,
+    /// can_flood: frames per second.
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+}
+
+impl Fault {
+    /// What the fault does, in a few words.
+    pub fn label(&self) -> String {
+        let what = format!("{:?}", self.action);
+        match (&self.process, self.channel) {
+            (Some(p), _) => format!("{what} {p}"),
+            (None, Some(c)) => format!("{what} channel {c}"),
+            _ => what,
+        }
+    }
 }
 
 /// A check on the recorded run.
@@ -182,6 +303,54 @@ pub enum Assert {
         /// How long [s].
         for_s: f64,
     },
+    /// After fault `fault`, the first drive command that is not `drive` (a controlled or quick
+    /// stop, or disabled) comes within `within_ms` of the injection.
+    DeceleratesAfterFault {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// Bound [ms].
+        within_ms: f64,
+    },
+    /// After fault `fault`, the safety status names `name` (a fault or an inhibit reason)
+    /// within `within_ms`.
+    ReportsFault {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// A name of `qolo_msg::fault::NAMES` or `qolo_msg::inhibit::NAMES`.
+        name: String,
+        /// Bound [ms].
+        within_ms: f64,
+    },
+    /// The safety status never names `name` during the run.
+    NeverReports {
+        /// A fault or inhibit name.
+        name: String,
+    },
+    /// After fault `fault`, the brakes are engaged within `within_ms`.
+    BrakesEngagedAfterFault {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// Bound [ms].
+        within_ms: f64,
+    },
+    /// Fault `fault` (a second publisher) was refused by the mesh.
+    InjectionRefused {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+    },
+    /// No wheel turns faster than `max_mps` between scenario times `from_s` and `to_s`.
+    MaxSpeedBetween {
+        /// From [s].
+        from_s: f64,
+        /// To [s].
+        to_s: f64,
+        /// Limit [m/s].
+        max_mps: f64,
+    },
 }
 
 fn default_rest_mps() -> f64 {
@@ -258,19 +427,61 @@ impl Scenario {
             }
         }
         for (i, f) in self.faults.iter().enumerate() {
-            finite_in(&format!("fault[{i}].at_s"), f.at_s, 0.0, self.duration_s)?;
+            let at = |what: &str| format!("fault[{i}].{what}");
+            finite_in(&at("at_s"), f.at_s, 0.0, self.duration_s)?;
             finite_in(
-                &format!("fault[{i}].when_speed_above_mps"),
+                &at("when_speed_above_mps"),
                 f.when_speed_above_mps,
                 0.0,
                 5.0,
             )?;
-            if !PROCESSES.contains(&f.process.as_str()) {
-                return Err(format!(
-                    "fault[{i}].process {:?} is not one of {}",
-                    f.process,
-                    PROCESSES.join(", ")
-                ));
+            match (&f.process, f.action.needs_process()) {
+                (Some(p), true) if !PROCESSES.contains(&p.as_str()) => {
+                    return Err(format!(
+                        "fault[{i}].process {p:?} is not one of {}",
+                        PROCESSES.join(", ")
+                    ))
+                }
+                (None, true) => {
+                    return Err(format!(
+                        "fault[{i}]: action {:?} needs process = one of {}",
+                        f.action,
+                        PROCESSES.join(", ")
+                    ))
+                }
+                (Some(_), false) => {
+                    return Err(format!(
+                        "fault[{i}]: action {:?} takes no process",
+                        f.action
+                    ))
+                }
+                _ => {}
+            }
+            match (f.channel, f.action.needs_channel()) {
+                (Some(c), true) if c >= qolo_msg::CHANNELS => {
+                    return Err(format!(
+                        "fault[{i}].channel = {c} must be a torso channel 0..{}",
+                        qolo_msg::CHANNELS - 1
+                    ))
+                }
+                (None, true) => {
+                    return Err(format!(
+                        "fault[{i}]: action {:?} needs channel = 0..{}",
+                        f.action,
+                        qolo_msg::CHANNELS - 1
+                    ))
+                }
+                _ => {}
+            }
+            if let Some(d) = f.for_s {
+                finite_in(&at("for_s"), d, 0.0, 3600.0)?;
+            }
+            match (f.rate_hz, f.action) {
+                (Some(r), FaultAction::CanFlood) => finite_in(&at("rate_hz"), r, 1.0, 100_000.0)?,
+                (None, FaultAction::CanFlood) => {
+                    return Err(format!("fault[{i}]: can_flood needs rate_hz"))
+                }
+                _ => {}
             }
         }
         for (i, a) in self.asserts.iter().enumerate() {
@@ -316,7 +527,20 @@ impl Scenario {
                 }
                 Assert::MovingAtFault { fault, .. }
                 | Assert::AtRestAfterFault { fault, .. }
-                | Assert::StaysAtRestAfterFault { fault, .. } => fault_ok(*fault)?,
+                | Assert::StaysAtRestAfterFault { fault, .. }
+                | Assert::DeceleratesAfterFault { fault, .. }
+                | Assert::BrakesEngagedAfterFault { fault, .. }
+                | Assert::InjectionRefused { fault } => fault_ok(*fault)?,
+                Assert::ReportsFault { fault, name, .. } => {
+                    fault_ok(*fault)?;
+                    status_name_ok(i, name)?;
+                }
+                Assert::NeverReports { name } => status_name_ok(i, name)?,
+                Assert::MaxSpeedBetween { from_s, to_s, max_mps } => {
+                    finite_in(&format!("assert[{i}].from_s"), *from_s, 0.0, self.duration_s)?;
+                    finite_in(&format!("assert[{i}].to_s"), *to_s, *from_s, self.duration_s)?;
+                    finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 5.0)?;
+                }
                 Assert::DeceleratesAfterStale { fault, stream, .. }
                 | Assert::AtRestAfterStale { fault, stream, .. } => {
                     fault_ok(*fault)?;
@@ -326,6 +550,18 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+}
+
+fn status_name_ok(i: usize, name: &str) -> Result<(), String> {
+    if qolo_msg::fault::NAMES.contains(&name) || qolo_msg::inhibit::NAMES.contains(&name) {
+        Ok(())
+    } else {
+        Err(format!(
+            "assert[{i}].name {name:?} is not a fault ({}) nor an inhibit reason ({})",
+            qolo_msg::fault::NAMES.join(", "),
+            qolo_msg::inhibit::NAMES.join(", ")
+        ))
     }
 }
 

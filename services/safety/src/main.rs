@@ -5,7 +5,7 @@ use clap::Parser;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub};
 use qolo_msg::{node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState};
-use qolo_safety::{inhibit_names, Inputs, Supervisor};
+use qolo_safety::{fault_names, inhibit_names, Inputs, Supervisor};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -52,7 +52,13 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         }
     };
     // The drive command admits one publisher: a second supervisor fails here, by design.
-    let mut drive = mesh.publisher::<DriveCommand>()?;
+    let mut drive = mesh.publisher::<DriveCommand>().map_err(|e| {
+        format!(
+            "cannot publish {}: {e}; another process already holds the drive command \
+             (only one may): find it with `iox2 node list` and stop it",
+            <DriveCommand as qolo_msg::Topic>::SERVICE
+        )
+    })?;
     let mut status = mesh.publisher::<SafetyStatus>()?;
     let mut intent_rx = mesh.subscriber::<Intent>(4, true)?;
     let mut switches_rx = mesh.subscriber::<Switches>(4, false)?;
@@ -64,7 +70,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let period = cfg.mesh.period_ns();
     let stale = (cfg.safety.stale_ms * 1e6) as u64;
     let mut last_cycle = now_ns();
-    let mut last_inhibit = u32::MAX;
+    let mut last_why = (u32::MAX, u32::MAX, u32::MAX);
     tracing::info!("safety running, brakes engaged");
     while mesh.running() {
         let now = now_ns();
@@ -78,10 +84,8 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             }
         }
         intent_rx.wait(Duration::from_nanos(deadline.saturating_sub(now)));
+        // The core judges seq and epoch itself: a restarted publisher is its business.
         if let Some(rx) = intent_rx.latest() {
-            if rx.restarted {
-                tracing::warn!("intent restarted");
-            }
             inputs.intent = Some(rx.msg);
         }
         if let Some(rx) = switches_rx.latest() {
@@ -112,27 +116,36 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 state: out.state as u8,
                 posture: out.posture as u8,
                 inhibit: out.inhibit,
-                active_faults: 0,
-                latched_faults: 0,
+                active_faults: out.active_faults,
+                latched_faults: out.latched_faults,
             },
             stamp,
         )?;
-        if out.inhibit != last_inhibit {
+        let why_now = (out.inhibit, out.active_faults, out.latched_faults);
+        if why_now != last_why {
             let why: Vec<_> = inhibit_names(out.inhibit).collect();
+            let active: Vec<_> = fault_names(out.active_faults).collect();
+            let latched: Vec<_> = fault_names(out.latched_faults).collect();
             let age_ms = |stamp: Option<u64>| {
                 stamp
                     .map(|s| format!("{:.1}", start.saturating_sub(s) as f64 * 1e-6))
                     .unwrap_or_else(|| "-".into())
             };
-            tracing::info!(
-                state = ?out.state,
-                "inhibit: [{}] (input ages ms: switches {}, intent {}, wheels {})",
+            let line = format!(
+                "inhibit [{}], faults active [{}] latched [{}] (input ages ms: switches {}, intent {}, wheels {})",
                 why.join(", "),
+                active.join(", "),
+                latched.join(", "),
                 age_ms(inputs.switches.map(|s| s.header.stamp_ns)),
                 age_ms(inputs.intent.map(|s| s.header.stamp_ns)),
                 age_ms(inputs.wheels.map(|s| s.header.stamp_ns)),
             );
-            last_inhibit = out.inhibit;
+            if out.active_faults & !last_why.1 != 0 {
+                tracing::warn!(state = ?out.state, "{line}");
+            } else {
+                tracing::info!(state = ?out.state, "{line}");
+            }
+            last_why = why_now;
         }
         if out.origin_ns != 0 {
             stats.latency.record(stamp.saturating_sub(out.origin_ns));

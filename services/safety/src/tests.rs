@@ -1,351 +1,1022 @@
-//! Scripted scenarios with time passed in (PX4 style) and property tests of the invariants.
+//! Scripted scenarios with time passed in (PX4 style), an exhaustive table over the discrete
+//! inputs in every state, and property tests of the invariants over random input sequences.
 
 use super::*;
 use proptest::prelude::*;
-use qolo_msg::Header;
+use qolo_msg::{Wheel, INTENT_AMBIGUOUS, INTENT_INPUT_INVALID};
 
 const PERIOD: u64 = 2_500_000;
+const T0: u64 = 1_000_000_000;
 
-fn hdr(stamp_ns: u64) -> Header {
-    Header {
-        stamp_ns,
-        ..Header::default()
+/// What the world looks like in one cycle; `Feed` turns it into messages with headers.
+#[derive(Debug, Clone, Copy)]
+struct World {
+    standing: bool,
+    sitting: bool,
+    lever: bool,
+    emergency: bool,
+    reset: bool,
+    /// The brake feedback follows the command (false: it reads the opposite).
+    brake_ok: bool,
+    v: f64,
+    w: f64,
+    intent_flags: u8,
+    drive_pressure: f64,
+    drive_fault: bool,
+    bus_state: u8,
+    /// Measured wheel speed: follows the command (true) or stays at zero.
+    wheels_follow: bool,
+}
+
+impl World {
+    fn standing(v: f64) -> World {
+        World {
+            standing: true,
+            sitting: false,
+            lever: true,
+            emergency: false,
+            reset: false,
+            brake_ok: true,
+            v,
+            w: 0.0,
+            intent_flags: 0,
+            drive_pressure: 200.0,
+            drive_fault: false,
+            bus_state: 0,
+            wheels_follow: true,
+        }
+    }
+    fn seated() -> World {
+        World {
+            standing: false,
+            sitting: true,
+            ..World::standing(0.0)
+        }
     }
 }
 
-fn switches(now: u64, standing: bool, sitting: bool, lever: bool) -> Switches {
-    Switches {
-        header: hdr(now),
-        lever_locked: lever,
-        standing,
-        sitting,
-        ..Switches::default()
+/// Publishes the world as the three streams would: seq +1 per message, one epoch per
+/// publisher start.
+#[derive(Debug, Clone)]
+struct Feed {
+    seq: [u64; 3],
+    epoch: [u64; 3],
+    /// What the supervisor last commanded (the brake feedback and the wheels follow it).
+    last: Option<Output>,
+}
+
+impl Feed {
+    fn new() -> Feed {
+        Feed {
+            seq: [0; 3],
+            epoch: [11, 22, 33],
+            last: None,
+        }
+    }
+
+    fn header(&mut self, k: usize, stamp_ns: u64) -> Header {
+        let seq = self.seq.get_mut(k).map(|s| {
+            *s += 1;
+            *s
+        });
+        Header {
+            seq: seq.unwrap_or(0),
+            epoch: self.epoch.get(k).copied().unwrap_or(0),
+            stamp_ns,
+            origin_ns: stamp_ns,
+        }
+    }
+
+    /// Inputs for world `w` with each stream's sample stamped `ages` before `now`.
+    fn inputs(&mut self, w: &World, now: u64, ages: [u64; 3]) -> Inputs {
+        let [sa, ia, wa] = ages.map(|a| now.saturating_sub(a));
+        let released = self.last.is_some_and(|o| o.brake_release);
+        let v = self.last.map(|o| o.v_mps).unwrap_or(0.0);
+        let switches = Switches {
+            header: self.header(0, sa),
+            lever_locked: w.lever,
+            standing: w.standing,
+            sitting: w.sitting,
+            reset: w.reset,
+            emergency: w.emergency,
+            brake_engaged: if w.brake_ok { !released } else { released },
+            raw_bits: 0,
+        };
+        let intent = Intent {
+            header: self.header(1, ia),
+            v_mps: w.v,
+            omega_radps: w.w,
+            drive_pressure: w.drive_pressure,
+            flags: w.intent_flags,
+            ..Intent::default()
+        };
+        let wheel = Wheel {
+            commanded_mps: v,
+            measured_mps: if w.wheels_follow { v } else { 0.0 },
+            drive_state: if w.drive_fault {
+                DriveState::Fault as u8
+            } else {
+                DriveState::Enabled as u8
+            },
+            fault: w.drive_fault,
+            ..Wheel::default()
+        };
+        let wheels = WheelState {
+            header: self.header(2, wa),
+            wheel: [wheel; 2],
+            bus_state: w.bus_state,
+            ..WheelState::default()
+        };
+        Inputs {
+            switches: Some(switches),
+            intent: Some(intent),
+            wheels: Some(wheels),
+        }
+    }
+
+    fn step(&mut self, s: &mut Supervisor, w: &World, now: u64) -> Output {
+        let inputs = self.inputs(w, now, [0; 3]);
+        let out = s.step(&inputs, now);
+        self.last = Some(out);
+        out
     }
 }
 
-fn intent(now: u64, v: f64, w: f64) -> Intent {
-    Intent {
-        header: Header {
-            stamp_ns: now,
-            origin_ns: now,
-            ..Header::default()
-        },
-        v_mps: v,
-        omega_radps: w,
-        ..Intent::default()
-    }
-}
-
-fn wheels(now: u64) -> WheelState {
-    WheelState {
-        header: hdr(now),
-        ..WheelState::default()
-    }
-}
-
-/// A standing user, lever locked, every input fresh at `now`.
-fn standing(now: u64, v: f64) -> Inputs {
-    Inputs {
-        switches: Some(switches(now, true, false, true)),
-        intent: Some(intent(now, v, 0.0)),
-        wheels: Some(wheels(now)),
-    }
-}
-
-/// Steps `n` periods of fresh standing inputs with intent `v` starting at `t`; returns the
-/// last output and the time after.
-fn run(s: &mut Supervisor, t: u64, n: u64, v: f64) -> (Output, u64) {
-    let mut out = s.step(&standing(t, v), t);
+/// Runs `n` periods of world `w` from `t`; returns the last output and the time after.
+fn run(s: &mut Supervisor, f: &mut Feed, w: &World, t: u64, n: u64) -> (Output, u64) {
+    let mut out = f.step(s, w, t);
     for k in 1..n {
-        out = s.step(&standing(t + k * PERIOD, v), t + k * PERIOD);
+        out = f.step(s, w, t + k * PERIOD);
     }
     (out, t + n * PERIOD)
 }
 
-fn armed() -> (Supervisor, u64) {
-    let mut s = Supervisor::new(SafetyConfig::default());
-    let (out, t) = run(&mut s, 1_000_000_000, 220, 0.0); // 0.55 s of neutral
+fn cfg() -> SafetyConfig {
+    SafetyConfig::default()
+}
+
+fn armed() -> (Supervisor, Feed, u64) {
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let (out, t) = run(&mut s, &mut f, &World::standing(0.0), T0, 220); // 0.55 s neutral
     assert_eq!(out.state, SafetyState::Armed);
-    (s, t)
+    (s, f, t)
+}
+
+/// Armed and moving at about 0.4 m/s.
+fn driving() -> (Supervisor, Feed, u64) {
+    let (mut s, mut f, t) = armed();
+    let (out, t) = run(&mut s, &mut f, &World::standing(0.4), t, 400);
+    assert!((out.v_mps - 0.4).abs() < 1e-9, "{out:?}");
+    (s, f, t)
+}
+
+fn names(out: &Output) -> (Vec<&'static str>, Vec<&'static str>) {
+    (
+        inhibit_names(out.inhibit).collect(),
+        fault_names(out.latched_faults).collect(),
+    )
+}
+
+/// Steps world `w` from a moving supervisor until it stands still; returns the time it took
+/// [s], asserting a stop (never drive) on every cycle and brakes engaged at the end.
+fn stop_time(s: &mut Supervisor, f: &mut Feed, w: &World, mut t: u64) -> (f64, Output) {
+    let t_start = t;
+    let mut prev = f.last.map(|o| o.v_mps).unwrap_or(0.0);
+    for _ in 0..2000 {
+        let out = f.step(s, w, t);
+        t += PERIOD;
+        if out.v_mps == 0.0 && out.state == SafetyState::Inhibited {
+            assert!(!out.brake_release);
+            return ((t - t_start) as f64 * 1e-9, out);
+        }
+        assert!(
+            matches!(out.mode, DriveMode::ControlledStop | DriveMode::QuickStop),
+            "{out:?}"
+        );
+        assert!(
+            out.v_mps < prev,
+            "slows down every cycle: {} -> {}",
+            prev,
+            out.v_mps
+        );
+        prev = out.v_mps;
+    }
+    panic!("never stopped");
 }
 
 #[test]
 fn starts_inhibited_with_brakes_engaged() {
-    let mut s = Supervisor::new(SafetyConfig::default());
+    let mut s = Supervisor::new(cfg());
     let out = s.step(&Inputs::default(), 1_000);
     assert_eq!(out.state, SafetyState::Inhibited);
     assert!(!out.brake_release);
     assert_eq!((out.v_mps, out.mode), (0.0, DriveMode::Disabled));
-    assert_ne!(out.inhibit & inhibit::SWITCHES_STALE, 0);
+    let (why, _) = names(&out);
+    assert_eq!(why, ["switches_stale", "intent_stale", "wheels_stale"]);
 }
 
 #[test]
-fn arms_only_after_neutral_held_half_a_second() {
-    let mut s = Supervisor::new(SafetyConfig::default());
-    // 0.49 s of neutral: still arming, brakes on.
-    let (out, t) = run(&mut s, 1_000_000_000, 197, 0.0);
+fn arms_only_after_neutral_is_held_for_the_hold_time() {
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let (out, t) = run(&mut s, &mut f, &World::standing(0.0), T0, 199); // 0.495 s
     assert_eq!(out.state, SafetyState::Arming);
     assert!(!out.brake_release);
-    // a few more periods: armed, brakes released.
-    let (out, _) = run(&mut s, t, 5, 0.0);
+    let out = f.step(&mut s, &World::standing(0.0), t + PERIOD);
     assert_eq!(out.state, SafetyState::Armed);
     assert!(out.brake_release);
 }
 
 #[test]
-fn non_neutral_input_at_power_up_never_arms() {
-    let mut s = Supervisor::new(SafetyConfig::default());
-    let (out, _) = run(&mut s, 1_000_000_000, 2000, 0.5);
-    assert_eq!(out.state, SafetyState::Arming);
-    assert_eq!(out.v_mps, 0.0);
+fn leaning_at_power_up_never_arms_and_says_why() {
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let (out, t) = run(&mut s, &mut f, &World::standing(0.5), T0, 2000); // 5 s leaning
+    assert_eq!((out.state, out.v_mps), (SafetyState::Arming, 0.0));
     assert!(!out.brake_release);
+    assert_eq!(names(&out).0, ["await_neutral"]);
+    // relaxing arms after the hold, from zero
+    let (out, t) = run(&mut s, &mut f, &World::standing(0.0), t, 201);
+    assert_eq!(out.state, SafetyState::Armed);
+    let out = f.step(&mut s, &World::standing(0.5), t);
+    assert!(out.v_mps > 0.0 && out.v_mps <= cfg().a_max_mps2 * 0.0025 + 1e-12);
 }
 
 #[test]
-fn a_non_neutral_moment_restarts_the_neutral_hold() {
-    let mut s = Supervisor::new(SafetyConfig::default());
-    let (_, t) = run(&mut s, 1_000_000_000, 150, 0.0);
-    let (_, t) = run(&mut s, t, 1, 0.3);
-    let (out, _) = run(&mut s, t, 150, 0.0);
-    assert_eq!(out.state, SafetyState::Arming);
-}
-
-#[test]
-fn armed_follows_intent_within_the_acceleration_limit() {
-    let (mut s, t) = armed();
-    let cfg = SafetyConfig::default();
-    let (out, _) = run(&mut s, t, 1, 0.5);
-    assert!((out.v_mps - cfg.a_max_mps2 * 0.0025).abs() < 1e-9);
-    let (out, _) = run(&mut s, t + PERIOD, 2000, 0.5);
-    assert!((out.v_mps - 0.5).abs() < 1e-9);
-    assert_eq!(out.mode, DriveMode::Drive);
-}
-
-#[test]
-fn intent_is_clipped_to_the_speed_limits() {
-    let (mut s, t) = armed();
-    let cfg = SafetyConfig::default();
-    let (out, _) = run(&mut s, t, 4000, 9.0);
-    assert_eq!(out.v_mps, cfg.v_max_mps);
-}
-
-#[test]
-fn stale_intent_starts_a_controlled_stop_at_once() {
-    let (mut s, t) = armed();
-    let (out, t) = run(&mut s, t, 1000, 0.5);
-    let v0 = out.v_mps;
-    // The intent stops arriving at t; it is stale after 10 ms.
-    let last = t - PERIOD;
-    let mut now = t;
-    let mut first_stop = None;
-    while now < t + 100_000_000 {
-        let inputs = Inputs {
-            switches: Some(switches(now, true, false, true)),
-            intent: Some(intent(last, 0.5, 0.0)),
-            wheels: Some(wheels(now)),
-        };
-        let out = s.step(&inputs, now);
-        if out.mode == DriveMode::ControlledStop && first_stop.is_none() {
-            first_stop = Some((now, out.v_mps));
-        }
-        now += PERIOD;
-    }
-    let (when, v) = first_stop.expect("a controlled stop");
-    let stale_at = last + 10_000_000;
-    assert!(
-        when > stale_at && when <= stale_at + PERIOD,
-        "{when} vs {stale_at}"
+fn follows_the_intent_within_the_acceleration_and_speed_limits() {
+    let (mut s, mut f, t) = armed();
+    let c = cfg();
+    let out = f.step(&mut s, &World::standing(5.0), t);
+    assert!((out.v_mps - c.a_max_mps2 * 0.0025).abs() < 1e-12);
+    let (out, _) = run(&mut s, &mut f, &World::standing(5.0), t + PERIOD, 2000);
+    assert_eq!(out.v_mps, c.v_max_mps);
+    let mut back = World::standing(-5.0);
+    back.w = 9.0;
+    let (out, _) = run(&mut s, &mut f, &back, t + 3000 * PERIOD, 3000);
+    assert_eq!(
+        (out.v_mps, out.omega_radps),
+        (-c.v_back_mps, c.omega_max_radps)
     );
-    assert!(v < v0, "the first stop command already decelerates");
 }
 
 #[test]
-fn controlled_stop_decelerates_at_a_stop_then_engages_brakes() {
-    let (mut s, t) = armed();
-    let (out, t) = run(&mut s, t, 1000, 0.5);
-    assert!((out.v_mps - 0.5).abs() < 1e-9);
-    let cfg = SafetyConfig::default();
-    let mut now = t;
-    let mut v = out.v_mps;
-    let mut steps = 0;
-    loop {
-        // lever unlocked: a lost permission
-        let inputs = Inputs {
-            switches: Some(switches(now, true, false, false)),
-            intent: Some(intent(now, 0.5, 0.0)),
-            wheels: Some(wheels(now)),
-        };
-        let out = s.step(&inputs, now);
-        now += PERIOD;
-        steps += 1;
-        if out.state != SafetyState::Stopping {
-            assert_eq!(out.state, SafetyState::Inhibited);
-            assert!(!out.brake_release);
-            assert_eq!(out.v_mps, 0.0);
+fn each_lost_permission_stops_at_a_stop_and_never_resumes_by_itself() {
+    let c = cfg();
+    let cases: Vec<(&str, World, u32)> = vec![
+        (
+            "not standing",
+            World {
+                standing: false,
+                ..World::standing(0.4)
+            },
+            inhibit::NOT_STANDING,
+        ),
+        (
+            "sitting",
+            World {
+                sitting: true,
+                ..World::standing(0.4)
+            },
+            inhibit::SITTING,
+        ),
+        (
+            "ambiguous",
+            World {
+                intent_flags: INTENT_AMBIGUOUS,
+                ..World::standing(0.4)
+            },
+            inhibit::INTENT_AMBIGUOUS,
+        ),
+        (
+            "not finite",
+            World::standing(f64::NAN),
+            inhibit::INTENT_AMBIGUOUS,
+        ),
+        (
+            "user absent",
+            World {
+                drive_pressure: 0.0,
+                ..World::standing(0.4)
+            },
+            inhibit::USER_ABSENT,
+        ),
+    ];
+    for (what, w, bit) in cases {
+        let (mut s, mut f, mut t) = driving();
+        if what == "user absent" {
+            // noticed only after user_absent_s of no contact; driving on until then
+            let n = (c.user_absent_s / 0.0025) as u64 - 1;
+            let (out, t_after) = run(&mut s, &mut f, &w, t, n);
+            assert_eq!(out.mode, DriveMode::Drive);
+            t = t_after;
+        }
+        let (took, out) = stop_time(&mut s, &mut f, &w, t);
+        let expect = 0.4 / c.a_stop_mps2;
+        assert!(
+            (took - expect).abs() < 0.01,
+            "{what}: {took} s vs {expect} s"
+        );
+        assert_ne!(
+            out.inhibit & bit,
+            0,
+            "{what}: the status says why: {:?}",
+            names(&out)
+        );
+        // the permission returns while the user still leans: nothing moves
+        let (out, _) = run(
+            &mut s,
+            &mut f,
+            &World::standing(0.4),
+            t + 1_000_000_000 * 3,
+            1000,
+        );
+        assert_eq!(out.v_mps, 0.0, "{what}");
+        assert_ne!(out.state, SafetyState::Armed, "{what}");
+    }
+}
+
+#[test]
+fn the_emergency_input_stops_at_the_quick_stop_rate() {
+    let (mut s, mut f, t) = driving();
+    let w = World {
+        emergency: true,
+        ..World::standing(0.4)
+    };
+    let out = f.step(&mut s, &w, t);
+    assert_eq!(out.mode, DriveMode::QuickStop);
+    let (took, _) = stop_time(&mut s, &mut f, &w, t + PERIOD);
+    assert!(
+        (took + 0.0025 - 0.4 / cfg().quick_stop_mps2).abs() < 0.01,
+        "{took}"
+    );
+}
+
+#[test]
+fn stale_inputs_decelerate_in_the_same_cycle() {
+    for k in 0..3 {
+        let (mut s, mut f, t) = driving();
+        let mut ages = [0; 3];
+        if let Some(a) = ages.get_mut(k) {
+            *a = 10_000_001;
+        }
+        let inputs = f.inputs(&World::standing(0.4), t, ages);
+        let out = s.step(&inputs, t);
+        assert_eq!(out.mode, DriveMode::ControlledStop, "stream {k}");
+        assert!(out.v_mps < 0.4, "stream {k}");
+    }
+}
+
+#[test]
+fn a_repeated_or_older_sample_refreshes_nothing() {
+    let (mut s, mut f, t) = driving();
+    let inputs = f.inputs(&World::standing(0.4), t, [0; 3]);
+    let out = s.step(&inputs, t);
+    assert_eq!(out.state, SafetyState::Armed);
+    // the same samples again 11 ms later: stale, though their stamps were re-written
+    let mut again = inputs;
+    if let Some(i) = again.intent.as_mut() {
+        i.header.stamp_ns = t + 11_000_000;
+    }
+    let out = s.step(&again, t + 11_000_000);
+    assert_ne!(out.inhibit & inhibit::INTENT_STALE, 0);
+    assert_eq!(out.mode, DriveMode::ControlledStop);
+}
+
+#[test]
+fn a_stamp_from_the_future_is_stale() {
+    let (mut s, mut f, t) = driving();
+    let mut inputs = f.inputs(&World::standing(0.4), t, [0; 3]);
+    if let Some(i) = inputs.intent.as_mut() {
+        i.header.stamp_ns = t + 1;
+    }
+    let out = s.step(&inputs, t);
+    assert_ne!(out.inhibit & inhibit::INTENT_STALE, 0);
+}
+
+#[test]
+fn a_restarted_publisher_stops_and_its_first_samples_do_not_re_arm() {
+    for k in 0..3 {
+        let (mut s, mut f, t) = driving();
+        if let Some(e) = f.epoch.get_mut(k) {
+            *e += 1000;
+        }
+        let out = f.step(&mut s, &World::standing(0.4), t);
+        assert_eq!(out.mode, DriveMode::ControlledStop, "stream {k}");
+        assert_ne!(out.inhibit & inhibit::INPUT_RESTARTED, 0, "stream {k}");
+        let (took, out) = stop_time(&mut s, &mut f, &World::standing(0.4), t + PERIOD);
+        assert!(took < 0.45, "{took}");
+        assert_ne!(out.inhibit & inhibit::INPUT_RESTARTED, 0);
+        let (out, t) = run(&mut s, &mut f, &World::standing(0.4), t + PERIOD * 200, 400);
+        assert_eq!((out.state, out.v_mps), (SafetyState::Arming, 0.0));
+        let (out, _) = run(&mut s, &mut f, &World::standing(0.0), t, 201);
+        assert_eq!(out.state, SafetyState::Armed, "re-arms after neutral");
+        assert_eq!(out.inhibit, 0);
+    }
+}
+
+#[test]
+fn a_clock_going_backwards_makes_no_speed_step() {
+    let (mut s, mut f, t) = driving();
+    let out = f.step(&mut s, &World::standing(1.0), t - 5 * PERIOD);
+    // samples stamped at the new `now` are fresh; the step has no elapsed time
+    assert!((out.v_mps - 0.4).abs() < 1e-12, "{out:?}");
+}
+
+/// Drives into fault `what`, checks it is named, latched and stops the device, and that only
+/// the reset input with neutral intent and the condition gone clears it.
+fn latches(what: &str, bad: World, expect: u32, after_s: f64) {
+    let (mut s, mut f, t) = driving();
+    let mut t = t;
+    let mut first = None;
+    for k in 0..2000u64 {
+        let out = f.step(&mut s, &bad, t);
+        t += PERIOD;
+        if out.latched_faults & expect != 0 {
+            first = Some(k as f64 * 0.0025);
+            assert_ne!(out.mode, DriveMode::Drive, "{what}");
+            assert!(
+                out.v_mps < 0.4,
+                "{what}: decelerates in the cycle it is found"
+            );
             break;
         }
-        assert!(v - out.v_mps <= cfg.a_stop_mps2 * 0.0025 + 1e-12);
-        assert!(
-            out.brake_release,
-            "brakes stay released while the wheels decelerate"
-        );
-        v = out.v_mps;
-        assert!(steps < 1000);
     }
-    // 0.5 m/s at 1 m/s^2: 0.5 s = 200 periods (+1 for the transition to inhibited).
-    assert!((200..=202).contains(&steps), "{steps}");
+    let first = first.unwrap_or(f64::NAN);
+    assert!(
+        (first - after_s).abs() < 0.004,
+        "{what}: found after {first} s, expected {after_s} s"
+    );
+    // stop, then the condition goes away and the user relaxes: still latched
+    let (_, out) = stop_time(&mut s, &mut f, &bad, t);
+    assert_eq!(
+        fault_names(out.latched_faults & expect).count(),
+        1,
+        "{what}"
+    );
+    let (out, t) = run(
+        &mut s,
+        &mut f,
+        &World::standing(0.0),
+        t + PERIOD * 1000,
+        1000,
+    );
+    assert_eq!(out.state, SafetyState::Inhibited, "{what}");
+    assert_ne!(out.inhibit & inhibit::FAULT_LATCHED, 0, "{what}");
+    // reset while leaning: refused
+    let leaning_reset = World {
+        reset: true,
+        ..World::standing(0.4)
+    };
+    let (out, t) = run(&mut s, &mut f, &leaning_reset, t, 10);
+    assert_ne!(
+        out.latched_faults & expect,
+        0,
+        "{what}: reset with lean must not clear"
+    );
+    // reset held down while relaxing: no rising edge, no clear
+    let held_reset = World {
+        reset: true,
+        ..World::standing(0.0)
+    };
+    let (out, t) = run(&mut s, &mut f, &held_reset, t, 10);
+    assert_ne!(
+        out.latched_faults & expect,
+        0,
+        "{what}: a held reset is no new press"
+    );
+    // release, press while neutral: cleared, then arming needs the hold again
+    let (_, t) = run(&mut s, &mut f, &World::standing(0.0), t, 4);
+    let out = f.step(&mut s, &held_reset, t);
+    assert_eq!(out.latched_faults, 0, "{what}");
+    assert_eq!(out.state, SafetyState::Arming, "{what}");
+    let (out, _) = run(&mut s, &mut f, &World::standing(0.0), t + PERIOD, 201);
+    assert_eq!(out.state, SafetyState::Armed, "{what}");
 }
 
 #[test]
-fn nothing_resumes_by_itself_after_a_stop() {
-    let (mut s, t) = armed();
-    let (_, t) = run(&mut s, t, 400, 0.5);
-    // sit switch chatter: one sample with the sitting switch on
-    let inputs = Inputs {
-        switches: Some(switches(t, true, true, true)),
-        ..standing(t, 0.5)
+fn contradictions_are_latched_faults() {
+    let c = cfg();
+    latches(
+        "both end-switches",
+        World {
+            sitting: true,
+            ..World::standing(0.4)
+        },
+        fault::BOTH_END_SWITCHES,
+        0.0,
+    );
+    latches(
+        "standing lost with the lever locked",
+        World {
+            standing: false,
+            ..World::standing(0.4)
+        },
+        fault::STANDING_LOST_LOCKED,
+        0.0,
+    );
+    latches(
+        "lever unlocked while moving",
+        World {
+            lever: false,
+            ..World::standing(0.4)
+        },
+        fault::LEVER_UNLOCKED_MOVING,
+        0.0,
+    );
+    latches(
+        "brake feedback contradicts the command",
+        World {
+            brake_ok: false,
+            ..World::standing(0.4)
+        },
+        fault::BRAKE_MISMATCH,
+        c.brake_mismatch_ms * 1e-3,
+    );
+    latches(
+        "wheels not following",
+        World {
+            wheels_follow: false,
+            ..World::standing(0.4)
+        },
+        fault::WHEEL_DIVERGENCE,
+        c.wheel_divergence_ms * 1e-3,
+    );
+    latches(
+        "drive fault",
+        World {
+            drive_fault: true,
+            ..World::standing(0.4)
+        },
+        fault::DRIVE_FAULT,
+        0.0,
+    );
+    latches(
+        "bus off",
+        World {
+            bus_state: 3,
+            ..World::standing(0.4)
+        },
+        fault::CAN_BUS,
+        0.0,
+    );
+    latches(
+        "torso channel invalid",
+        World {
+            intent_flags: INTENT_INPUT_INVALID,
+            ..World::standing(0.4)
+        },
+        fault::TORSO_CHANNEL_INVALID,
+        0.0,
+    );
+}
+
+#[test]
+fn neither_end_switch_for_longer_than_a_transition_is_a_fault() {
+    let c = cfg();
+    let mut s = Supervisor::new(c.clone());
+    let mut f = Feed::new();
+    let (_, t) = run(&mut s, &mut f, &World::seated(), T0, 100);
+    let between = World {
+        sitting: false,
+        standing: false,
+        lever: false,
+        ..World::seated()
     };
-    s.step(&inputs, t);
-    // permissions back, user still leaning: no motion, ever
-    let (out, t) = run(&mut s, t + PERIOD, 4000, 0.5);
-    assert_eq!(out.v_mps, 0.0);
+    let n = (c.max_transition_s / 0.0025) as u64;
+    let (out, t) = run(&mut s, &mut f, &between, t, n - 1);
+    assert_eq!(out.latched_faults, 0);
+    assert_eq!(out.posture, Posture::StandingUp);
+    let out = f.step(&mut s, &between, t + PERIOD);
+    assert_eq!(
+        fault_names(out.latched_faults).collect::<Vec<_>>(),
+        ["transition_too_long"]
+    );
+}
+
+#[test]
+fn wheel_feedback_going_stale_is_a_fault_but_not_before_it_was_ever_fresh() {
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let mut t = T0;
+    for _ in 0..400 {
+        let inputs = f.inputs(&World::standing(0.0), t, [0, 0, 50_000_000]);
+        let out = s.step(&inputs, t);
+        assert_eq!(out.latched_faults, 0);
+        assert_ne!(out.inhibit & inhibit::WHEELS_STALE, 0);
+        t += PERIOD;
+    }
+    let (mut s, mut f, t) = driving();
+    let inputs = f.inputs(&World::standing(0.4), t, [0, 0, 10_000_001]);
+    let out = s.step(&inputs, t);
+    assert_eq!(out.mode, DriveMode::ControlledStop);
+    assert_eq!(
+        fault_names(out.latched_faults).collect::<Vec<_>>(),
+        ["wheel_feedback_stale"]
+    );
+}
+
+#[test]
+fn brake_feedback_lagging_within_the_window_is_no_fault() {
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    // seated, brakes commanded engaged, the feedback reads released
+    let lagging = World {
+        brake_ok: false,
+        ..World::seated()
+    };
+    let n = (cfg().brake_mismatch_ms / 2.5) as u64;
+    let (out, t) = run(&mut s, &mut f, &lagging, T0, n);
+    assert_eq!(out.latched_faults, 0, "{n} cycles are within the window");
+    let out = f.step(&mut s, &lagging, t);
+    assert_eq!(out.latched_faults, fault::BRAKE_MISMATCH);
+}
+
+#[test]
+fn status_names_every_bit() {
+    assert_eq!(inhibit::NAMES.len(), 12);
+    assert_eq!(fault::NAMES.len(), 10);
+    let all: Vec<_> = fault_names(u32::MAX).collect();
+    assert_eq!(all.len(), fault::NAMES.len());
+    assert!(all.contains(&"wheel_divergence"));
+}
+
+// ---- Exhaustive table: every combination of the discrete inputs, in every state.
+
+/// The discrete inputs of one cycle, as bits.
+#[derive(Debug, Clone, Copy)]
+struct Discrete(u32);
+
+impl Discrete {
+    const COUNT: u32 = 10;
+    fn bit(self, i: u32) -> bool {
+        self.0 & (1 << i) != 0
+    }
+    fn world(self, v: f64) -> World {
+        World {
+            standing: self.bit(0),
+            sitting: self.bit(1),
+            lever: self.bit(2),
+            emergency: self.bit(3),
+            reset: self.bit(4),
+            brake_ok: !self.bit(5),
+            drive_fault: self.bit(6),
+            bus_state: if self.bit(7) { 3 } else { 0 },
+            intent_flags: if self.bit(8) { INTENT_INVALID_FLAG } else { 0 }
+                | if self.bit(9) { INTENT_AMBIGUOUS } else { 0 },
+            ..World::standing(v)
+        }
+    }
+}
+
+const INTENT_INVALID_FLAG: u8 = INTENT_INPUT_INVALID;
+
+/// The states the table starts from, with the intent the user holds in them.
+fn prestates() -> Vec<(&'static str, Supervisor, Feed, u64, f64)> {
+    let mut v = Vec::new();
+    // inhibited, seated
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let (_, t) = run(&mut s, &mut f, &World::seated(), T0, 100);
+    v.push(("inhibited seated", s, f, t, 0.0));
+    // inhibited standing with a latched drive fault, at rest
+    let (mut s, mut f, t) = armed();
+    let (_, t) = run(
+        &mut s,
+        &mut f,
+        &World {
+            drive_fault: true,
+            ..World::standing(0.0)
+        },
+        t,
+        4,
+    );
+    let (out, t) = run(&mut s, &mut f, &World::standing(0.0), t, 100);
+    assert_eq!(out.latched_faults, fault::DRIVE_FAULT);
+    v.push(("inhibited latched", s, f, t, 0.0));
+    // arming, standing, neutral held 0.25 s
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let (out, t) = run(&mut s, &mut f, &World::standing(0.0), T0, 100);
     assert_eq!(out.state, SafetyState::Arming);
-    // user goes neutral for 0.5 s: re-armed
-    let (out, _) = run(&mut s, t, 210, 0.0);
-    assert_eq!(out.state, SafetyState::Armed);
+    v.push(("arming", s, f, t, 0.0));
+    // armed, moving
+    let (s, f, t) = driving();
+    v.push(("armed moving", s, f, t, 0.4));
+    // stopping, after an ambiguous gesture
+    let (mut s, mut f, t) = driving();
+    let out = f.step(
+        &mut s,
+        &World {
+            intent_flags: INTENT_AMBIGUOUS,
+            ..World::standing(0.4)
+        },
+        t,
+    );
+    assert_eq!(out.state, SafetyState::Stopping);
+    v.push(("stopping", s, f, t + PERIOD, 0.4));
+    v
 }
 
 #[test]
-fn ambiguous_intent_is_a_lost_permission() {
-    let (mut s, t) = armed();
-    let mut inputs = standing(t, 0.0);
-    if let Some(i) = inputs.intent.as_mut() {
-        i.flags = INTENT_AMBIGUOUS;
+fn exhaustive_table_of_discrete_inputs_in_every_state() {
+    let c = cfg();
+    let dt = PERIOD as f64 * 1e-9;
+    let mut checked = 0;
+    for (name, sup, feed, t, v_user) in prestates() {
+        let pre = feed.last.unwrap_or_else(|| panic!("{name}"));
+        for bits in 0..(1u32 << Discrete::COUNT) {
+            let d = Discrete(bits);
+            let w = d.world(v_user);
+            let mut s = sup.clone();
+            let mut f = feed.clone();
+            let out = f.step(&mut s, &w, t);
+            let ctx = format!("{name}, inputs {d:?} = {w:?}");
+            let moving = pre.v_mps != 0.0;
+            let neutral = v_user == 0.0;
+
+            // the independent expectation
+            let mut active = 0;
+            if w.standing && w.sitting {
+                active |= fault::BOTH_END_SWITCHES;
+            }
+            if !w.lever && moving {
+                active |= fault::LEVER_UNLOCKED_MOVING;
+            }
+            if pre.posture == Posture::Standing && !w.standing && w.lever {
+                active |= fault::STANDING_LOST_LOCKED;
+            }
+            if w.drive_fault {
+                active |= fault::DRIVE_FAULT;
+            }
+            if w.bus_state >= 2 {
+                active |= fault::CAN_BUS;
+            }
+            if w.intent_flags & INTENT_INPUT_INVALID != 0 {
+                active |= fault::TORSO_CHANNEL_INVALID;
+            }
+            let engaged = matches!(pre.state, SafetyState::Armed | SafetyState::Stopping);
+            let mut latched = pre.latched_faults
+                | if engaged {
+                    active
+                } else {
+                    active & !fault::TORSO_CHANNEL_INVALID
+                };
+            // in the prestates the reset input was released: any press now is a rising edge
+            if w.reset && neutral && active == 0 {
+                latched = 0;
+            }
+            let mut inhibit_bits = 0;
+            for (on, bit) in [
+                (!w.standing, inhibit::NOT_STANDING),
+                (w.sitting, inhibit::SITTING),
+                (!w.lever, inhibit::LEVER_UNLOCKED),
+                (w.emergency, inhibit::EMERGENCY),
+                (
+                    w.intent_flags & INTENT_AMBIGUOUS != 0,
+                    inhibit::INTENT_AMBIGUOUS,
+                ),
+                (latched != 0, inhibit::FAULT_LATCHED),
+            ] {
+                if on {
+                    inhibit_bits |= bit;
+                }
+            }
+            let permitted = inhibit_bits == 0 && active == 0;
+            let (state, mode) = match pre.state {
+                SafetyState::Armed if permitted => (SafetyState::Armed, DriveMode::Drive),
+                SafetyState::Armed | SafetyState::Stopping => (
+                    SafetyState::Stopping,
+                    if w.emergency {
+                        DriveMode::QuickStop
+                    } else {
+                        DriveMode::ControlledStop
+                    },
+                ),
+                _ if permitted => (SafetyState::Arming, DriveMode::Disabled),
+                _ => (SafetyState::Inhibited, DriveMode::Disabled),
+            };
+            let v = match mode {
+                DriveMode::Drive => pre.v_mps, // intent unchanged at 0.4, already reached
+                DriveMode::ControlledStop => pre.v_mps - c.a_stop_mps2 * dt,
+                DriveMode::QuickStop => pre.v_mps - c.quick_stop_mps2 * dt,
+                DriveMode::Disabled => 0.0,
+            };
+            assert_eq!(out.active_faults, active, "active faults: {ctx}");
+            assert_eq!(out.latched_faults, latched, "latched faults: {ctx}");
+            assert_eq!(out.inhibit, inhibit_bits, "inhibit: {ctx}");
+            assert_eq!((out.state, out.mode), (state, mode), "state: {ctx}");
+            assert!(
+                (out.v_mps - v).abs() < 1e-12,
+                "speed {} vs {v}: {ctx}",
+                out.v_mps
+            );
+            assert_eq!(
+                out.brake_release,
+                matches!(state, SafetyState::Armed | SafetyState::Stopping),
+                "brake: {ctx}"
+            );
+            checked += 1;
+        }
     }
-    let out = s.step(&inputs, t);
-    assert_ne!(out.inhibit & inhibit::INTENT_INVALID, 0);
-    assert_ne!(out.state, SafetyState::Armed);
+    assert_eq!(checked, 5 * 1024);
 }
 
-#[test]
-fn a_stamp_from_the_future_is_not_fresh() {
-    let (mut s, t) = armed();
-    let mut inputs = standing(t, 0.0);
-    if let Some(w) = inputs.wheels.as_mut() {
-        w.header.stamp_ns = t + 1_000_000_000;
-    }
-    let out = s.step(&inputs, t);
-    assert_ne!(out.inhibit & inhibit::WHEELS_STALE, 0);
-}
+// ---- Property tests: invariants over random input sequences.
 
-#[test]
-fn posture_follows_the_end_switches() {
-    let mut s = Supervisor::new(SafetyConfig::default());
-    let mut t = 1_000_000_000;
-    let mut post = |st: bool, si: bool, t: u64| {
-        let i = Inputs {
-            switches: Some(switches(t, st, si, false)),
-            ..Inputs::default()
-        };
-        s.step(&i, t).posture
-    };
-    assert_eq!(post(false, true, t), Posture::Seated);
-    t += PERIOD;
-    assert_eq!(post(false, false, t), Posture::StandingUp);
-    t += PERIOD;
-    assert_eq!(post(true, false, t), Posture::Standing);
-    t += PERIOD;
-    assert_eq!(post(false, false, t), Posture::SittingDown);
-    t += PERIOD;
-    assert_eq!(post(false, true, t), Posture::Seated);
-}
-
-#[test]
-fn inhibit_names_name_every_set_bit() {
-    let names: Vec<_> = inhibit_names(inhibit::NOT_STANDING | inhibit::WHEELS_STALE).collect();
-    assert_eq!(names, ["not_standing", "wheels_stale"]);
-}
-
-/// One random cycle: which inputs are present and fresh, and what they say.
+/// A stretch of cycles with the same discrete world (so that arming and stops happen).
 #[derive(Debug, Clone)]
-struct Cycle {
-    gap_ns: u64,
-    standing: bool,
-    sitting: bool,
-    lever: bool,
-    switches_age_ns: u64,
-    intent_age_ns: u64,
-    wheels_age_ns: u64,
-    v: f64,
-    w: f64,
+struct Segment {
+    cycles: u32,
+    world: World,
+    /// Per stream: probability that a cycle's sample is stale.
+    stale_p: [f64; 3],
+    /// Gap between cycles [ns]: the period, or random.
+    gap_ns: Option<(u64, u64)>,
+    /// Restart this stream's publisher at the segment start.
+    restart: Option<usize>,
 }
 
-fn cycle() -> impl Strategy<Value = Cycle> {
-    (
-        prop_oneof![Just(PERIOD), 0u64..20_000_000],
-        prop::bool::weighted(0.9),
-        prop::bool::weighted(0.05),
-        prop::bool::weighted(0.9),
-        prop_oneof![9 => Just(0u64), 1 => 0u64..30_000_000],
-        prop_oneof![9 => Just(0u64), 1 => 0u64..30_000_000],
-        prop_oneof![9 => Just(0u64), 1 => 0u64..30_000_000],
-        prop_oneof![3 => Just(0.0), 1 => -2.0f64..2.0, 1 => Just(f64::NAN)],
-        prop_oneof![3 => Just(0.0), 1 => -3.0f64..3.0],
+fn segment() -> impl Strategy<Value = Segment> {
+    let world = (
+        (
+            prop::bool::weighted(0.93),
+            prop::bool::weighted(0.02),
+            prop::bool::weighted(0.96),
+            prop::bool::weighted(0.01),
+            prop::bool::weighted(0.2),
+            prop::bool::weighted(0.98),
+        ),
+        (
+            prop_oneof![6 => Just(0.0), 6 => -1.0f64..1.5, 1 => Just(f64::NAN), 1 => Just(f64::INFINITY)],
+            prop_oneof![3 => Just(0.0), 1 => -2.0f64..2.0],
+            prop_oneof![80 => Just(0u8), 1 => Just(INTENT_AMBIGUOUS), 1 => Just(INTENT_INPUT_INVALID)],
+            prop_oneof![40 => Just(200.0), 1 => Just(0.0)],
+            prop::bool::weighted(0.01),
+            prop_oneof![100 => Just(0u8), 1 => 1u8..4],
+            prop::bool::weighted(0.98),
+        ),
     )
         .prop_map(
-            |(gap_ns, standing, sitting, lever, sa, ia, wa, v, w)| Cycle {
-                gap_ns,
+            |((standing, sitting, lever, emergency, reset, brake_ok), (v, w, flags, p, df, bus, follow))| World {
                 standing,
                 sitting,
                 lever,
-                switches_age_ns: sa,
-                intent_age_ns: ia,
-                wheels_age_ns: wa,
+                emergency,
+                reset,
+                brake_ok,
                 v,
                 w,
+                intent_flags: flags,
+                drive_pressure: p,
+                drive_fault: df,
+                bus_state: bus,
+                wheels_follow: follow,
             },
-        )
+        );
+    let stale = prop_oneof![40 => Just(0.0), 1 => Just(0.3), 1 => Just(1.0)];
+    (
+        1u32..400,
+        world,
+        prop::array::uniform3(stale),
+        prop_oneof![9 => Just(None), 1 => (0u64..20_000_000).prop_map(|g| Some((0, g)))],
+        prop_oneof![30 => Just(None), 1 => (0usize..3).prop_map(Some)],
+    )
+        .prop_map(|(cycles, world, stale_p, gap_ns, restart)| Segment {
+            cycles,
+            world,
+            stale_p,
+            gap_ns,
+            restart,
+        })
+}
+
+/// Cases for the sequence property test; `PROPTEST_CASES` overrides (cargo mutants uses few).
+fn cases() -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1000)
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(400))]
+    #![proptest_config(ProptestConfig::with_cases(cases()))]
 
+    /// About 4 million cycles in all: 1000 cases of on average 20 segments of 200 cycles.
     #[test]
-    fn invariants_hold_over_random_input_sequences(cycles in prop::collection::vec(cycle(), 1..600)) {
-        let cfg = SafetyConfig::default();
-        let mut s = Supervisor::new(cfg.clone());
-        let mut now = 1_000_000_000u64;
-        let mut prev_v = 0.0f64;
-        for c in &cycles {
-            now += c.gap_ns;
-            let inputs = Inputs {
-                switches: Some(switches(now - c.switches_age_ns.min(now), c.standing, c.sitting, c.lever)),
-                intent: Some(intent(now - c.intent_age_ns.min(now), c.v, c.w)),
-                wheels: Some(wheels(now - c.wheels_age_ns.min(now))),
-            };
-            let out = s.step(&inputs, now);
-            // never above the limits
-            prop_assert!(out.v_mps <= cfg.v_max_mps && out.v_mps >= -cfg.v_back_mps);
-            prop_assert!(out.omega_radps.abs() <= cfg.omega_max_radps);
-            // change per step bounded by the acceleration limits (dt is capped at 10 ms)
-            let dv = (out.v_mps - prev_v).abs();
-            if out.mode == DriveMode::ControlledStop {
-                prop_assert!(dv <= cfg.a_stop_mps2 * 0.01 + 1e-12);
-            } else if out.mode == DriveMode::Drive {
-                prop_assert!(dv <= cfg.a_max_mps2 * 0.01 + 1e-12);
+    fn invariants_hold_over_random_input_sequences(
+        segments in prop::collection::vec(segment(), 1..40),
+        seed in any::<u64>(),
+    ) {
+        let c = cfg();
+        let stale_ns = (c.stale_ms * 1e6) as u64;
+        let mut s = Supervisor::new(c.clone());
+        let mut f = Feed::new();
+        let mut now = T0;
+        let mut rng = seed | 1;
+        let mut rand01 = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut prev = s.step(&Inputs::default(), now);
+        // since when motion has been denied by what this test itself can see, and the speed then
+        let mut denied_since: Option<(f64, f64, f64)> = None;
+        // since when the intent has been neutral and fresh
+        let mut neutral_since: Option<u64> = None;
+        let mut reset_prev = false;
+        for seg in &segments {
+            if let Some(k) = seg.restart {
+                if let Some(e) = f.epoch.get_mut(k) {
+                    *e += 1;
+                }
             }
-            // motion only when every permission holds or a stop is in progress
-            if out.inhibit != 0 {
-                prop_assert!(out.mode != DriveMode::Drive);
+            for _ in 0..seg.cycles {
+                let gap = match seg.gap_ns {
+                    None => PERIOD,
+                    Some((lo, hi)) => lo + ((hi - lo) as f64 * rand01()) as u64,
+                };
+                now += gap;
+                let ages = seg.stale_p.map(|p| if rand01() < p { stale_ns + 1 + (rand01() * 3e7) as u64 } else { 0 });
+                let w = seg.world;
+                let inputs = f.inputs(&w, now, ages);
+                let out = s.step(&inputs, now);
+                f.last = Some(out);
+                let dt = (gap.min(10_000_000) as f64 * 1e-9).max(1e-4);
+                let fresh = ages.iter().all(|&a| a == 0);
+                let intent_ok = ages.get(1) == Some(&0);
+                let switches_ok = ages.first() == Some(&0);
+
+                // limits
+                prop_assert!(out.v_mps.is_finite() && out.omega_radps.is_finite());
+                prop_assert!(out.v_mps <= c.v_max_mps && out.v_mps >= -c.v_back_mps, "{out:?}");
+                prop_assert!(out.omega_radps.abs() <= c.omega_max_radps, "{out:?}");
+                // change per cycle
+                let dv = (out.v_mps - prev.v_mps).abs();
+                let dw = (out.omega_radps - prev.omega_radps).abs();
+                let (a, alpha) = match out.mode {
+                    DriveMode::Drive => (c.a_max_mps2, c.alpha_max_radps2),
+                    DriveMode::ControlledStop => (c.a_stop_mps2, c.alpha_stop_radps2),
+                    DriveMode::QuickStop => (c.quick_stop_mps2, c.alpha_stop_radps2 * c.quick_stop_mps2 / c.a_stop_mps2),
+                    // disabled from a standstill only
+                    DriveMode::Disabled => (0.0, 0.0),
+                };
+                prop_assert!(dv <= a * dt + 1e-12, "dv {dv} in {:?} (dt {dt}): {prev:?} -> {out:?}", out.mode);
+                prop_assert!(dw <= alpha * dt + 1e-12, "dw {dw} in {:?}: {prev:?} -> {out:?}", out.mode);
+                // a stop never speeds up
+                if out.mode != DriveMode::Drive {
+                    prop_assert!(out.v_mps.abs() <= prev.v_mps.abs() && out.omega_radps.abs() <= prev.omega_radps.abs());
+                }
+                // brakes released only while armed or stopping; at rest otherwise
+                if out.brake_release {
+                    prop_assert!(matches!(out.state, SafetyState::Armed | SafetyState::Stopping));
+                } else {
+                    prop_assert_eq!((out.v_mps, out.omega_radps), (0.0, 0.0));
+                }
+                // what this test can see for itself that denies motion
+                let denied = !fresh
+                    || !w.standing
+                    || w.sitting
+                    || !w.lever
+                    || w.emergency
+                    || w.drive_fault
+                    || w.bus_state >= 2
+                    || w.intent_flags != 0
+                    || !w.v.is_finite()
+                    || out.latched_faults != 0
+                    || out.active_faults != 0;
+                if denied {
+                    prop_assert!(out.mode != DriveMode::Drive, "drive while denied: {w:?} {out:?}");
+                    // stale input: slower this very cycle (or already at rest)
+                    if !fresh && prev.v_mps != 0.0 {
+                        prop_assert!(out.v_mps.abs() < prev.v_mps.abs());
+                    }
+                    // stop time as the core sees it: gaps are capped at 10 ms per cycle
+                    let (acc, v0, w0) = denied_since.get_or_insert((0.0, prev.v_mps.abs(), prev.omega_radps.abs()));
+                    *acc += dt;
+                    let worst = (*v0 / c.a_stop_mps2).max(*w0 / c.alpha_stop_radps2);
+                    if *acc > worst + 0.0101 {
+                        prop_assert_eq!((out.v_mps, out.omega_radps, out.brake_release), (0.0, 0.0, false));
+                    }
+                } else {
+                    denied_since = None;
+                }
+                // a latched fault clears only on a press of reset with neutral intent
+                if prev.latched_faults & !out.latched_faults != 0 {
+                    prop_assert!(switches_ok && intent_ok && w.reset && !reset_prev, "cleared without reset: {w:?}");
+                    prop_assert!(w.v.abs() <= c.neutral_v_mps && w.w.abs() <= c.neutral_omega_radps);
+                }
+                // arming only after the neutral hold
+                let neutral_now = intent_ok && w.v.abs() <= c.neutral_v_mps && w.w.abs() <= c.neutral_omega_radps;
+                if neutral_now { neutral_since.get_or_insert(now); } else { neutral_since = None; }
+                if out.state == SafetyState::Armed && prev.state != SafetyState::Armed {
+                    let held = neutral_since.map(|t| now - t).unwrap_or(0);
+                    prop_assert!(held as f64 >= c.neutral_hold_s * 1e9, "armed after {held} ns of neutral");
+                }
+                reset_prev = if switches_ok { w.reset } else { false };
+                prev = out;
             }
-            // brakes released only while armed or decelerating
-            if out.brake_release {
-                prop_assert!(matches!(out.state, SafetyState::Armed | SafetyState::Stopping));
-            } else {
-                prop_assert_eq!(out.v_mps, 0.0);
-            }
-            prop_assert!(out.v_mps.is_finite() && out.omega_radps.is_finite());
-            prev_v = out.v_mps;
         }
     }
 }

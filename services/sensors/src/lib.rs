@@ -36,22 +36,29 @@ pub struct Lines {
     pub reset: bool,
     /// Emergency active.
     pub emergency: bool,
+    /// Brake feedback: engaged.
+    pub brake_engaged: bool,
 }
 
+/// Number of digital input lines.
+const LINES: usize = 6;
+
 impl Lines {
-    fn bits(&self) -> [bool; 5] {
+    fn bits(&self) -> [bool; LINES] {
         [
             self.lever_locked,
             self.standing,
             self.sitting,
             self.reset,
             self.emergency,
+            self.brake_engaged,
         ]
     }
 }
 
-/// The state lines start in, and fall back to: the unsafe reading of every input.
-const UNSAFE: [bool; 5] = [false, false, false, false, true];
+/// The state lines start in, and fall back to: the unsafe reading of every input (brake
+/// feedback: released, which the supervisor must see contradicted before it trusts it).
+const UNSAFE: [bool; LINES] = [false, false, false, false, true, false];
 
 /// Acquisition state: frozen-code counters and the debouncers.
 #[derive(Debug, Clone)]
@@ -60,9 +67,9 @@ pub struct Acquisition {
     calibration: CalibrationConfig,
     last_code: [Option<i32>; CHANNELS],
     same_count: [u32; CHANNELS],
-    debounced: [bool; 5],
-    candidate: [bool; 5],
-    candidate_since_ns: [u64; 5],
+    debounced: [bool; LINES],
+    candidate: [bool; LINES],
+    candidate_since_ns: [u64; LINES],
 }
 
 impl Acquisition {
@@ -75,7 +82,7 @@ impl Acquisition {
             same_count: [0; CHANNELS],
             debounced: UNSAFE,
             candidate: UNSAFE,
-            candidate_since_ns: [0; 5],
+            candidate_since_ns: [0; LINES],
         }
     }
 
@@ -161,6 +168,7 @@ impl Acquisition {
             sitting: d[SwitchBit::Sitting as usize],
             reset: d[SwitchBit::Reset as usize],
             emergency: d[SwitchBit::Emergency as usize],
+            brake_engaged: d[SwitchBit::BrakeEngaged as usize],
             raw_bits,
         }
     }

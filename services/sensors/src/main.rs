@@ -53,6 +53,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 sitting: g.sitting,
                 reset: g.reset,
                 emergency: g.emergency,
+                brake_engaged: g.brake_engaged,
             });
         }
         // A wake without a new sample (its event came with an earlier one) is not a timeout:

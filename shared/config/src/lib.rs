@@ -242,6 +242,23 @@ pub struct SafetyConfig {
     pub neutral_omega_radps: f64,
     /// Any input older than this is missing [ms].
     pub stale_ms: f64,
+    /// Deceleration of a quick stop (emergency input) [m/s^2]: the most a standing user is
+    /// asked to bear, at least `a_stop_mps2` and at most 1.5.
+    pub quick_stop_mps2: f64,
+    /// Neither end-switch closed for longer than this is a fault: a transition takes less [s].
+    pub max_transition_s: f64,
+    /// Brake feedback may disagree with the commanded brake this long (engage time plus
+    /// debounce) before it is a fault [ms].
+    pub brake_mismatch_ms: f64,
+    /// Commanded and measured speed of a wheel may differ by this much [m/s]...
+    pub wheel_divergence_mps: f64,
+    /// ...for this long before it is a fault [ms].
+    pub wheel_divergence_ms: f64,
+    /// Drive pressure at or above this means the user touches the torso band; 0 turns the
+    /// presence check off.
+    pub contact_pressure: f64,
+    /// No torso contact for this long while standing: the user has left; brakes engage [s].
+    pub user_absent_s: f64,
     /// Brake-release output: `sim` (the plant's brake line) or `hardware` (GPIO).
     pub brake: Backend,
 }
@@ -260,6 +277,13 @@ impl Default for SafetyConfig {
             neutral_v_mps: 0.02,
             neutral_omega_radps: 0.05,
             stale_ms: 10.0,
+            quick_stop_mps2: 1.5,
+            max_transition_s: 5.0,
+            brake_mismatch_ms: 100.0,
+            wheel_divergence_mps: 0.2,
+            wheel_divergence_ms: 300.0,
+            contact_pressure: 50.0,
+            user_absent_s: 1.0,
             brake: Backend::Sim,
         }
     }
@@ -538,6 +562,34 @@ impl Config {
             0.5,
         );
         c.range("safety.stale_ms", f.stale_ms, 1.0, 100.0);
+        c.range("safety.quick_stop_mps2", f.quick_stop_mps2, 0.1, 1.5);
+        c.at_most(
+            "safety.a_stop_mps2",
+            f.a_stop_mps2,
+            "safety.quick_stop_mps2",
+            f.quick_stop_mps2,
+        );
+        c.range("safety.max_transition_s", f.max_transition_s, 0.5, 60.0);
+        c.range(
+            "safety.brake_mismatch_ms",
+            f.brake_mismatch_ms,
+            10.0,
+            5000.0,
+        );
+        c.range(
+            "safety.wheel_divergence_mps",
+            f.wheel_divergence_mps,
+            0.01,
+            2.0,
+        );
+        c.range(
+            "safety.wheel_divergence_ms",
+            f.wheel_divergence_ms,
+            10.0,
+            5000.0,
+        );
+        c.range("safety.contact_pressure", f.contact_pressure, 0.0, 10000.0);
+        c.range("safety.user_absent_s", f.user_absent_s, 0.1, 60.0);
         c.at_most(
             "safety.v_back_mps",
             f.v_back_mps,

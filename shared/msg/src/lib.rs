@@ -9,7 +9,9 @@
 use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
 
+mod bits;
 mod names;
+pub use bits::{fault, inhibit, names_of};
 pub use names::*;
 
 /// Number of pressure channels on the torso band (bar order 0..9).
@@ -96,6 +98,8 @@ pub struct Switches {
     pub reset: bool,
     /// The emergency input is active (unsafe when true).
     pub emergency: bool,
+    /// The brake feedback line reads engaged.
+    pub brake_engaged: bool,
     /// Raw, undebounced lines; bit order as [`SwitchBit`].
     pub raw_bits: u8,
 }
@@ -114,6 +118,8 @@ pub enum SwitchBit {
     Reset = 3,
     /// Emergency input.
     Emergency = 4,
+    /// Brake feedback: engaged.
+    BrakeEngaged = 5,
 }
 
 /// Bar region of an intent, as decided by the intention mapper.
@@ -297,11 +303,11 @@ pub struct SafetyStatus {
     pub state: u8,
     /// [`Posture`] as u8.
     pub posture: u8,
-    /// Bits of [`Inhibit`] that currently withhold motion.
+    /// Bits of [`inhibit`] that currently withhold motion.
     pub inhibit: u32,
-    /// Bits of [`Fault`] active now.
+    /// Bits of [`fault`] whose condition holds now.
     pub active_faults: u32,
-    /// Bits of [`Fault`] latched until reset.
+    /// Bits of [`fault`] latched until the reset input is pressed with neutral intent.
     pub latched_faults: u32,
 }
 
@@ -464,6 +470,8 @@ pub struct SimGpio {
     pub reset: bool,
     /// Emergency active.
     pub emergency: bool,
+    /// Brake feedback line: engaged.
+    pub brake_engaged: bool,
 }
 
 /// The brake-release output line as driven by the supervisor.
@@ -525,4 +533,6 @@ pub struct SimTruth {
     pub user_present: bool,
     /// The scenario's user script has finished.
     pub script_done: bool,
+    /// Bit i set: the sim has injected the scenario's fault i (plant faults only).
+    pub injected: u32,
 }
