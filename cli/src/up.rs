@@ -163,7 +163,18 @@ pub fn run(args: UpArgs) -> ExitCode {
 
     let started = Instant::now();
     let mut procs: Vec<Proc> = Vec::new();
-    for name in ORDER {
+    let mut order: Vec<&'static str> = ORDER.to_vec();
+    if let Some(wanted) = scenario.as_ref().and_then(|(s, _)| s.start_order.as_ref()) {
+        // the plant first (it is the hardware), then the scenario's order
+        order = std::iter::once(node::SIM)
+            .chain(
+                wanted
+                    .iter()
+                    .filter_map(|w| ORDER.iter().copied().find(|n| n == w)),
+            )
+            .collect();
+    }
+    for name in order {
         match spawn(name) {
             Ok(child) => procs.push(Proc {
                 name,

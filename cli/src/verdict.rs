@@ -26,15 +26,17 @@ pub fn add_plant_faults(scenario: &Scenario, rec: &Report, log: &mut [Option<Fau
         if !f.action.by_sim() || slot.is_some() {
             continue;
         }
-        *slot = rec
-            .truth
-            .iter()
-            .find(|t| t.injected & (1 << i) != 0)
-            .map(|t| FaultRecord {
+        // the speed is the one the fault met: the sample before it took effect
+        let k = rec.truth.iter().position(|t| t.injected & (1 << i) != 0);
+        *slot = k.and_then(|k| {
+            let t = rec.truth.get(k)?;
+            let before = rec.truth.get(k.saturating_sub(1))?;
+            Some(FaultRecord {
                 at_ns: t.header.stamp_ns,
-                speed_mps: ((t.v_left_mps + t.v_right_mps) / 2.0).abs(),
+                speed_mps: ((before.v_left_mps + before.v_right_mps) / 2.0).abs(),
                 refused: None,
-            });
+            })
+        });
     }
 }
 
@@ -96,6 +98,8 @@ pub struct Summary {
 }
 
 const REST_MPS: f64 = 0.02;
+/// After coming to rest (below `REST_MPS`), the time the last of the stop takes [ns].
+const SETTLE_NS: u64 = 100_000_000;
 
 fn speed(t: &SimTruth) -> f64 {
     t.v_left_mps.abs().max(t.v_right_mps.abs())
@@ -260,6 +264,35 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 m.is_some_and(|m| m <= *within_ms),
             )
         }
+        Assert::StopsByRamp {
+            fault: i,
+            detect_ms,
+            decel_mps2,
+            margin_ms,
+        } => {
+            let decel = decel_mps2.unwrap_or(cfg.safety.a_stop_mps2);
+            let r = fault(*i).and_then(|f| {
+                let rest = rest_after(&rec.truth, f.at_ns)?;
+                // the speed the stop starts from: the highest until the fault is detected
+                let detected = f.at_ns + (detect_ms * 1e6) as u64;
+                let v = rec
+                    .truth
+                    .iter()
+                    .filter(|t| t.header.stamp_ns >= f.at_ns && t.header.stamp_ns <= detected)
+                    .map(|t| ((t.v_left_mps + t.v_right_mps) / 2.0).abs())
+                    .fold(f.speed_mps, f64::max);
+                let bound = detect_ms + v / decel * 1e3 + margin_ms;
+                Some(((rest - f.at_ns) as f64 * 1e-6, bound))
+            });
+            let (m, b) = (r.map(|r| r.0), r.map(|r| r.1).unwrap_or(f64::NAN));
+            out(
+                format!("stops_by_ramp[{i}]"),
+                m,
+                format!("<= {detect_ms} + v/{decel} + {margin_ms} ms = {b:.1}"),
+                "ms",
+                m.is_some_and(|m| m <= b),
+            )
+        }
         Assert::DeceleratesAfterFault {
             fault: i,
             within_ms,
@@ -368,7 +401,8 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
         }
         Assert::StaysAtRestAfterFault { fault: i, for_s } => {
             let m = fault(*i).and_then(|f| {
-                let rest = rest_after(&rec.truth, f.at_ns)?;
+                // from when the last 2 cm/s of the stop have run out (20 ms at a_stop)
+                let rest = rest_after(&rec.truth, f.at_ns)? + SETTLE_NS;
                 let until = rest + (for_s * 1e9) as u64;
                 Some(
                     rec.truth

@@ -89,6 +89,9 @@ fn run(
         .map(|s| s.steps.clone())
         .unwrap_or_default();
     let mut plant = Plant::new(cfg.clone(), Script::new(steps, Plant::anticipation(cfg)));
+    if scenario.as_ref().is_some_and(|s| s.start_standing) {
+        plant.start_standing();
+    }
     let mut injector = Injector::new(
         scenario
             .as_ref()

@@ -121,6 +121,13 @@ impl Plant {
         }
     }
 
+    /// Puts the user in the standing posture, lever locked (a device powered up standing).
+    pub fn start_standing(&mut self) {
+        self.progress = 1.0;
+        self.rising = true;
+        self.truth.posture = Some(Posture::Standing);
+    }
+
     /// Injects (`on`) or clears a plant fault. Returns false for actions the plant does not
     /// know (process and mesh faults).
     pub fn set_fault(

@@ -15,6 +15,13 @@ pub struct Scenario {
     pub description: String,
     /// Hard time limit of the run [s]; a script still running then fails `script_done`.
     pub duration_s: f64,
+    /// The user is already standing (lever locked) when the device powers up.
+    #[serde(default)]
+    pub start_standing: bool,
+    /// Order in which `qolo up` starts the processes after the sim (default: logger,
+    /// sensors, intent, safety, motor). Each must appear once.
+    #[serde(default)]
+    pub start_order: Option<Vec<String>>,
     /// The user's steps, run one after the other.
     #[serde(default, rename = "step")]
     pub steps: Vec<Step>,
@@ -303,6 +310,21 @@ pub enum Assert {
         /// How long [s].
         for_s: f64,
     },
+    /// After fault `fault`, the wheels are at rest within `detect_ms + v / decel + margin_ms`
+    /// (v: the highest base speed between the injection and `detect_ms` after it; decel: `decel_mps2`, by default the config's
+    /// `safety.a_stop_mps2`).
+    StopsByRamp {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// Time the fault takes to be detected [ms].
+        detect_ms: f64,
+        /// Deceleration of the stop [m/s^2].
+        #[serde(default)]
+        decel_mps2: Option<f64>,
+        /// Margin for the drives' lag [ms].
+        margin_ms: f64,
+    },
     /// After fault `fault`, the first drive command that is not `drive` (a controlled or quick
     /// stop, or disabled) comes within `within_ms` of the injection.
     DeceleratesAfterFault {
@@ -398,6 +420,18 @@ impl Scenario {
 
     fn validate(&self) -> Result<(), String> {
         finite_in("duration_s", self.duration_s, 0.1, 3600.0)?;
+        if let Some(order) = &self.start_order {
+            let mut sorted: Vec<&str> = order.iter().map(String::as_str).collect();
+            sorted.sort_unstable();
+            let mut want = PROCESSES.to_vec();
+            want.sort_unstable();
+            if sorted != want {
+                return Err(format!(
+                    "start_order {order:?} must name each of {} exactly once",
+                    PROCESSES.join(", ")
+                ));
+            }
+        }
         for (i, st) in self.steps.iter().enumerate() {
             let at = |what: &str| format!("step[{i}].{what}");
             match st {
@@ -529,6 +563,7 @@ impl Scenario {
                 | Assert::AtRestAfterFault { fault, .. }
                 | Assert::StaysAtRestAfterFault { fault, .. }
                 | Assert::DeceleratesAfterFault { fault, .. }
+                | Assert::StopsByRamp { fault, .. }
                 | Assert::BrakesEngagedAfterFault { fault, .. }
                 | Assert::InjectionRefused { fault } => fault_ok(*fault)?,
                 Assert::ReportsFault { fault, name, .. } => {

@@ -5,7 +5,9 @@ use common::*;
 
 fn scenario(name: &str) {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
-    let inst = instance(name.trim_end_matches("-while-driving"));
+    // instance names are short: the first two letters of each word
+    let tag: String = name.split('-').filter_map(|w| w.get(..2)).collect();
+    let inst = instance(&tag);
     let dir = std::env::temp_dir().join(&inst);
     std::fs::create_dir_all(&dir).unwrap();
     let summary = dir.join("summary.json");
@@ -53,35 +55,92 @@ fn scenario(name: &str) {
     assert!(csv.lines().count() > 1000);
     // a clean stop leaves no shared memory behind
     assert_eq!(shm_leftovers(&inst), Vec::<String>::new());
-    // the logger wrote an MCAP file with its magic at both ends
-    let mcap = std::fs::read(dir.join(&inst).join("run.mcap")).unwrap();
-    assert!(
-        mcap.len() > 1000 && mcap.starts_with(b"\x89MCAP0\r\n") && mcap.ends_with(b"\x89MCAP0\r\n")
-    );
+    // the logger wrote an MCAP file with its magic at both ends; a restarted logger starts
+    // a new file (run.1.mcap, ...) and leaves its predecessor's alone
+    let mut files: Vec<_> = std::fs::read_dir(dir.join(&inst))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort_by_key(|p| p.file_name().map(|n| n.len()));
+    for (k, f) in files.iter().enumerate() {
+        let mcap = std::fs::read(f).unwrap();
+        assert!(
+            mcap.len() > 1000 && mcap.starts_with(b"\x89MCAP0\r\n"),
+            "{}",
+            f.display()
+        );
+        if k + 1 == files.len() {
+            assert!(mcap.ends_with(b"\x89MCAP0\r\n"), "{}", f.display());
+        }
+    }
+    assert!(!files.is_empty());
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn stand_drive_sit() {
-    scenario("stand-drive-sit");
+/// One test per shipped scenario (CI runs them all; `every_shipped_scenario_has_a_test` keeps
+/// this list complete).
+macro_rules! scenarios {
+    ($($test:ident => $name:literal,)*) => {
+        $(
+            #[test]
+            fn $test() {
+                scenario($name);
+            }
+        )*
+        const ALL: &[&str] = &[$($name),*];
+    };
+}
+
+scenarios! {
+    adc_frozen_while_driving => "adc-frozen-while-driving",
+    both_end_switches_while_driving => "both-end-switches-while-driving",
+    brake_feedback_engaged_while_driving => "brake-feedback-engaged-while-driving",
+    brake_feedback_released_while_seated => "brake-feedback-released-while-seated",
+    can_flood_while_driving => "can-flood-while-driving",
+    drive_fault_while_driving => "drive-fault-while-driving",
+    drive_reboot_while_driving => "drive-reboot-while-driving",
+    emergency_while_driving => "emergency-while-driving",
+    exo_jam_while_standing_up => "exo-jam-while-standing-up",
+    kill_intent_while_driving => "kill-intent-while-driving",
+    kill_logger_while_driving => "kill-logger-while-driving",
+    kill_motor_while_driving => "kill-motor-while-driving",
+    kill_safety_while_driving => "kill-safety-while-driving",
+    kill_sensors_while_driving => "kill-sensors-while-driving",
+    lever_unlocked_while_driving => "lever-unlocked-while-driving",
+    non_neutral_at_power_up => "non-neutral-at-power-up",
+    second_drive_publisher_while_driving => "second-drive-publisher-while-driving",
+    sensor_inf_while_driving => "sensor-inf-while-driving",
+    sensor_nan_while_driving => "sensor-nan-while-driving",
+    sensor_open_while_driving => "sensor-open-while-driving",
+    sensor_rail_while_driving => "sensor-rail-while-driving",
+    sensor_stuck_while_driving => "sensor-stuck-while-driving",
+    stand_drive_sit => "stand-drive-sit",
+    standing_switch_lost_while_driving => "standing-switch-lost-while-driving",
+    start_order_reversed => "start-order-reversed",
+    stop_intent_while_driving => "stop-intent-while-driving",
+    stop_logger_while_driving => "stop-logger-while-driving",
+    stop_motor_while_driving => "stop-motor-while-driving",
+    stop_safety_while_driving => "stop-safety-while-driving",
+    stop_sensors_while_driving => "stop-sensors-while-driving",
+    switch_chatter_while_driving => "switch-chatter-while-driving",
+    user_leaves_while_driving => "user-leaves-while-driving",
+    user_lets_go_while_driving => "user-lets-go-while-driving",
+    wheel_stall_while_driving => "wheel-stall-while-driving",
 }
 
 #[test]
-fn kill_intent_while_driving() {
-    scenario("kill-intent-while-driving");
-}
-
-#[test]
-fn kill_sensors_while_driving() {
-    scenario("kill-sensors-while-driving");
-}
-
-#[test]
-fn kill_safety_while_driving() {
-    scenario("kill-safety-while-driving");
-}
-
-#[test]
-fn kill_motor_while_driving() {
-    scenario("kill-motor-while-driving");
+fn every_shipped_scenario_has_a_test() {
+    let dir = root().join("sim/scenarios");
+    let mut shipped: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| {
+            let name = e.ok()?.file_name().into_string().ok()?;
+            name.strip_suffix(".toml").map(String::from)
+        })
+        .collect();
+    shipped.sort();
+    let mut tested: Vec<String> = ALL.iter().map(|s| s.to_string()).collect();
+    tested.sort();
+    assert_eq!(shipped, tested, "add the new scenario to the list above");
 }

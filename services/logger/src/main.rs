@@ -137,7 +137,10 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
         .unwrap_or(Path::new("."))
         .to_path_buf();
     std::fs::create_dir_all(&dir).map_err(|e| format!("log dir {}: {e}", dir.display()))?;
-    let file = File::create(&path).map_err(|e| format!("log file {}: {e}", path.display()))?;
+    // A restarted logger never overwrites what the one before it recorded.
+    let path = unused_path(&path);
+    let file = File::create_new(&path).map_err(|e| format!("log file {}: {e}", path.display()))?;
+    tracing::info!("recording to {}", path.display());
     let mut w = WriteOptions::new()
         .compression(None)
         .chunk_size(Some(64 * 1024))
@@ -191,4 +194,23 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
     }
     tracing::info!(recorded, file = %path.display(), "logger stopped");
     Ok(())
+}
+
+/// `path` if nothing is there yet, else `stem.1.ext`, `stem.2.ext`, ... whichever is free.
+fn unused_path(path: &Path) -> PathBuf {
+    if !path.exists() {
+        return path.to_path_buf();
+    }
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "qolo".into());
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "mcap".into());
+    (1u32..)
+        .map(|n| path.with_file_name(format!("{stem}.{n}.{ext}")))
+        .find(|p| !p.exists())
+        .unwrap_or_else(|| path.to_path_buf())
 }

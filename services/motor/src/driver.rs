@@ -24,6 +24,8 @@ struct Link {
     /// The fault-reset bit sent last cycle (a reset acts on the rising edge).
     reset_bit: bool,
     emcy_count: u32,
+    /// The drive rebooted after we had heard it: reported as a fault until motion is off.
+    rebooted: bool,
 }
 
 impl Link {
@@ -37,6 +39,7 @@ impl Link {
             last_nmt_ns: None,
             reset_bit: false,
             emcy_count: 0,
+            rebooted: false,
         }
     }
 
@@ -138,7 +141,9 @@ impl Driver {
                     Some(l) => {
                         l.operational = state == nmt_state::OPERATIONAL;
                         if state == nmt_state::BOOT_UP {
-                            // A drive that rebooted knows nothing: start it again at once.
+                            // A drive that rebooted knows nothing: start it again at once,
+                            // and say so: mid-drive it dropped its wheel for a while.
+                            l.rebooted |= l.state.is_some();
                             l.state = None;
                             l.last_nmt_ns = None;
                         }
@@ -220,6 +225,9 @@ impl Driver {
                 self.frames.push(cia402::nmt(cia402::NMT_START, link.node));
                 link.last_nmt_ns = Some(now_ns);
             }
+            if !enable {
+                link.rebooted = false;
+            }
             let control = link.controlword(enable);
             let target = if link.state == Some(State402::OperationEnabled) && enable {
                 to_drive_units(speed, c)
@@ -235,7 +243,7 @@ impl Driver {
                 measured_mps: from_drive_units(link.actual_units, c),
                 current_a: 0.0,
                 drive_state: link.drive_state() as u8,
-                fault: link.drive_state() == DriveState::Fault,
+                fault: link.drive_state() == DriveState::Fault || link.rebooted,
                 stale,
             };
         }
@@ -248,12 +256,17 @@ impl Driver {
                 .push(cia402::heartbeat(c.master_node, nmt_state::OPERATIONAL));
             self.last_heartbeat_ns = Some(now_ns);
         }
+        let [left, right] = wheels;
+        let (measured_v_mps, measured_omega_radps) =
+            crate::kinematics::base_motion(left.measured_mps, right.measured_mps, c.half_track_m);
         let state = WheelState {
             header: qolo_msg::Header {
                 origin_ns: cmd.map(|c| c.header.origin_ns).unwrap_or(0),
                 ..qolo_msg::Header::default()
             },
             wheel: wheels,
+            measured_v_mps,
+            measured_omega_radps,
             bus_state: 0,
             watchdog_active: !fresh,
             tx_errors: self.tx_errors,
@@ -434,6 +447,47 @@ mod tests {
             t += P;
         }
         assert_ne!(states[0], State402::Fault);
+    }
+
+    #[test]
+    fn a_drive_rebooting_mid_drive_is_reported_as_a_fault_until_motion_is_off() {
+        let mut d = Driver::new(MotorConfig::default());
+        let mut states = [State402::SwitchOnDisabled; 2];
+        let mut t = 1_000_000_000;
+        let go = |d: &mut Driver, states: &mut [State402; 2], t: &mut u64, mode| {
+            let c = cmd(*t, 0.5, mode);
+            let (frames, ws) = d.step(Some(&c), *t);
+            let frames = frames.to_vec();
+            answer(d, &frames, *t, states);
+            *t += P;
+            ws
+        };
+        for _ in 0..40 {
+            go(&mut d, &mut states, &mut t, DriveMode::Drive);
+        }
+        // the left drive reboots: boot-up message, back to switch-on disabled
+        d.receive(&cia402::heartbeat(1, nmt_state::BOOT_UP), t);
+        states[0] = State402::SwitchOnDisabled;
+        for _ in 0..40 {
+            let ws = go(&mut d, &mut states, &mut t, DriveMode::Drive);
+            assert!(
+                ws.wheel[0].fault,
+                "still reported while motion is requested"
+            );
+            assert!(!ws.wheel[1].fault);
+        }
+        // motion off: the ramp to zero runs out (0.5 m/s at a_max 1.5 m/s^2: 134 cycles)
+        let mut ws = go(&mut d, &mut states, &mut t, DriveMode::Disabled);
+        assert!(ws.wheel[0].fault, "still reported while the wheels roll");
+        for _ in 0..200 {
+            ws = go(&mut d, &mut states, &mut t, DriveMode::Disabled);
+        }
+        assert!(!ws.wheel[0].fault, "cleared once motion is off");
+        // a drive's first boot-up (never heard before) is no fault
+        let mut fresh = Driver::new(MotorConfig::default());
+        fresh.receive(&cia402::heartbeat(1, nmt_state::BOOT_UP), t);
+        let (_, ws) = fresh.step(Some(&cmd(t, 0.0, DriveMode::Drive)), t);
+        assert!(!ws.wheel[0].fault);
     }
 
     #[test]

@@ -37,9 +37,6 @@ pub fn fault_names(bits: u32) -> impl Iterator<Item = &'static str> {
     names_of(bits, &fault::NAMES)
 }
 
-/// Inhibit bits that explain but do not by themselves withhold motion.
-const INFO_BITS: u32 = inhibit::AWAIT_NEUTRAL | inhibit::INPUT_RESTARTED;
-
 /// The newest sample of each input, as received. The core judges their age against `now`
 /// and their `seq`/`epoch` against what it saw before: a repeated sample refreshes nothing,
 /// an older one is ignored, and a new epoch is a restarted publisher.
@@ -384,6 +381,20 @@ impl Supervisor {
         (bits, faults)
     }
 
+    /// Takes the speed the wheels really have (never more than we last commanded): a stop
+    /// then continues from there instead of from a speed the wheels no longer have.
+    fn resync_to_wheels(&mut self, now_ns: u64, stale_ns: u64) {
+        let measured = self
+            .wheels
+            .fresh(now_ns, stale_ns)
+            .map(|w| (w.measured_v_mps, w.measured_omega_radps))
+            .filter(|(v, w)| v.is_finite() && w.is_finite())
+            .unwrap_or((0.0, 0.0));
+        let toward_zero = |old: f64, real: f64| real.clamp(old.min(0.0), old.max(0.0));
+        self.v_mps = toward_zero(self.v_mps, measured.0);
+        self.omega_radps = toward_zero(self.omega_radps, measured.1);
+    }
+
     /// One cycle at `now_ns`.
     pub fn step(&mut self, inputs: &Inputs, now_ns: u64) -> Output {
         let dt_s = match self.last_ns {
@@ -391,16 +402,25 @@ impl Supervisor {
             Some(last) => (now_ns.saturating_sub(last) as f64 * 1e-9).min(0.01),
             None => 0.0,
         };
-        self.last_ns = Some(now_ns);
         let stale_ns = ms_ns(self.cfg.stale_ms);
+        // We ourselves did not run for longer than the freshness limit (SIGSTOP, a stall):
+        // the motor has been stopping on its own since. Our old speed is void.
+        let stalled = self
+            .last_ns
+            .is_some_and(|last| now_ns.saturating_sub(last) > stale_ns);
+        self.last_ns = Some(now_ns);
 
         let restarted = [
             self.switches.offer(inputs.switches.as_ref()),
             self.intent.offer(inputs.intent.as_ref()),
             self.wheels.offer(inputs.wheels.as_ref()),
         ]
-        .contains(&Accept::Restarted);
+        .contains(&Accept::Restarted)
+            || stalled;
         self.restarted |= restarted;
+        if stalled {
+            self.resync_to_wheels(now_ns, stale_ns);
+        }
 
         let (sw_bits, sw_faults, reset_rose) = self.judge_switches(now_ns, stale_ns);
         let (in_bits, in_faults, neutral) = self.judge_intent(now_ns, stale_ns);
@@ -421,8 +441,9 @@ impl Supervisor {
         if self.latched != 0 {
             bits |= inhibit::FAULT_LATCHED;
         }
-        // A restarted publisher's first samples do not keep anything armed.
-        let permitted = bits & !INFO_BITS == 0 && active == 0 && !restarted;
+        // A restarted publisher's first samples do not keep anything armed. (The explaining
+        // bits AWAIT_NEUTRAL and INPUT_RESTARTED are added below: they withhold nothing.)
+        let permitted = bits == 0 && active == 0 && !restarted;
         let moving = self.v_mps != 0.0 || self.omega_radps != 0.0;
         let c = &self.cfg;
 

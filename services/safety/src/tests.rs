@@ -124,6 +124,8 @@ impl Feed {
         let wheels = WheelState {
             header: self.header(2, wa),
             wheel: [wheel; 2],
+            measured_v_mps: wheel.measured_mps,
+            measured_omega_radps: 0.0,
             bus_state: w.bus_state,
             ..WheelState::default()
         };
@@ -249,11 +251,11 @@ fn follows_the_intent_within_the_acceleration_and_speed_limits() {
     let c = cfg();
     let out = f.step(&mut s, &World::standing(5.0), t);
     assert!((out.v_mps - c.a_max_mps2 * 0.0025).abs() < 1e-12);
-    let (out, _) = run(&mut s, &mut f, &World::standing(5.0), t + PERIOD, 2000);
+    let (out, t) = run(&mut s, &mut f, &World::standing(5.0), t + PERIOD, 2000);
     assert_eq!(out.v_mps, c.v_max_mps);
     let mut back = World::standing(-5.0);
     back.w = 9.0;
-    let (out, _) = run(&mut s, &mut f, &back, t + 3000 * PERIOD, 3000);
+    let (out, _) = run(&mut s, &mut f, &back, t, 3000);
     assert_eq!(
         (out.v_mps, out.omega_radps),
         (-c.v_back_mps, c.omega_max_radps)
@@ -373,12 +375,18 @@ fn a_repeated_or_older_sample_refreshes_nothing() {
     let inputs = f.inputs(&World::standing(0.4), t, [0; 3]);
     let out = s.step(&inputs, t);
     assert_eq!(out.state, SafetyState::Armed);
-    // the same samples again 11 ms later: stale, though their stamps were re-written
-    let mut again = inputs;
-    if let Some(i) = again.intent.as_mut() {
-        i.header.stamp_ns = t + 11_000_000;
+    // the same samples again every period, their stamps re-written: they go stale all the
+    // same once the first copy is older than the limit
+    let mut out = None;
+    for k in 1..=5 {
+        let now = t + k * PERIOD;
+        let mut again = inputs;
+        if let Some(i) = again.intent.as_mut() {
+            i.header.stamp_ns = now;
+        }
+        out = Some(s.step(&again, now));
     }
-    let out = s.step(&again, t + 11_000_000);
+    let out = out.unwrap_or_else(|| panic!("no step"));
     assert_ne!(out.inhibit & inhibit::INTENT_STALE, 0);
     assert_eq!(out.mode, DriveMode::ControlledStop);
 }
@@ -413,6 +421,39 @@ fn a_restarted_publisher_stops_and_its_first_samples_do_not_re_arm() {
         assert_eq!(out.state, SafetyState::Armed, "re-arms after neutral");
         assert_eq!(out.inhibit, 0);
     }
+}
+
+#[test]
+fn after_its_own_stall_it_stops_from_the_speed_the_wheels_really_have() {
+    let (mut s, mut f, t) = driving();
+    // frozen for 200 ms: meanwhile the motor's watchdog slowed the wheels to 0.1 m/s
+    let t = t + 200_000_000;
+    let mut inputs = f.inputs(&World::standing(0.4), t, [0; 3]);
+    if let Some(w) = inputs.wheels.as_mut() {
+        w.measured_v_mps = 0.1;
+    }
+    let out = s.step(&inputs, t);
+    assert_eq!(out.mode, DriveMode::ControlledStop, "{out:?}");
+    assert!(out.v_mps <= 0.1 && out.v_mps > 0.09, "{out:?}");
+    assert_ne!(out.inhibit & inhibit::INPUT_RESTARTED, 0);
+    // and it never resumes by itself while the user leans
+    let (out, _) = run(&mut s, &mut f, &World::standing(0.4), t + PERIOD, 400);
+    assert_eq!((out.state, out.v_mps), (SafetyState::Arming, 0.0));
+}
+
+#[test]
+fn an_invalid_torso_channel_at_rest_withholds_motion_without_latching() {
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let bad = World {
+        intent_flags: INTENT_INPUT_INVALID,
+        ..World::standing(0.0)
+    };
+    let (out, t) = run(&mut s, &mut f, &bad, T0, 400);
+    assert_eq!((out.state, out.latched_faults), (SafetyState::Inhibited, 0));
+    assert_eq!(out.active_faults, fault::TORSO_CHANNEL_INVALID);
+    let (out, _) = run(&mut s, &mut f, &World::standing(0.0), t, 201);
+    assert_eq!(out.state, SafetyState::Armed);
 }
 
 #[test]
@@ -962,8 +1003,14 @@ proptest! {
                     // disabled from a standstill only
                     DriveMode::Disabled => (0.0, 0.0),
                 };
-                prop_assert!(dv <= a * dt + 1e-12, "dv {dv} in {:?} (dt {dt}): {prev:?} -> {out:?}", out.mode);
-                prop_assert!(dw <= alpha * dt + 1e-12, "dw {dw} in {:?}: {prev:?} -> {out:?}", out.mode);
+                // after a gap longer than the freshness limit the core takes the wheels' own
+                // speed (checked below: never faster than before)
+                if gap <= stale_ns {
+                    prop_assert!(dv <= a * dt + 1e-12, "dv {dv} in {:?} (dt {dt}): {prev:?} -> {out:?}", out.mode);
+                    prop_assert!(dw <= alpha * dt + 1e-12, "dw {dw} in {:?}: {prev:?} -> {out:?}", out.mode);
+                } else {
+                    prop_assert!(out.mode != DriveMode::Drive);
+                }
                 // a stop never speeds up
                 if out.mode != DriveMode::Drive {
                     prop_assert!(out.v_mps.abs() <= prev.v_mps.abs() && out.omega_radps.abs() <= prev.omega_radps.abs());

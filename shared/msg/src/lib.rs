@@ -373,6 +373,10 @@ pub struct WheelState {
     pub header: Header,
     /// Left then right wheel.
     pub wheel: [Wheel; 2],
+    /// Base forward speed from the measured wheel speeds [m/s].
+    pub measured_v_mps: f64,
+    /// Base yaw rate from the measured wheel speeds [rad/s].
+    pub measured_omega_radps: f64,
     /// 0 error-active (healthy), 1 error-warning, 2 error-passive, 3 bus-off.
     pub bus_state: u8,
     /// The motor's own command watchdog is ramping or holding the wheels at zero.
