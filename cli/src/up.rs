@@ -114,6 +114,15 @@ pub fn run(args: UpArgs) -> ExitCode {
     if let Err(e) = std::fs::create_dir_all(&run_dir) {
         return fail(format!("log dir {}: {e}", run_dir.display()));
     }
+    // A scenario that steps the wall clock runs every process with the wall-clock shim
+    // preloaded; the monotonic clock is left alone, and the step must change nothing.
+    let faketime = match scenario.as_ref().filter(|(s, _)| s.steps_clock()) {
+        None => None,
+        Some(_) => match FakeTime::new(&run_dir) {
+            Ok(f) => Some(f),
+            Err(e) => return fail(e),
+        },
+    };
     let mesh = match Mesh::join("qolo-up", &args.common.instance) {
         Ok(m) => m,
         Err(e) => return fail(e),
@@ -145,6 +154,9 @@ pub fn run(args: UpArgs) -> ExitCode {
             None => {
                 cmd.env_remove("QOLO_CONFIG");
             }
+        }
+        if let Some(ft) = &faketime {
+            ft.apply(&mut cmd);
         }
         if name == node::SIM {
             if let Some(s) = &args.scenario {
@@ -327,6 +339,38 @@ pub fn run(args: UpArgs) -> ExitCode {
                         }
                     }
                 }
+                FaultAction::CpuLoad => {
+                    let n = std::thread::available_parallelism()
+                        .map(|n| n.get())
+                        .unwrap_or(2);
+                    let until = Instant::now() + Duration::from_secs_f64(f.for_s.unwrap_or(5.0));
+                    for _ in 0..n {
+                        // plain busy loops at normal priority, like a runaway process would be
+                        std::thread::spawn(move || {
+                            let mut x = 0u64;
+                            while Instant::now() < until {
+                                for _ in 0..10_000 {
+                                    x = std::hint::black_box(
+                                        x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                                    );
+                                }
+                            }
+                        });
+                    }
+                    println!(
+                        "\nqolo up: fault {i}: {n} busy threads load the CPUs at t = {t_s:.2} s"
+                    );
+                }
+                FaultAction::ClockStep => {
+                    let step = f.step_s.unwrap_or(0.0);
+                    match faketime.as_ref().map(|ft| ft.step(step)) {
+                        Some(Ok(total)) => println!(
+                            "\nqolo up: fault {i}: wall clock stepped by {step:+} s (now {total:+} s off) at t = {t_s:.2} s"
+                        ),
+                        Some(Err(e)) => eprintln!("\nqolo up: fault {i}: clock step: {e}"),
+                        None => {}
+                    }
+                }
                 FaultAction::CanFlood => match mesh.publisher::<CanToMaster>() {
                     Ok(p) => {
                         let rate = f.rate_hz.unwrap_or(1000.0);
@@ -466,6 +510,48 @@ pub fn run(args: UpArgs) -> ExitCode {
     }
 }
 
+/// The wall-clock shim (cli/shim/wallclock_step.c), built by build.rs.
+const WALLCLOCK_SHIM: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/libqolo_wallclock.so"));
+
+/// The wall-clock shim, preloaded into every child: its offset file steps their
+/// CLOCK_REALTIME and nothing else.
+struct FakeTime {
+    lib: PathBuf,
+    file: PathBuf,
+    /// Interior: the spawner holds a shared borrow for the whole run.
+    offset_s: std::cell::Cell<f64>,
+}
+
+impl FakeTime {
+    fn new(run_dir: &Path) -> Result<FakeTime, String> {
+        let lib = std::path::absolute(run_dir.join("libqolo_wallclock.so"))
+            .map_err(|e| format!("{}: {e}", run_dir.display()))?;
+        std::fs::write(&lib, WALLCLOCK_SHIM).map_err(|e| format!("{}: {e}", lib.display()))?;
+        let file = std::path::absolute(run_dir.join("wallclock_offset_s"))
+            .map_err(|e| format!("{}: {e}", run_dir.display()))?;
+        std::fs::write(&file, "0\n").map_err(|e| format!("{}: {e}", file.display()))?;
+        Ok(FakeTime {
+            lib,
+            file,
+            offset_s: std::cell::Cell::new(0.0),
+        })
+    }
+
+    fn apply(&self, cmd: &mut Command) {
+        cmd.env("LD_PRELOAD", &self.lib)
+            .env("QOLO_WALLCLOCK_OFFSET_FILE", &self.file);
+    }
+
+    /// Steps the children's wall clock by `step_s`; returns the total offset [s].
+    fn step(&self, step_s: f64) -> Result<f64, String> {
+        let total = self.offset_s.get() + step_s;
+        self.offset_s.set(total);
+        std::fs::write(&self.file, format!("{}\n", total.round() as i64))
+            .map_err(|e| format!("{}: {e}", self.file.display()))?;
+        Ok(total)
+    }
+}
+
 /// Junk on the wheel bus: unknown ids, known ids with wrong lengths, extended ids.
 struct Flood {
     tx: qolo_mesh::Pub<CanToMaster>,
@@ -561,10 +647,20 @@ fn status_line(rec: &Recorder, procs: &[Proc]) -> String {
         .and_then(|s| SafetyState::from_u8(s.state))
         .map(|s| format!("{s:?}"))
         .unwrap_or_else(|| "?".into());
-    let inhibit: Vec<&str> = rec
+    let mut inhibit: Vec<&str> = rec
         .status
         .map(|s| qolo_safety::inhibit_names(s.inhibit).collect())
         .unwrap_or_default();
+    let faults: Vec<&str> = rec
+        .status
+        .map(|s| qolo_safety::fault_names(s.active_faults | s.latched_faults).collect())
+        .unwrap_or_default();
+    if !faults.is_empty() {
+        // the faults by name instead of the bare "fault_latched"
+        inhibit.retain(|n| *n != "fault_latched");
+        inhibit.push("FAULT:");
+        inhibit.extend(faults);
+    }
     let v = t
         .map(|t| (t.v_left_mps + t.v_right_mps) / 2.0)
         .unwrap_or(0.0);

@@ -173,7 +173,13 @@ impl Plant {
                     d.reboot();
                 }
             }
-            A::Kill | A::Stop | A::Cont | A::SecondDrivePublisher | A::CanFlood => return false,
+            A::Kill
+            | A::Stop
+            | A::Cont
+            | A::SecondDrivePublisher
+            | A::CanFlood
+            | A::ClockStep
+            | A::CpuLoad => return false,
         }
         true
     }

@@ -99,6 +99,11 @@ pub enum FaultAction {
     SecondDrivePublisher,
     /// Frames with unknown ids and wrong lengths flood the wheel bus at `rate_hz`.
     CanFlood,
+    /// Busy threads, one per CPU, load the machine for `for_s` (CPU overload).
+    CpuLoad,
+    /// The wall clock (CLOCK_REALTIME) of every process jumps by `step_s` (via the shim that
+    /// `qolo up` preloads for such scenarios). The monotonic clock is untouched.
+    ClockStep,
     /// Torso channel `channel` reads 0 V (broken wire).
     SensorOpen,
     /// Torso channel `channel` reads the supply rail.
@@ -149,6 +154,8 @@ impl FaultAction {
                 | FaultAction::Cont
                 | FaultAction::SecondDrivePublisher
                 | FaultAction::CanFlood
+                | FaultAction::ClockStep
+                | FaultAction::CpuLoad
         )
     }
 
@@ -218,6 +225,9 @@ pub struct Fault {
     /// can_flood: frames per second.
     #[serde(default)]
     pub rate_hz: Option<f64>,
+    /// clock_step: the jump of the wall clock [s], forward (> 0) or back (< 0).
+    #[serde(default)]
+    pub step_s: Option<f64>,
 }
 
 impl Fault {
@@ -395,6 +405,13 @@ fn finite_in(what: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
 }
 
 impl Scenario {
+    /// The scenario steps the wall clock: its processes run with the wall-clock shim.
+    pub fn steps_clock(&self) -> bool {
+        self.faults
+            .iter()
+            .any(|f| f.action == FaultAction::ClockStep)
+    }
+
     /// Parses and checks a scenario; the error is one line naming what is wrong.
     pub fn from_toml_str(text: &str) -> Result<Scenario, String> {
         let s: Scenario = toml::from_str(text).map_err(|e| {
@@ -509,6 +526,19 @@ impl Scenario {
             }
             if let Some(d) = f.for_s {
                 finite_in(&at("for_s"), d, 0.0, 3600.0)?;
+            }
+            match (f.step_s, f.action) {
+                (Some(d), FaultAction::ClockStep)
+                    if !(d.is_finite() && d != 0.0 && d.abs() <= 1e9) =>
+                {
+                    return Err(format!(
+                        "fault[{i}].step_s must be a non-zero number of seconds within 1e9, got {d}"
+                    ))
+                }
+                (None, FaultAction::ClockStep) => {
+                    return Err(format!("fault[{i}]: clock_step needs step_s"))
+                }
+                _ => {}
             }
             match (f.rate_hz, f.action) {
                 (Some(r), FaultAction::CanFlood) => finite_in(&at("rate_hz"), r, 1.0, 100_000.0)?,

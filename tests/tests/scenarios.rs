@@ -75,7 +75,39 @@ fn scenario(name: &str) {
         }
     }
     assert!(!files.is_empty());
+    if name.starts_with("clock-step") {
+        assert_wall_clock_jumped(&dir.join(&inst).join("safety.log"));
+    }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The shim really stepped the processes' wall clock: their log timestamps jump by more
+/// than half an hour (while the run judged above saw nothing of it).
+fn assert_wall_clock_jumped(log: &std::path::Path) {
+    let text = std::fs::read_to_string(log).unwrap();
+    let seconds: Vec<i64> = text
+        .lines()
+        .filter_map(|l| {
+            // "\x1b[2m2026-12-12T12:49:32.123Z..." -> seconds of the day and the day
+            let t = l.find("20")?;
+            let stamp = l.get(t..t + 19)?;
+            let day: i64 = stamp.get(8..10)?.parse().ok()?;
+            let h: i64 = stamp.get(11..13)?.parse().ok()?;
+            let m: i64 = stamp.get(14..16)?.parse().ok()?;
+            let s: i64 = stamp.get(17..19)?.parse().ok()?;
+            Some(((day * 24 + h) * 60 + m) * 60 + s)
+        })
+        .collect();
+    let jump = seconds
+        .windows(2)
+        .map(|w| (w[1] - w[0]).abs())
+        .max()
+        .unwrap_or(0);
+    assert!(
+        jump > 1800,
+        "no wall-clock step in {}: {seconds:?}",
+        log.display()
+    );
 }
 
 /// One test per shipped scenario (CI runs them all; `every_shipped_scenario_has_a_test` keeps
@@ -98,6 +130,9 @@ scenarios! {
     brake_feedback_engaged_while_driving => "brake-feedback-engaged-while-driving",
     brake_feedback_released_while_seated => "brake-feedback-released-while-seated",
     can_flood_while_driving => "can-flood-while-driving",
+    clock_step_back_while_driving => "clock-step-back-while-driving",
+    clock_step_forward_while_driving => "clock-step-forward-while-driving",
+    cpu_overload_while_driving => "cpu-overload-while-driving",
     drive_fault_while_driving => "drive-fault-while-driving",
     drive_reboot_while_driving => "drive-reboot-while-driving",
     emergency_while_driving => "emergency-while-driving",
