@@ -126,7 +126,16 @@ impl Recorder {
                 .entry(SafetyStatus::SERVICE)
                 .or_default()
                 .observe(&m.header);
-            let why = |s: &SafetyStatus| (s.state, s.inhibit, s.active_faults, s.latched_faults);
+            // a restarted supervisor (new epoch) always opens a new entry
+            let why = |s: &SafetyStatus| {
+                (
+                    s.header.epoch,
+                    s.state,
+                    s.inhibit,
+                    s.active_faults,
+                    s.latched_faults,
+                )
+            };
             if changes.last().is_none_or(|l| why(l) != why(m)) {
                 changes.push(*m);
             }

@@ -123,6 +123,8 @@ pub fn run(args: UpArgs) -> ExitCode {
             Err(e) => return fail(e),
         },
     };
+    // Power-up: nothing latched by an earlier run of this instance carries over.
+    let _ = std::fs::remove_file(qolo_mesh::latch_file(&args.common.instance));
     let mesh = match Mesh::join("qolo-up", &args.common.instance) {
         Ok(m) => m,
         Err(e) => return fail(e),

@@ -341,6 +341,35 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 m.is_some_and(|m| m <= *within_ms),
             )
         }
+        Assert::KeepsReporting { fault: i, name } => {
+            let m = fault(*i).map(|f| {
+                let before = rec
+                    .status_changes
+                    .iter()
+                    .rev()
+                    .find(|s| s.header.stamp_ns < f.at_ns)
+                    .map(|s| s.header.epoch);
+                let after: Vec<_> = rec
+                    .status_changes
+                    .iter()
+                    .filter(|s| s.header.stamp_ns >= f.at_ns)
+                    .collect();
+                let new_run = after.iter().any(|s| Some(s.header.epoch) != before);
+                let lost = after.iter().filter(|s| !names(s, name)).count();
+                if new_run {
+                    lost as f64
+                } else {
+                    f64::NAN
+                }
+            });
+            out(
+                format!("keeps_reporting[{i}] {name}"),
+                m,
+                "0 statuses without it, from a new supervisor run".into(),
+                "statuses",
+                m == Some(0.0),
+            )
+        }
         Assert::NeverReports { name } => {
             let n = rec.status_changes.iter().filter(|s| names(s, name)).count();
             out(

@@ -355,6 +355,15 @@ pub enum Assert {
         /// Bound [ms].
         within_ms: f64,
     },
+    /// From fault `fault` on, every safety status names `name` (a restarted supervisor
+    /// included), and there is at least one such status from a new supervisor run.
+    KeepsReporting {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// A fault or inhibit name.
+        name: String,
+    },
     /// The safety status never names `name` during the run.
     NeverReports {
         /// A fault or inhibit name.
@@ -601,6 +610,10 @@ impl Scenario {
                     status_name_ok(i, name)?;
                 }
                 Assert::NeverReports { name } => status_name_ok(i, name)?,
+                Assert::KeepsReporting { fault, name } => {
+                    fault_ok(*fault)?;
+                    status_name_ok(i, name)?;
+                }
                 Assert::MaxSpeedBetween { from_s, to_s, max_mps } => {
                     finite_in(&format!("assert[{i}].from_s"), *from_s, 0.0, self.duration_s)?;
                     finite_in(&format!("assert[{i}].to_s"), *to_s, *from_s, self.duration_s)?;

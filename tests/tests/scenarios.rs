@@ -141,6 +141,7 @@ scenarios! {
     kill_logger_while_driving => "kill-logger-while-driving",
     kill_motor_while_driving => "kill-motor-while-driving",
     kill_safety_while_driving => "kill-safety-while-driving",
+    kill_safety_with_latched_fault => "kill-safety-with-latched-fault",
     kill_sensors_while_driving => "kill-sensors-while-driving",
     lever_unlocked_while_driving => "lever-unlocked-while-driving",
     non_neutral_at_power_up => "non-neutral-at-power-up",

@@ -219,6 +219,13 @@ impl Supervisor {
         self.latched
     }
 
+    /// Takes over what a previous run of the supervisor had latched (a crash or restart must
+    /// not clear a fault). Unknown bits are dropped.
+    pub fn restore_latched(&mut self, bits: u32) {
+        let known = (1u32 << fault::NAMES.len()) - 1;
+        self.latched |= bits & known;
+    }
+
     fn neutral(&self, i: &Intent) -> bool {
         i.v_mps.abs() <= self.cfg.neutral_v_mps
             && i.omega_radps.abs() <= self.cfg.neutral_omega_radps

@@ -65,6 +65,24 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mut wheels_rx = mesh.subscriber::<WheelState>(4, false)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut sup = Supervisor::new(cfg.safety.clone());
+    // Latched faults outlive us: a previous run of this supervisor may have left some.
+    let latch_path = qolo_mesh::latch_file(instance);
+    if let Some(bits) = std::fs::read_to_string(&latch_path)
+        .ok()
+        .and_then(|t| t.trim().parse::<u32>().ok())
+    {
+        sup.restore_latched(bits);
+        let names: Vec<_> = fault_names(sup.latched_faults()).collect();
+        if !names.is_empty() {
+            tracing::warn!(
+                "restored latched faults [{}] from {}: press reset with neutral intent to clear",
+                names.join(", "),
+                latch_path.display()
+            );
+        }
+    }
+    let mut latch_saved = sup.latched_faults();
+    let mut latch_error_logged = false;
     let mut inputs = Inputs::default();
     let mut stats = LoopStats::default();
     let period = cfg.mesh.period_ns();
@@ -121,6 +139,19 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             },
             stamp,
         )?;
+        if out.latched_faults != latch_saved {
+            match save_latched(&latch_path, out.latched_faults) {
+                Ok(()) => latch_saved = out.latched_faults,
+                Err(e) if !latch_error_logged => {
+                    tracing::error!(
+                        "cannot keep latched faults in {}: {e}",
+                        latch_path.display()
+                    );
+                    latch_error_logged = true;
+                }
+                Err(_) => {}
+            }
+        }
         let why_now = (out.inhibit, out.active_faults, out.latched_faults);
         if why_now != last_why {
             let why: Vec<_> = inhibit_names(out.inhibit).collect();
@@ -162,4 +193,11 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let _ = drive.publish(DriveCommand::default(), now_ns());
     tracing::info!("safety stopped, brakes engaged");
     Ok(())
+}
+
+/// Writes the latched faults atomically (a crash mid-write must leave the old value).
+fn save_latched(path: &std::path::Path, bits: u32) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, format!("{bits}\n"))?;
+    std::fs::rename(&tmp, path)
 }

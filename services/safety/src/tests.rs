@@ -674,6 +674,32 @@ fn brake_feedback_lagging_within_the_window_is_no_fault() {
 }
 
 #[test]
+fn restored_latched_faults_hold_until_reset() {
+    let mut s = Supervisor::new(cfg());
+    s.restore_latched(fault::DRIVE_FAULT | 1 << 31);
+    assert_eq!(
+        s.latched_faults(),
+        fault::DRIVE_FAULT,
+        "unknown bits dropped"
+    );
+    let mut f = Feed::new();
+    let (out, t) = run(&mut s, &mut f, &World::standing(0.0), T0, 400);
+    assert_eq!(
+        (out.state, out.latched_faults),
+        (SafetyState::Inhibited, fault::DRIVE_FAULT)
+    );
+    let out = f.step(
+        &mut s,
+        &World {
+            reset: true,
+            ..World::standing(0.0)
+        },
+        t,
+    );
+    assert_eq!((out.state, out.latched_faults), (SafetyState::Arming, 0));
+}
+
+#[test]
 fn status_names_every_bit() {
     assert_eq!(inhibit::NAMES.len(), 12);
     assert_eq!(fault::NAMES.len(), 10);

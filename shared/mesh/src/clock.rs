@@ -87,10 +87,16 @@ mod tests {
 
     #[test]
     fn tick_deadlines_are_exact_multiples_of_the_period() {
+        // A late wake (a loaded or paused VM) skips whole periods, never shifts the grid.
         let mut t = Tick::new(1_000_000);
         let d1 = t.wait();
-        let d2 = t.wait();
-        assert_eq!(d2 - d1, 1_000_000);
-        assert!(now_ns() >= d2);
+        for _ in 0..5 {
+            let d2 = t.wait();
+            assert!(
+                d2 > d1 && (d2 - d1).is_multiple_of(1_000_000),
+                "{d1} -> {d2}"
+            );
+            assert!(now_ns() >= d2);
+        }
     }
 }

@@ -18,7 +18,8 @@ pub use clock::{now_ns, Tick};
 pub use config::{load_config, load_or_exit, service_main, CommonArgs};
 pub use freshness::{Freshness, Received};
 pub use mesh::{
-    cleanup_dead_nodes, instance_config, remove_instance_leftovers, Mesh, MeshError, Pub, Sub,
+    cleanup_dead_nodes, instance_config, latch_file, remove_instance_leftovers, Mesh, MeshError,
+    Pub, Sub,
 };
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};
 

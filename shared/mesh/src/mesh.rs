@@ -70,8 +70,16 @@ pub fn cleanup_dead_nodes(config: &Config) -> usize {
     cleaned
 }
 
+/// Where the supervisor keeps its latched faults while the machine runs: a tmpfs file that
+/// outlives a crashed or restarted supervisor but not a reboot (nor a clean stop of the whole
+/// mesh by `qolo up`, its power-off).
+pub fn latch_file(instance: &str) -> std::path::PathBuf {
+    std::path::PathBuf::from(format!("/dev/shm/qolo_{instance}_latched_faults"))
+}
+
 /// Once no node of the instance is left (alive or dead), removes the segment iceoryx2 keeps
-/// per prefix, so that a finished run leaves nothing in /dev/shm. Returns files removed.
+/// per prefix and the latch file, so that a finished run leaves nothing in /dev/shm. Returns
+/// iceoryx2 files removed.
 pub fn remove_instance_leftovers(instance: &str) -> usize {
     let Ok(config) = instance_config(instance) else {
         return 0;
@@ -84,6 +92,7 @@ pub fn remove_instance_leftovers(instance: &str) -> usize {
     if nodes > 0 {
         return 0;
     }
+    let _ = std::fs::remove_file(latch_file(instance));
     let prefix = format!("iox2_{instance}_");
     let Ok(dir) = std::fs::read_dir("/dev/shm") else {
         return 0;
