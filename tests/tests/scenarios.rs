@@ -75,6 +75,11 @@ fn scenario(name: &str) {
         }
     }
     assert!(!files.is_empty());
+    // keep the verdict for the record (the note's table of measured times comes from these)
+    let keep = root().join("target/scenario-summaries");
+    if std::fs::create_dir_all(&keep).is_ok() {
+        let _ = std::fs::copy(&summary, keep.join(format!("{name}.json")));
+    }
     if name.starts_with("clock-step") {
         assert_wall_clock_jumped(&dir.join(&inst).join("safety.log"));
     }

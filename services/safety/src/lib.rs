@@ -37,6 +37,9 @@ pub fn fault_names(bits: u32) -> impl Iterator<Item = &'static str> {
     names_of(bits, &fault::NAMES)
 }
 
+/// Faults that latch only while armed or stopping.
+const LATCH_ONLY_ENGAGED: u32 = fault::TORSO_CHANNEL_INVALID | fault::WHEEL_FEEDBACK_STALE;
+
 /// The newest sample of each input, as received. The core judges their age against `now`
 /// and their `seq`/`epoch` against what it saw before: a repeated sample refreshes nothing,
 /// an older one is ignored, and a new epoch is a restarted publisher.
@@ -433,13 +436,14 @@ impl Supervisor {
         let (in_bits, in_faults, neutral) = self.judge_intent(now_ns, stale_ns);
         let (wh_bits, wh_faults) = self.judge_wheels(now_ns, stale_ns);
         let active = sw_faults | in_faults | wh_faults;
-        // An invalid torso channel is a fault of the drive in progress; at rest (power-up,
-        // the ADC not delivering yet) it withholds motion without latching.
+        // An invalid torso channel or stale wheel feedback is a fault of the drive in
+        // progress; at rest (power-up, a process restarting, a hiccup) it withholds motion
+        // without latching.
         let engaged = matches!(self.state, SafetyState::Armed | SafetyState::Stopping);
         self.latched |= if engaged {
             active
         } else {
-            active & !fault::TORSO_CHANNEL_INVALID
+            active & !LATCH_ONLY_ENGAGED
         };
         if reset_rose && neutral && active == 0 {
             self.latched = 0;

@@ -655,6 +655,17 @@ fn wheel_feedback_going_stale_is_a_fault_but_not_before_it_was_ever_fresh() {
         fault_names(out.latched_faults).collect::<Vec<_>>(),
         ["wheel_feedback_stale"]
     );
+    // at rest a hiccup of the wheel feedback withholds motion but latches nothing
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let (out, t) = run(&mut s, &mut f, &World::seated(), T0, 100);
+    assert_eq!(out.state, SafetyState::Inhibited);
+    let inputs = f.inputs(&World::seated(), t, [0, 0, 10_000_001]);
+    let out = s.step(&inputs, t);
+    assert_eq!(
+        (out.active_faults, out.latched_faults),
+        (fault::WHEEL_FEEDBACK_STALE, 0)
+    );
 }
 
 #[test]
@@ -827,7 +838,7 @@ fn exhaustive_table_of_discrete_inputs_in_every_state() {
                 | if engaged {
                     active
                 } else {
-                    active & !fault::TORSO_CHANNEL_INVALID
+                    active & !LATCH_ONLY_ENGAGED
                 };
             // in the prestates the reset input was released: any press now is a rising edge
             if w.reset && neutral && active == 0 {
