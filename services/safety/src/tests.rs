@@ -711,6 +711,114 @@ fn restored_latched_faults_hold_until_reset() {
 }
 
 #[test]
+fn the_lever_unlocked_while_turning_on_the_spot_is_a_fault_but_not_in_the_neutral_band() {
+    let c = cfg();
+    let (mut s, mut f, t) = armed();
+    let spin = World {
+        w: 0.8,
+        ..World::standing(0.0)
+    };
+    let (out, t) = run(&mut s, &mut f, &spin, t, 400);
+    assert!((out.omega_radps - 0.8).abs() < 1e-9 && out.v_mps == 0.0);
+    let out = f.step(
+        &mut s,
+        &World {
+            lever: false,
+            ..spin
+        },
+        t,
+    );
+    assert_ne!(out.latched_faults & fault::LEVER_UNLOCKED_MOVING, 0);
+    // creeping inside the neutral band (the last of a stop) is not driving
+    let (mut s, mut f, t) = armed();
+    let creep = World {
+        v: c.neutral_v_mps * 1.5,
+        ..World::standing(0.0)
+    };
+    let (_, t) = run(&mut s, &mut f, &creep, t, 9); // 0.018 m/s
+    let out = f.step(
+        &mut s,
+        &World {
+            lever: false,
+            ..creep
+        },
+        t,
+    );
+    assert!(out.v_mps <= c.neutral_v_mps + 1e-12, "{out:?}");
+    assert_eq!(
+        out.latched_faults & fault::LEVER_UNLOCKED_MOVING,
+        0,
+        "{out:?}"
+    );
+}
+
+#[test]
+fn a_wheel_reported_stale_or_faulted_by_the_motor_is_judged_per_wheel() {
+    // stale flag from a drive that was heard: a fault; from one never heard: inhibit only
+    for (state, expect_fault) in [(DriveState::Disabled, true), (DriveState::Unknown, false)] {
+        let (mut s, mut f, t) = driving();
+        let mut inputs = f.inputs(&World::standing(0.4), t, [0; 3]);
+        if let Some(w) = inputs.wheels.as_mut() {
+            w.wheel[1].stale = true;
+            w.wheel[1].drive_state = state as u8;
+        }
+        let out = s.step(&inputs, t);
+        assert_ne!(out.inhibit & inhibit::WHEELS_STALE, 0, "{state:?}");
+        assert_eq!(out.mode, DriveMode::ControlledStop, "{state:?}");
+        assert_eq!(
+            out.active_faults & fault::WHEEL_FEEDBACK_STALE != 0,
+            expect_fault,
+            "{state:?}"
+        );
+    }
+    // the fault flag alone (a rebooted drive reads disabled, not fault) is a drive fault
+    let (mut s, mut f, t) = driving();
+    let mut inputs = f.inputs(&World::standing(0.4), t, [0; 3]);
+    if let Some(w) = inputs.wheels.as_mut() {
+        w.wheel[0].fault = true;
+        w.wheel[0].drive_state = DriveState::Disabled as u8;
+    }
+    let out = s.step(&inputs, t);
+    assert_eq!(out.active_faults, fault::DRIVE_FAULT);
+}
+
+#[test]
+fn after_a_stall_non_finite_wheel_speeds_count_as_standstill() {
+    let (mut s, mut f, t) = driving();
+    let t = t + 200_000_000;
+    let mut inputs = f.inputs(&World::standing(0.4), t, [0; 3]);
+    if let Some(w) = inputs.wheels.as_mut() {
+        w.measured_v_mps = 0.2;
+        w.measured_omega_radps = f64::NAN;
+    }
+    let out = s.step(&inputs, t);
+    assert_eq!((out.v_mps, out.omega_radps), (0.0, 0.0), "{out:?}");
+}
+
+#[test]
+fn a_quick_stop_while_turning_slows_the_yaw_in_proportion() {
+    let c = cfg();
+    let (mut s, mut f, t) = armed();
+    let turn = World {
+        w: 0.8,
+        ..World::standing(0.3)
+    };
+    let (before, t) = run(&mut s, &mut f, &turn, t, 400);
+    let out = f.step(
+        &mut s,
+        &World {
+            emergency: true,
+            ..turn
+        },
+        t,
+    );
+    assert_eq!(out.mode, DriveMode::QuickStop);
+    let dw = before.omega_radps - out.omega_radps;
+    let want = c.alpha_stop_radps2 * c.quick_stop_mps2 / c.a_stop_mps2 * 0.0025;
+    assert!((dw - want).abs() < 1e-9, "{dw} vs {want}");
+}
+
+#[test]
 fn status_names_every_bit() {
     assert_eq!(inhibit::NAMES.len(), 12);
     assert_eq!(fault::NAMES.len(), 10);
