@@ -54,6 +54,8 @@ pub struct Recorder {
     pub status_changes: Vec<SafetyStatus>,
     /// Newest wheel state.
     pub wheels: Option<WheelState>,
+    /// Stamps at which the motor's own watchdog took over (drive command stale).
+    pub watchdog_onsets: Vec<u64>,
     /// Newest heartbeat per node.
     pub heartbeats: BTreeMap<String, Heartbeat>,
     /// Rates per topic.
@@ -78,6 +80,7 @@ impl Recorder {
             status: None,
             status_changes: Vec::new(),
             wheels: None,
+            watchdog_onsets: Vec::new(),
             heartbeats: BTreeMap::new(),
             rates: BTreeMap::new(),
         })
@@ -142,11 +145,15 @@ impl Recorder {
             *status = Some(*m);
         });
         let wheels = &mut self.wheels;
+        let onsets = &mut self.watchdog_onsets;
         self.wheels_rx.drain(|m| {
             rates
                 .entry(WheelState::SERVICE)
                 .or_default()
                 .observe(&m.header);
+            if m.watchdog_active && wheels.is_some_and(|w| !w.watchdog_active) {
+                onsets.push(m.header.stamp_ns);
+            }
             *wheels = Some(*m);
         });
         let hbs = &mut self.heartbeats;
@@ -168,6 +175,7 @@ impl Recorder {
             intent_stamps: std::mem::take(&mut self.intent_stamps),
             status_changes: std::mem::take(&mut self.status_changes),
             wheels: self.wheels,
+            watchdog_onsets: std::mem::take(&mut self.watchdog_onsets),
             heartbeats: std::mem::take(&mut self.heartbeats),
             rates: std::mem::take(&mut self.rates),
         }
@@ -186,6 +194,8 @@ pub struct Report {
     pub status_changes: Vec<SafetyStatus>,
     /// Newest wheel state.
     pub wheels: Option<WheelState>,
+    /// Stamps at which the motor's own watchdog took over.
+    pub watchdog_onsets: Vec<u64>,
     /// Newest heartbeat per node.
     pub heartbeats: BTreeMap<String, Heartbeat>,
     /// Rates per topic.

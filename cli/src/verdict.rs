@@ -341,6 +341,22 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 m.is_some_and(|m| m <= *within_ms),
             )
         }
+        Assert::WatchdogAfterFault {
+            fault: i,
+            within_ms,
+        } => {
+            let m = fault(*i).and_then(|f| {
+                let t = rec.watchdog_onsets.iter().find(|&&t| t >= f.at_ns)?;
+                Some((t - f.at_ns) as f64 * 1e-6)
+            });
+            out(
+                format!("watchdog_after_fault[{i}]"),
+                m,
+                format!("<= {within_ms}"),
+                "ms",
+                m.is_some_and(|m| m <= *within_ms),
+            )
+        }
         Assert::KeepsReporting { fault: i, name } => {
             let m = fault(*i).map(|f| {
                 let before = rec

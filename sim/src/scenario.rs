@@ -355,6 +355,15 @@ pub enum Assert {
         /// Bound [ms].
         within_ms: f64,
     },
+    /// After fault `fault`, the motor's own watchdog (drive command stale) takes over within
+    /// `within_ms`.
+    WatchdogAfterFault {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// Bound [ms].
+        within_ms: f64,
+    },
     /// From fault `fault` on, every safety status names `name` (a restarted supervisor
     /// included), and there is at least one such status from a new supervisor run.
     KeepsReporting {
@@ -603,6 +612,7 @@ impl Scenario {
                 | Assert::StaysAtRestAfterFault { fault, .. }
                 | Assert::DeceleratesAfterFault { fault, .. }
                 | Assert::StopsByRamp { fault, .. }
+                | Assert::WatchdogAfterFault { fault, .. }
                 | Assert::BrakesEngagedAfterFault { fault, .. }
                 | Assert::InjectionRefused { fault } => fault_ok(*fault)?,
                 Assert::ReportsFault { fault, name, .. } => {

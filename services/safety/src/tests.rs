@@ -797,8 +797,13 @@ fn after_a_stall_non_finite_wheel_speeds_count_as_standstill() {
 
 #[test]
 fn a_quick_stop_while_turning_slows_the_yaw_in_proportion() {
-    let c = cfg();
-    let (mut s, mut f, t) = armed();
+    let c = SafetyConfig {
+        a_stop_mps2: 0.5,
+        ..cfg()
+    };
+    let mut s = Supervisor::new(c.clone());
+    let mut f = Feed::new();
+    let (_, t) = run(&mut s, &mut f, &World::standing(0.0), T0, 220);
     let turn = World {
         w: 0.8,
         ..World::standing(0.3)
@@ -816,6 +821,29 @@ fn a_quick_stop_while_turning_slows_the_yaw_in_proportion() {
     let dw = before.omega_radps - out.omega_radps;
     let want = c.alpha_stop_radps2 * c.quick_stop_mps2 / c.a_stop_mps2 * 0.0025;
     assert!((dw - want).abs() < 1e-9, "{dw} vs {want}");
+}
+
+#[test]
+fn limits_are_strict_at_their_edges() {
+    // a gap of exactly the freshness limit is no stall of our own
+    let (mut s, mut f, t) = driving();
+    let t = t - PERIOD + 10_000_000;
+    let out = f.step(&mut s, &World::standing(0.4), t);
+    assert_eq!((out.state, out.inhibit), (SafetyState::Armed, 0), "{out:?}");
+    // a wheel off by exactly the divergence tolerance does not diverge
+    let (mut s, mut f, mut t) = driving();
+    let c = cfg();
+    for _ in 0..200 {
+        let mut inputs = f.inputs(&World::standing(0.4), t, [0; 3]);
+        if let Some(w) = inputs.wheels.as_mut() {
+            w.wheel[0].commanded_mps = 0.4;
+            w.wheel[0].measured_mps = 0.4 - c.wheel_divergence_mps;
+        }
+        let out = s.step(&inputs, t);
+        f.last = Some(out);
+        assert_eq!(out.latched_faults, 0, "{out:?}");
+        t += PERIOD;
+    }
 }
 
 #[test]
