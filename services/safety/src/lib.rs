@@ -333,7 +333,8 @@ impl Supervisor {
         }
         if c.contact_pressure > 0.0 {
             if i.drive_pressure >= c.contact_pressure {
-                self.contact_ns = Some(now_ns);
+                // the sample's own time: absence is counted from the last touch itself
+                self.contact_ns = Some(i.header.stamp_ns);
             }
             let absent = self
                 .contact_ns
