@@ -97,10 +97,18 @@ fn main() -> ExitCode {
             }
         },
         Cmd::Scenarios => {
-            for name in qolo_sim::scenario::shipped() {
-                match qolo_sim::scenario::Scenario::load(&name) {
-                    Ok((s, _)) => println!("{name:28} {}", s.description),
-                    Err(e) => println!("{name:28} (broken: {e})"),
+            use std::io::Write;
+            let names = qolo_sim::scenario::shipped();
+            let w = names.iter().map(String::len).max().unwrap_or(0);
+            let mut out = std::io::stdout().lock();
+            for name in names {
+                let line = match qolo_sim::scenario::Scenario::load(&name) {
+                    Ok((s, _)) => writeln!(out, "{name:w$}  {}", s.description),
+                    Err(e) => writeln!(out, "{name:w$}  (broken: {e})"),
+                };
+                // a closed pipe (`qolo scenarios | head`) ends the listing, not the process
+                if line.is_err() {
+                    break;
                 }
             }
             ExitCode::SUCCESS
