@@ -1,6 +1,23 @@
 //! `qolo`: the developer's entry point to the mesh.
 #![forbid(unsafe_code)]
 
+/// `println!` that never panics: with stdout closed (`qolo up | head`) a panic would leave
+/// the children running; the supervision must go on and stop them cleanly.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
+/// `print!` that never panics (see `say!`).
+macro_rules! say_inline {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 mod record;
 mod up;
 mod verdict;

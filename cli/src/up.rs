@@ -205,7 +205,7 @@ pub fn run(args: UpArgs) -> ExitCode {
             }
         }
     }
-    println!(
+    say!(
         "qolo up: instance {:?}, {} processes, logs in {}{}",
         args.common.instance,
         procs.len(),
@@ -270,7 +270,7 @@ pub fn run(args: UpArgs) -> ExitCode {
         let t_s = t.map(|t| t.t_s).unwrap_or(0.0);
         if ready_at.is_none() && t.is_some_and(|t| t.t_s > 0.0) {
             ready_at = Some(Instant::now());
-            println!(
+            say!(
                 "qolo up: mesh ready in {:.2} s",
                 started.elapsed().as_secs_f64()
             );
@@ -317,7 +317,7 @@ pub fn run(args: UpArgs) -> ExitCode {
                     if let Some(d) = f.for_s.filter(|_| sig == Signal::SIGSTOP) {
                         resume.push((Instant::now() + Duration::from_secs_f64(d), pid, p.name));
                     }
-                    println!(
+                    say!(
                         "\nqolo up: fault {i}: {sig} to {} at t = {t_s:.2} s (base at {speed:.2} m/s)",
                         p.name
                     );
@@ -327,7 +327,7 @@ pub fn run(args: UpArgs) -> ExitCode {
                     match mesh.publisher::<DriveCommand>() {
                         Err(e) => {
                             refused = Some(true);
-                            println!(
+                            say!(
                                 "\nqolo up: fault {i}: a second drive-command publisher was refused: {e}"
                             );
                         }
@@ -359,14 +359,12 @@ pub fn run(args: UpArgs) -> ExitCode {
                             }
                         });
                     }
-                    println!(
-                        "\nqolo up: fault {i}: {n} busy threads load the CPUs at t = {t_s:.2} s"
-                    );
+                    say!("\nqolo up: fault {i}: {n} busy threads load the CPUs at t = {t_s:.2} s");
                 }
                 FaultAction::ClockStep => {
                     let step = f.step_s.unwrap_or(0.0);
                     match faketime.as_ref().map(|ft| ft.step(step)) {
-                        Some(Ok(total)) => println!(
+                        Some(Ok(total)) => say!(
                             "\nqolo up: fault {i}: wall clock stepped by {step:+} s (now {total:+} s off) at t = {t_s:.2} s"
                         ),
                         Some(Err(e)) => eprintln!("\nqolo up: fault {i}: clock step: {e}"),
@@ -377,7 +375,7 @@ pub fn run(args: UpArgs) -> ExitCode {
                     Ok(p) => {
                         let rate = f.rate_hz.unwrap_or(1000.0);
                         let until = f.for_s.map(|d| Instant::now() + Duration::from_secs_f64(d));
-                        println!(
+                        say!(
                             "\nqolo up: fault {i}: flooding the wheel bus at {rate:.0} frames/s at t = {t_s:.2} s"
                         );
                         flood = Some(Flood::new(p, rate, until));
@@ -399,7 +397,7 @@ pub fn run(args: UpArgs) -> ExitCode {
         let now_i = Instant::now();
         for (_, pid, name) in resume.iter().filter(|(when, _, _)| now_i >= *when) {
             let _ = kill(*pid, Signal::SIGCONT);
-            println!("\nqolo up: SIGCONT to {name}");
+            say!("\nqolo up: SIGCONT to {name}");
             if let Some(p) = procs.iter_mut().find(|p| p.name == *name) {
                 p.stopped = false;
             }
@@ -421,12 +419,12 @@ pub fn run(args: UpArgs) -> ExitCode {
             next_status = Instant::now() + status_every;
             let line = status_line(&rec, &procs);
             if tty {
-                print!("\r\x1b[2K{line}");
+                say_inline!("\r\x1b[2K{line}");
                 let _ = std::io::stdout().flush();
             } else if next_status.duration_since(started).as_millis() % 1000
                 < status_every.as_millis().max(1)
             {
-                println!("{line}");
+                say!("{line}");
             }
         }
         // End of run.
@@ -445,7 +443,7 @@ pub fn run(args: UpArgs) -> ExitCode {
         }
     }
     if tty {
-        println!();
+        say!();
     }
     rec.poll();
     let elapsed = started.elapsed().as_secs_f64();
@@ -473,7 +471,7 @@ pub fn run(args: UpArgs) -> ExitCode {
     drop(mesh);
     let leftover = cleanup(&args.common.instance);
     qolo_mesh::remove_instance_leftovers(&args.common.instance);
-    println!(
+    say!(
         "qolo up: {outcome}; all processes stopped{}",
         if leftover > 0 {
             format!(", removed {leftover} stale node(s)")
@@ -577,7 +575,7 @@ impl Flood {
     /// Sends what is due; false once the flood is over.
     fn pump(&mut self) -> bool {
         if self.until.is_some_and(|u| Instant::now() >= u) {
-            println!("\nqolo up: flood over after {} frames", self.sent);
+            say!("\nqolo up: flood over after {} frames", self.sent);
             return false;
         }
         let due = (self.started.elapsed().as_secs_f64() * self.rate_hz) as u64;

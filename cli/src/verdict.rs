@@ -553,7 +553,7 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
 /// Prints the summary for a person.
 pub fn print(s: &Summary) {
     if let Some(name) = &s.scenario {
-        println!(
+        say!(
             "scenario {name}: {}",
             if s.passed { "PASSED" } else { "FAILED" }
         );
@@ -562,7 +562,7 @@ pub fn print(s: &Summary) {
                 .measured
                 .map(|m| format!("{m:.3} {}", a.unit))
                 .unwrap_or_else(|| "not measured".into());
-            println!(
+            say!(
                 "  [{}] {:48} {m:>16}  (bound {})",
                 if a.passed { "ok" } else { "FAIL" },
                 a.name,
@@ -571,17 +571,20 @@ pub fn print(s: &Summary) {
         }
     }
     let rates: Vec<String> = s.rates_hz.iter().map(|(t, r)| format!("{t} {r}")).collect();
-    println!("  rates [Hz]: {}", rates.join(", "));
-    println!(
+    say!("  rates [Hz]: {}", rates.join(", "));
+    say!(
         "  latency torso->CAN: p50 {:.0} us, p99 {:.0} us, max {:.0} us over {} cycles",
-        s.latency.p50_us, s.latency.p99_us, s.latency.max_us, s.latency.count
+        s.latency.p50_us,
+        s.latency.p99_us,
+        s.latency.max_us,
+        s.latency.count
     );
     let cpu: Vec<String> = s
         .cpu_percent
         .iter()
         .map(|(n, c)| format!("{n} {c}%"))
         .collect();
-    println!("  cpu: {}", cpu.join(", "));
+    say!("  cpu: {}", cpu.join(", "));
     let restarted: Vec<String> = s
         .restarts
         .iter()
@@ -589,9 +592,9 @@ pub fn print(s: &Summary) {
         .map(|(n, r)| format!("{n} x{r}"))
         .collect();
     if !restarted.is_empty() {
-        println!("  restarted: {}", restarted.join(", "));
+        say!("  restarted: {}", restarted.join(", "));
     }
     if s.can_rx_rejected > 0 {
-        println!("  wheel bus frames rejected: {}", s.can_rx_rejected);
+        say!("  wheel bus frames rejected: {}", s.can_rx_rejected);
     }
 }
