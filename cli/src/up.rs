@@ -281,9 +281,7 @@ pub fn run(args: UpArgs) -> ExitCode {
             break;
         }
         // Faults: process and mesh faults here; plant faults are the sim's.
-        let speed = t
-            .map(|t| ((t.v_left_mps + t.v_right_mps) / 2.0).abs())
-            .unwrap_or(0.0);
+        let speed = t.map(|t| verdict::base_speed_mps(&t).abs()).unwrap_or(0.0);
         for (i, f) in faults.iter().enumerate() {
             if f.action.by_sim()
                 || fault_log.get(i).is_none_or(|r| r.is_some())
@@ -661,9 +659,7 @@ fn status_line(rec: &Recorder, procs: &[Proc]) -> String {
         inhibit.push("FAULT:");
         inhibit.extend(faults);
     }
-    let v = t
-        .map(|t| (t.v_left_mps + t.v_right_mps) / 2.0)
-        .unwrap_or(0.0);
+    let v = t.map(verdict::base_speed_mps).unwrap_or(0.0);
     let alive = procs
         .iter()
         .filter(|p| p.child.is_some() && !p.stopped)

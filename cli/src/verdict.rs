@@ -33,7 +33,7 @@ pub fn add_plant_faults(scenario: &Scenario, rec: &Report, log: &mut [Option<Fau
             let before = rec.truth.get(k.saturating_sub(1))?;
             Some(FaultRecord {
                 at_ns: t.header.stamp_ns,
-                speed_mps: ((before.v_left_mps + before.v_right_mps) / 2.0).abs(),
+                speed_mps: base_speed_mps(before).abs(),
                 refused: None,
             })
         });
@@ -100,6 +100,11 @@ pub struct Summary {
 const REST_MPS: f64 = 0.02;
 /// After coming to rest (below `REST_MPS`), the time the last of the stop takes [ns].
 const SETTLE_NS: u64 = 100_000_000;
+
+/// Forward speed of the base centre [m/s]: the mean of the wheels.
+pub fn base_speed_mps(t: &SimTruth) -> f64 {
+    (t.v_left_mps + t.v_right_mps) / 2.0
+}
 
 fn speed(t: &SimTruth) -> f64 {
     t.v_left_mps.abs().max(t.v_right_mps.abs())
@@ -235,7 +240,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                     .truth
                     .iter()
                     .find(|t| t.header.stamp_ns >= stale)
-                    .map(|t| ((t.v_left_mps + t.v_right_mps) / 2.0).abs())?;
+                    .map(|t| base_speed_mps(t).abs())?;
                 let rest = rest_after(&rec.truth, stale)?;
                 let bound = v0 / cfg.safety.a_stop_mps2 * 1e3 + margin_ms;
                 Some(((rest as f64 - stale as f64) * 1e-6, bound))
@@ -279,7 +284,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                     .truth
                     .iter()
                     .filter(|t| t.header.stamp_ns >= f.at_ns && t.header.stamp_ns <= detected)
-                    .map(|t| ((t.v_left_mps + t.v_right_mps) / 2.0).abs())
+                    .map(|t| base_speed_mps(t).abs())
                     .fold(f.speed_mps, f64::max);
                 let bound = detect_ms + v / decel * 1e3 + margin_ms;
                 Some(((rest - f.at_ns) as f64 * 1e-6, bound))
