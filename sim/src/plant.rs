@@ -1,7 +1,7 @@
 //! The plant: exoskeleton and lever, end-switches, brakes, two wheel drives on the CAN bus and
 //! the base kinematics, driven by the scripted user.
 
-use crate::drive::SimDrive;
+use crate::drive::WheelDrive;
 use crate::scenario::FaultAction;
 use crate::user::{pressures, Anticipation, Feel, Goal, Script};
 use qolo_config::Config;
@@ -83,7 +83,7 @@ pub struct Plant {
     progress: f64,
     rising: bool,
     lever_locked: bool,
-    drives: [SimDrive; 2],
+    drives: [WheelDrive; 2],
     truth: Truth,
     rng: u64,
     /// What is broken now.
@@ -96,8 +96,8 @@ impl Plant {
     /// A plant with the user seated, lever locked, brakes engaged, drives just powered.
     pub fn new(cfg: Config, script: Script) -> Plant {
         let drives = [
-            SimDrive::new(cfg.motor.node_left),
-            SimDrive::new(cfg.motor.node_right),
+            WheelDrive::new(&cfg.motor, 0),
+            WheelDrive::new(&cfg.motor, 1),
         ];
         let rng = cfg.sim.seed.max(1);
         Plant {
@@ -286,10 +286,10 @@ impl Plant {
         }
         for (d, stalled) in self.drives.iter_mut().zip(self.broken.stalled) {
             if stalled {
-                d.speed_mps = 0.0;
+                d.set_speed_mps(0.0);
             }
         }
-        let wheel = [self.drives[0].speed_mps, self.drives[1].speed_mps];
+        let wheel = [self.drives[0].speed_mps(), self.drives[1].speed_mps()];
         let (v, w) = base_motion(wheel[0], wheel[1], self.cfg.motor.half_track_m);
         let t = &mut self.truth;
         t.x_m += v * t.theta_rad.cos() * dt_s;

@@ -31,10 +31,35 @@ impl CanFrame {
         })
     }
 
+    /// A 29-bit-id frame; data longer than 8 bytes or an id over 29 bits is refused.
+    pub fn new_extended(id: u32, data: &[u8]) -> Option<CanFrame> {
+        if id > 0x1FFF_FFFF {
+            return None;
+        }
+        let mut f = CanFrame::new(0, data)?;
+        f.id = id;
+        f.extended = true;
+        Some(f)
+    }
+
     /// The valid payload bytes.
     pub fn payload(&self) -> &[u8] {
         self.data.get(..usize::from(self.len.min(8))).unwrap_or(&[])
     }
+}
+
+/// What a receive returns: a data frame, or an error frame of the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Received {
+    /// A data frame.
+    Frame(CanFrame),
+    /// A SocketCAN error frame: its error class bits (the id without the error flag) and data.
+    Error {
+        /// Error class (linux/can/error.h).
+        class: u32,
+        /// Details per class.
+        data: [u8; 8],
+    },
 }
 
 /// What went wrong on the bus, in terms generic code can react to.
@@ -62,14 +87,14 @@ impl fmt::Display for BusError {
 pub trait CanBus {
     /// Queues one frame for transmission.
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError>;
-    /// The next received frame, if any, without blocking.
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, BusError>;
+    /// The next received frame or error frame, if any, without blocking.
+    fn try_recv(&mut self) -> Result<Option<Received>, BusError>;
 }
 
 /// Frames produced by one cycle; fixed capacity, no allocation.
 #[derive(Debug, Clone, Default)]
 pub struct FrameBuf {
-    frames: [CanFrame; 8],
+    frames: [CanFrame; 12],
     len: usize,
 }
 

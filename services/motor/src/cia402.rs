@@ -15,11 +15,64 @@ pub const TPDO1_BASE: u32 = 0x180;
 pub const RPDO1_BASE: u32 = 0x200;
 /// Heartbeat base (0x700 + node).
 pub const HEARTBEAT_BASE: u32 = 0x700;
+/// SDO response base, server to client (0x580 + node).
+pub const SDO_TX_BASE: u32 = 0x580;
+/// SDO request base, client to server (0x600 + node).
+pub const SDO_RX_BASE: u32 = 0x600;
 
 /// NMT start remote node.
 pub const NMT_START: u8 = 0x01;
 /// NMT reset node.
 pub const NMT_RESET: u8 = 0x81;
+
+/// Object dictionary entries the master configures at start-up.
+pub mod object {
+    /// Consumer heartbeat time, sub 1: `(producer node << 16) | time_ms`.
+    pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
+    /// Producer heartbeat time [ms].
+    pub const PRODUCER_HEARTBEAT: u16 = 0x1017;
+    /// Quick stop option code (6: slow down on the quick stop ramp and stay in quick stop).
+    pub const QUICK_STOP_OPTION: u16 = 0x605A;
+    /// Modes of operation.
+    pub const MODE_OF_OPERATION: u16 = 0x6060;
+    /// Modes of operation display.
+    pub const MODE_DISPLAY: u16 = 0x6061;
+    /// Profile acceleration [velocity units/s].
+    pub const PROFILE_ACCELERATION: u16 = 0x6083;
+    /// Profile deceleration [velocity units/s].
+    pub const PROFILE_DECELERATION: u16 = 0x6084;
+    /// Quick stop deceleration [velocity units/s].
+    pub const QUICK_STOP_DECELERATION: u16 = 0x6085;
+}
+
+/// SDO command specifiers (first data byte) used here: expedited transfers only.
+pub mod sdo {
+    /// Upload (read) request.
+    pub const UPLOAD_REQUEST: u8 = 0x40;
+    /// Download (write) acknowledged.
+    pub const DOWNLOAD_OK: u8 = 0x60;
+    /// Transfer aborted; bytes 4..8 carry the abort code.
+    pub const ABORT: u8 = 0x80;
+    /// Abort code: object does not exist.
+    pub const ABORT_NO_OBJECT: u32 = 0x0602_0000;
+    /// Abort code: value range exceeded.
+    pub const ABORT_RANGE: u32 = 0x0609_0030;
+
+    /// Expedited download (write) request with `size` (1..=4) data bytes.
+    pub fn download_command(size: u8) -> u8 {
+        0x23 | ((4 - size.clamp(1, 4)) << 2)
+    }
+
+    /// Expedited upload response carrying `size` (1..=4) data bytes.
+    pub fn upload_response_command(size: u8) -> u8 {
+        0x43 | ((4 - size.clamp(1, 4)) << 2)
+    }
+
+    /// The number of valid data bytes of an expedited transfer with size indicated.
+    pub fn expedited_size(command: u8) -> u8 {
+        4 - ((command >> 2) & 0x3)
+    }
+}
 
 /// Heartbeat states.
 pub mod nmt_state {
@@ -128,6 +181,52 @@ pub fn heartbeat(node: u8, state: u8) -> CanFrame {
     }
 }
 
+/// An SDO frame (request to `SDO_RX_BASE`, response from `SDO_TX_BASE`): command, index,
+/// sub-index, four data bytes, all little endian.
+fn sdo_frame(base: u32, node: u8, command: u8, index: u16, sub: u8, data: u32) -> CanFrame {
+    let i = index.to_le_bytes();
+    let d = data.to_le_bytes();
+    CanFrame {
+        id: base + u32::from(node),
+        extended: false,
+        len: 8,
+        data: [command, i[0], i[1], sub, d[0], d[1], d[2], d[3]],
+    }
+}
+
+/// Expedited SDO download (write) of `value` (`size` bytes) to `index:sub` of `node`.
+pub fn sdo_download(node: u8, index: u16, sub: u8, value: u32, size: u8) -> CanFrame {
+    sdo_frame(
+        SDO_RX_BASE,
+        node,
+        sdo::download_command(size),
+        index,
+        sub,
+        value,
+    )
+}
+
+/// SDO upload (read) request of `index:sub` from `node`.
+pub fn sdo_upload(node: u8, index: u16, sub: u8) -> CanFrame {
+    sdo_frame(SDO_RX_BASE, node, sdo::UPLOAD_REQUEST, index, sub, 0)
+}
+
+/// A drive's SDO response (`command` from [`sdo`]).
+pub fn sdo_response(node: u8, command: u8, index: u16, sub: u8, data: u32) -> CanFrame {
+    sdo_frame(SDO_TX_BASE, node, command, index, sub, data)
+}
+
+/// EMCY of `node`: error code, error register, five manufacturer bytes (zero here).
+pub fn emcy(node: u8, code: u16, register: u8) -> CanFrame {
+    let c = code.to_le_bytes();
+    CanFrame {
+        id: EMCY_BASE + u32::from(node),
+        extended: false,
+        len: 8,
+        data: [c[0], c[1], register, 0, 0, 0, 0, 0],
+    }
+}
+
 /// Encodes a 16-bit word and a 32-bit value, little endian, as RPDO1/TPDO1 carry them.
 fn word_and_value(id: u32, word: u16, value: i32) -> CanFrame {
     let w = word.to_le_bytes();
@@ -198,6 +297,32 @@ pub enum Message {
         /// NMT state.
         state: u8,
     },
+    /// SDO request to a node (we are the only client on this bus).
+    SdoRequest {
+        /// Node.
+        node: u8,
+        /// Command specifier.
+        command: u8,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// Data bytes 4..8, little endian.
+        data: u32,
+    },
+    /// SDO response from a node.
+    SdoResponse {
+        /// Node.
+        node: u8,
+        /// Command specifier.
+        command: u8,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// Data bytes 4..8, little endian (the abort code after [`sdo::ABORT`]).
+        data: u32,
+    },
     /// Emergency message of a node.
     Emcy {
         /// Node.
@@ -207,6 +332,16 @@ pub enum Message {
         /// Error register.
         register: u8,
     },
+}
+
+fn decode_sdo(f: &CanFrame) -> (u8, u16, u8, u32) {
+    let [c, i0, i1, sub, d0, d1, d2, d3] = f.data;
+    (
+        c,
+        u16::from_le_bytes([i0, i1]),
+        sub,
+        u32::from_le_bytes([d0, d1, d2, d3]),
+    )
 }
 
 /// Decodes a frame; anything not in this profile's layout, or of the wrong length, is `None`.
@@ -243,6 +378,26 @@ pub fn decode(f: &CanFrame) -> Option<Message> {
                 node: node(RPDO1_BASE)?,
                 controlword,
                 target,
+            })
+        }
+        0x581..=0x5FF if f.len == 8 => {
+            let (command, index, sub, data) = decode_sdo(f);
+            Some(Message::SdoResponse {
+                node: node(SDO_TX_BASE)?,
+                command,
+                index,
+                sub,
+                data,
+            })
+        }
+        0x601..=0x67F if f.len == 8 => {
+            let (command, index, sub, data) = decode_sdo(f);
+            Some(Message::SdoRequest {
+                node: node(SDO_RX_BASE)?,
+                command,
+                index,
+                sub,
+                data,
             })
         }
         0x701..=0x77F if f.len == 1 => Some(Message::Heartbeat {

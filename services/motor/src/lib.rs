@@ -15,9 +15,13 @@
 )]
 
 pub mod bus;
+pub mod candump;
 pub mod cia402;
 pub mod driver;
+pub mod errframe;
 pub mod kinematics;
+pub mod socketcan_bus;
+pub mod yamaha_jw;
 
-pub use bus::{BusError, CanBus, CanFrame, FrameBuf};
+pub use bus::{BusError, CanBus, CanFrame, FrameBuf, Received};
 pub use driver::Driver;

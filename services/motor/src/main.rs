@@ -4,7 +4,9 @@
 use clap::Parser;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub, Sub};
-use qolo_motor::{BusError, CanBus, CanFrame, Driver};
+use qolo_motor::candump::Candump;
+use qolo_motor::socketcan_bus::SocketCanBus;
+use qolo_motor::{BusError, CanBus, CanFrame, Driver, Received};
 use qolo_msg::{node, CanToDrives, CanToMaster, DriveCommand, Header, SimCanFrame, WheelState};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -17,6 +19,10 @@ use std::time::Duration;
 struct Cli {
     #[command(flatten)]
     common: CommonArgs,
+    /// Write every frame sent and received to FILE in candump log format (overrides the
+    /// config key motor.candump).
+    #[arg(long, value_name = "FILE")]
+    candump: Option<std::path::PathBuf>,
 }
 
 /// The sim bus: frames over `qolo/sim/can/*` to the simulated drives.
@@ -40,16 +46,16 @@ impl CanBus for SimBus {
             .map_err(|e| BusError::Other(e.to_string()))
     }
 
-    fn try_recv(&mut self) -> Result<Option<CanFrame>, BusError> {
+    fn try_recv(&mut self) -> Result<Option<Received>, BusError> {
         let mut out = None;
         // one frame per call; the subscriber keeps the rest queued in order
         self.rx.drain_one(|m: &CanToMaster| {
-            out = Some(CanFrame {
+            out = Some(Received::Frame(CanFrame {
                 id: m.0.id,
                 extended: m.0.extended,
                 len: m.0.len.min(8),
                 data: m.0.data,
-            })
+            }))
         });
         Ok(out)
     }
@@ -57,23 +63,49 @@ impl CanBus for SimBus {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    qolo_mesh::service_main("qolo-motor", node::MOTOR, &cli.common, run)
+    let candump = cli.candump.clone();
+    qolo_mesh::service_main("qolo-motor", node::MOTOR, &cli.common, |cfg, instance| {
+        run(cfg, instance, candump.as_deref())
+    })
 }
 
-fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::error::Error>> {
+/// Wall-clock time for the trace [ns since the epoch].
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+fn run(
+    cfg: &qolo_config::Config,
+    instance: &str,
+    candump_path: Option<&std::path::Path>,
+) -> Result<(), Box<dyn std::error::Error>> {
     let mesh = Mesh::join(node::MOTOR, instance)?;
-    let mut bus = match cfg.motor.backend {
-        Backend::Sim => SimBus {
-            tx: mesh.publisher::<CanToDrives>()?,
-            rx: mesh.subscriber::<CanToMaster>(256, false)?,
-        },
-        Backend::Hardware => {
-            return Err(format!(
-            "motor.backend = \"hardware\" (SocketCAN on {}): not in this build yet; use \"sim\"",
-            cfg.motor.interface
-        )
-            .into())
-        }
+    let (mut bus, interface): (Box<dyn CanBus>, &str) = match cfg.motor.backend {
+        Backend::Sim => (
+            Box::new(SimBus {
+                tx: mesh.publisher::<CanToDrives>()?,
+                rx: mesh.subscriber::<CanToMaster>(256, false)?,
+            }),
+            "sim",
+        ),
+        Backend::Hardware => (
+            Box::new(SocketCanBus::open(&cfg.motor.interface)?),
+            cfg.motor.interface.as_str(),
+        ),
+    };
+    let candump_path = candump_path
+        .map(std::path::Path::to_path_buf)
+        .or_else(|| (!cfg.motor.candump.is_empty()).then(|| cfg.motor.candump.clone().into()));
+    let mut candump = match &candump_path {
+        Some(p) => Some(Candump::new(
+            std::fs::File::create(p)
+                .map_err(|e| format!("--candump {}: cannot create: {e}", p.display()))?,
+            interface,
+        )),
+        None => None,
     };
     let mut drive_rx = mesh.subscriber::<DriveCommand>(4, true)?;
     let mut wheels_tx = mesh.publisher::<WheelState>()?;
@@ -84,6 +116,8 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let period = cfg.mesh.period_ns();
     let mut last_cycle = now_ns();
     let mut measured_origin = 0;
+    let mut bus_error: Option<BusError> = None;
+    let mut last_flush = now_ns();
     tracing::info!(profile = ?cfg.motor.profile, "motor running");
     while mesh.running() {
         let now = now_ns();
@@ -104,27 +138,45 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         }
         // `now` after receiving: the command in hand is then never from the future.
         let start = now_ns();
-        loop {
+        let wall = candump.as_ref().map(|_| wall_ns()).unwrap_or(0);
+        // A bounded drain: a flooded bus cannot starve the cycle.
+        for _ in 0..256 {
             match bus.try_recv() {
-                Ok(Some(f)) => driver.receive(&f, start),
+                Ok(Some(rx)) => {
+                    if let Some(d) = candump.as_mut() {
+                        d.record(wall, &rx);
+                    }
+                    driver.receive(&rx, start);
+                }
                 Ok(None) => break,
                 Err(e) => {
-                    tracing::warn!("{e}");
+                    if bus_error.as_ref() != Some(&e) {
+                        tracing::warn!("receive: {e}");
+                        bus_error = Some(e);
+                    }
                     break;
                 }
             }
         }
         let (frames, state) = driver.step(cmd.as_ref(), start);
-        let mut failed = 0;
-        for f in frames {
-            if bus.send(f).is_err() {
-                failed += 1;
+        let mut results = [const { Ok::<(), BusError>(()) }; 12];
+        for (f, r) in frames.iter().zip(results.iter_mut()) {
+            *r = bus.send(f);
+            if let (Some(d), Ok(())) = (candump.as_mut(), &r) {
+                d.sent(wall, f);
             }
         }
-        let sent = now_ns();
-        for _ in 0..failed {
-            driver.tx_failed();
+        let n = frames.len();
+        for r in results.iter().take(n) {
+            if let Err(e) = r {
+                if bus_error.as_ref() != Some(e) {
+                    tracing::warn!("send: {e}");
+                    bus_error = Some(e.clone());
+                }
+            }
+            driver.sent(r);
         }
+        let sent = now_ns();
         wheels_tx.publish_quiet(state, sent)?;
         if let Some(c) =
             cmd.filter(|c| c.header.origin_ns != 0 && c.header.origin_ns != measured_origin)
@@ -140,12 +192,23 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         }
         last_cycle = start;
         stats.cycle(now_ns().saturating_sub(start));
+        if let Some(d) = candump.as_mut() {
+            if start.saturating_sub(last_flush) > 200_000_000 {
+                last_flush = start;
+                if let Some(e) = d.flush() {
+                    tracing::error!("candump trace stopped: {e}");
+                }
+            }
+        }
         heartbeat.maybe_send(now_ns(), 1, &mut stats);
     }
     // Leaving: command zero and disable, so the drives do not wait for their bus timeout.
     let (frames, _) = driver.step(None, now_ns() + 1_000_000_000);
     for f in frames {
         let _ = bus.send(f);
+    }
+    if let Some(e) = candump.as_mut().and_then(|d| d.flush()) {
+        tracing::error!("candump trace incomplete: {e}");
     }
     tracing::info!("motor stopped");
     Ok(())

@@ -389,6 +389,9 @@ impl Supervisor {
         if w.bus_state >= 2 {
             faults |= fault::CAN_BUS;
         }
+        if w.spoofing {
+            faults |= fault::CAN_SPOOFED;
+        }
         (bits, faults)
     }
 

@@ -24,6 +24,8 @@ struct World {
     drive_pressure: f64,
     drive_fault: bool,
     bus_state: u8,
+    /// A frame with the motor's own id was seen on the bus.
+    spoofing: bool,
     /// Measured wheel speed: follows the command (true) or stays at zero.
     wheels_follow: bool,
 }
@@ -43,6 +45,7 @@ impl World {
             drive_pressure: 200.0,
             drive_fault: false,
             bus_state: 0,
+            spoofing: false,
             wheels_follow: true,
         }
     }
@@ -127,6 +130,7 @@ impl Feed {
             measured_v_mps: wheel.measured_mps,
             measured_omega_radps: 0.0,
             bus_state: w.bus_state,
+            spoofing: w.spoofing,
             ..WheelState::default()
         };
         Inputs {
@@ -602,6 +606,15 @@ fn contradictions_are_latched_faults() {
         0.0,
     );
     latches(
+        "someone speaks with the motor's ids",
+        World {
+            spoofing: true,
+            ..World::standing(0.4)
+        },
+        fault::CAN_SPOOFED,
+        0.0,
+    );
+    latches(
         "torso channel invalid",
         World {
             intent_flags: INTENT_INPUT_INVALID,
@@ -849,7 +862,7 @@ fn limits_are_strict_at_their_edges() {
 #[test]
 fn status_names_every_bit() {
     assert_eq!(inhibit::NAMES.len(), 12);
-    assert_eq!(fault::NAMES.len(), 10);
+    assert_eq!(fault::NAMES.len(), 11);
     let all: Vec<_> = fault_names(u32::MAX).collect();
     assert_eq!(all.len(), fault::NAMES.len());
     assert!(all.contains(&"wheel_divergence"));
@@ -1085,6 +1098,7 @@ fn segment() -> impl Strategy<Value = Segment> {
                 drive_pressure: p,
                 drive_fault: df,
                 bus_state: bus,
+                spoofing: false,
                 wheels_follow: follow,
             },
         );

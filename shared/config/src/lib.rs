@@ -295,6 +295,30 @@ pub enum CanProfile {
     /// CANopen CiA 301 + CiA 402 velocity mode.
     #[serde(rename = "cia402")]
     Cia402,
+    /// The original Qolo wheel bus (Yamaha JW drives): 29-bit ids, no state machine.
+    #[serde(rename = "yamaha-jw")]
+    YamahaJw,
+}
+
+/// CiA 402 velocity mode the drives are configured to at start-up (0x6060).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum VelocityMode {
+    /// Profile velocity: the drive ramps to each target on its own profile (mode 3).
+    #[serde(rename = "pv")]
+    ProfileVelocity,
+    /// Cyclic synchronous velocity: the drive follows each target on SYNC (mode 9).
+    #[serde(rename = "csv")]
+    CyclicSyncVelocity,
+}
+
+impl VelocityMode {
+    /// The value of "modes of operation" (0x6060).
+    pub fn code(self) -> u8 {
+        match self {
+            VelocityMode::ProfileVelocity => 3,
+            VelocityMode::CyclicSyncVelocity => 9,
+        }
+    }
 }
 
 /// `[motor]`
@@ -331,6 +355,26 @@ pub struct MotorConfig {
     pub watchdog_decel_mps2: f64,
     /// Wheel feedback older than this is stale [ms].
     pub feedback_stale_ms: f64,
+    /// CiA 402 velocity mode: `csv` (cyclic synchronous) or `pv` (profile velocity).
+    pub velocity_mode: VelocityMode,
+    /// Deceleration of the drives' own quick stop (0x6085) [m/s^2].
+    pub quick_stop_decel_mps2: f64,
+    /// Period of the heartbeat we produce [ms].
+    pub heartbeat_ms: f64,
+    /// Consumer heartbeat time written into the drives (0x1016): they stop by themselves when
+    /// our heartbeat is missing this long [ms].
+    pub drive_consumer_ms: f64,
+    /// Producer heartbeat period written into the drives (0x1017) [ms].
+    pub drive_heartbeat_ms: f64,
+    /// A drive whose heartbeat is missing this long is lost and started over [ms].
+    pub drive_heartbeat_timeout_ms: f64,
+    /// Bit rate of the wheel bus [bit/s]; deploy/ brings the interface up with it.
+    pub bitrate: u32,
+    /// Automatic restart of the controller after bus-off [ms] (0: never); motion never
+    /// resumes by itself after one.
+    pub restart_ms: u32,
+    /// Writes every frame sent and received to this file in candump log format ("": off).
+    pub candump: String,
 }
 
 impl Default for MotorConfig {
@@ -351,6 +395,15 @@ impl Default for MotorConfig {
             watchdog_ms: 10.0,
             watchdog_decel_mps2: 1.0,
             feedback_stale_ms: 10.0,
+            velocity_mode: VelocityMode::CyclicSyncVelocity,
+            quick_stop_decel_mps2: 1.5,
+            heartbeat_ms: 20.0,
+            drive_consumer_ms: 50.0,
+            drive_heartbeat_ms: 100.0,
+            drive_heartbeat_timeout_ms: 300.0,
+            bitrate: 500_000,
+            restart_ms: 100,
+            candump: String::new(),
         }
     }
 }
@@ -652,6 +705,64 @@ impl Config {
         c.range("motor.watchdog_ms", o.watchdog_ms, 1.0, 100.0);
         c.range("motor.watchdog_decel_mps2", o.watchdog_decel_mps2, 0.1, 5.0);
         c.range("motor.feedback_stale_ms", o.feedback_stale_ms, 1.0, 100.0);
+        c.range(
+            "motor.quick_stop_decel_mps2",
+            o.quick_stop_decel_mps2,
+            0.1,
+            5.0,
+        );
+        c.range("motor.heartbeat_ms", o.heartbeat_ms, 5.0, 1000.0);
+        c.range("motor.drive_consumer_ms", o.drive_consumer_ms, 10.0, 1000.0);
+        c.range(
+            "motor.drive_heartbeat_ms",
+            o.drive_heartbeat_ms,
+            10.0,
+            1000.0,
+        );
+        c.range(
+            "motor.drive_heartbeat_timeout_ms",
+            o.drive_heartbeat_timeout_ms,
+            20.0,
+            5000.0,
+        );
+        // A drive must hear at least two of our heartbeats within its consumer time, and we
+        // at least two of its own within ours: one lost frame is no stop.
+        for (key, period, limit_key, limit) in [
+            (
+                "motor.heartbeat_ms",
+                o.heartbeat_ms,
+                "motor.drive_consumer_ms",
+                o.drive_consumer_ms,
+            ),
+            (
+                "motor.drive_heartbeat_ms",
+                o.drive_heartbeat_ms,
+                "motor.drive_heartbeat_timeout_ms",
+                o.drive_heartbeat_timeout_ms,
+            ),
+        ] {
+            if period.is_finite() && limit.is_finite() && 2.0 * period > limit {
+                c.fail(
+                    key,
+                    format!("= {period} must be at most half of {limit_key} = {limit}, or one lost heartbeat stops the wheels"),
+                );
+            }
+        }
+        if !(10_000..=1_000_000).contains(&o.bitrate) {
+            c.fail(
+                "motor.bitrate",
+                format!(
+                    "must be a CAN bit rate in [10000, 1000000] bit/s, got {}",
+                    o.bitrate
+                ),
+            );
+        }
+        if o.restart_ms > 60_000 {
+            c.fail(
+                "motor.restart_ms",
+                format!("must be within [0, 60000] ms, got {}", o.restart_ms),
+            );
+        }
         if o.a_max_mps2.is_finite() && f.a_stop_mps2.is_finite() && o.a_max_mps2 < f.a_stop_mps2 {
             c.fail(
                 "motor.a_max_mps2",

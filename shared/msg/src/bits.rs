@@ -67,8 +67,10 @@ pub mod fault {
     pub const CAN_BUS: u32 = 1 << 8;
     /// A torso channel the current gesture needs is invalid.
     pub const TORSO_CHANNEL_INVALID: u32 = 1 << 9;
+    /// A frame on the wheel bus carried one of the motor's own transmit ids.
+    pub const CAN_SPOOFED: u32 = 1 << 10;
     /// Names of the bits, in bit order.
-    pub const NAMES: [&str; 10] = [
+    pub const NAMES: [&str; 11] = [
         "both_end_switches",
         "transition_too_long",
         "standing_lost_locked",
@@ -79,6 +81,7 @@ pub mod fault {
         "wheel_feedback_stale",
         "can_bus",
         "torso_channel_invalid",
+        "can_spoofed",
     ];
 }
 

@@ -328,6 +328,10 @@ pub struct Wheel {
     pub fault: bool,
     /// Feedback from this drive is older than the freshness limit.
     pub stale: bool,
+    /// Error code of the drive's newest EMCY message (0: none or reset; CiA 301).
+    pub emcy_code: u16,
+    /// Error register (0x1001) from that EMCY message.
+    pub error_register: u8,
 }
 
 /// State of one wheel drive as seen by the motor process.
@@ -377,7 +381,8 @@ pub struct WheelState {
     pub measured_v_mps: f64,
     /// Base yaw rate from the measured wheel speeds [rad/s].
     pub measured_omega_radps: f64,
-    /// 0 error-active (healthy), 1 error-warning, 2 error-passive, 3 bus-off.
+    /// 0 error-active (healthy), 1 error-warning, 2 error-passive, 3 bus-off or interface
+    /// down. After 2 or worse it stays reported until motion is off, even if the bus recovers.
     pub bus_state: u8,
     /// The motor's own command watchdog is ramping or holding the wheels at zero.
     pub watchdog_active: bool,
@@ -385,6 +390,12 @@ pub struct WheelState {
     pub tx_errors: u32,
     /// Frames received with an unknown id or wrong length.
     pub rx_rejected: u32,
+    /// Error frames received from the CAN controller.
+    pub bus_errors: u32,
+    /// Frames received that carried one of our own transmit ids.
+    pub spoofed: u32,
+    /// Such a frame arrived within the last second: somebody else speaks as us.
+    pub spoofing: bool,
 }
 
 /// Maximum length of a node name in a heartbeat.
