@@ -517,7 +517,16 @@ impl Driver {
             .map(|c| DriveMode::from_u8(c.mode))
             .unwrap_or(DriveMode::Disabled);
         let quick_stop = fresh && mode == DriveMode::QuickStop;
+        // After the bus was passive or off, we stop on the quick stop ramp and stay stopped
+        // until motion is off, whatever the command says: no resumption by itself.
+        let bus_fault = self.bus_held.max(self.bus_level()) >= BusLevel::Passive;
         let (target_v, target_w, a, alpha) = match (fresh, mode, cmd) {
+            _ if bus_fault => (
+                0.0,
+                0.0,
+                c.quick_stop_decel_mps2,
+                c.quick_stop_decel_mps2 / c.half_track_m,
+            ),
             (true, DriveMode::Drive | DriveMode::ControlledStop, Some(cmd))
                 if cmd.v_mps.is_finite() && cmd.omega_radps.is_finite() =>
             {
@@ -1245,9 +1254,16 @@ mod tests {
         let ws = b.drive(0.5, DriveMode::Drive, 1);
         assert_eq!(ws.bus_state, 3);
         assert_eq!(ws.bus_errors, 3);
-        // the controller restarts by itself (restart-ms): still reported while motion is on
+        // the controller restarts by itself (restart-ms): still reported while motion is
+        // requested, and the wheels are stopped on the quick stop ramp meanwhile
         b.d.receive(&err(class::RESTARTED, 0), b.t);
-        assert_eq!(b.drive(0.5, DriveMode::Drive, 10).bus_state, 3);
+        let ws = b.drive(0.5, DriveMode::Drive, 200);
+        assert_eq!(ws.bus_state, 3);
+        assert_eq!(ws.wheel[0].commanded_mps, 0.0);
+        assert!(
+            b.targets().iter().all(|&t| t == 0),
+            "no resumption by itself"
+        );
         // motion off and the wheels at rest: the live state shows again
         b.drive(0.0, DriveMode::Disabled, 200);
         assert_eq!(b.drive(0.0, DriveMode::Disabled, 1).bus_state, 0);

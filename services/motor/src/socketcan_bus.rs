@@ -87,38 +87,68 @@ impl CanBus for SocketCanBus {
     }
 
     fn try_recv(&mut self) -> Result<Option<Received>, BusError> {
-        let raw = match self.socket.read_raw_frame() {
-            Ok(raw) => raw,
-            Err(e) => {
-                return match classify(&self.interface, e) {
-                    BusError::WouldBlock => Ok(None),
-                    other => Err(other),
-                }
-            }
-        };
-        let id = raw.can_id;
-        let data = raw.data;
-        if id & CAN_ERR_FLAG != 0 {
-            return Ok(Some(Received::Error {
-                class: id & CAN_EFF_MASK,
-                data,
-            }));
+        match self.socket.read_raw_frame() {
+            Ok(raw) => Ok(Some(from_parts(raw.can_id, raw.can_dlc, raw.data))),
+            Err(e) => match classify(&self.interface, e) {
+                BusError::WouldBlock => Ok(None),
+                other => Err(other),
+            },
         }
-        if id & CAN_RTR_FLAG != 0 {
-            // Nobody on this bus uses remote frames: count them as unknown.
-            return Ok(Some(Received::Frame(CanFrame {
-                id: id & CAN_EFF_MASK,
-                extended: id & CAN_EFF_FLAG != 0,
-                len: 0xFF,
-                data: [0; 8],
-            })));
-        }
-        let extended = id & CAN_EFF_FLAG != 0;
-        Ok(Some(Received::Frame(CanFrame {
-            id: id & if extended { CAN_EFF_MASK } else { CAN_SFF_MASK },
-            extended,
-            len: raw.can_dlc.min(8),
+    }
+}
+
+/// A received frame from SocketCAN's id word (with its EFF/RTR/ERR flags), length and data.
+fn from_parts(id: u32, dlc: u8, data: [u8; 8]) -> Received {
+    if id & CAN_ERR_FLAG != 0 {
+        return Received::Error {
+            class: id & CAN_EFF_MASK,
             data,
-        })))
+        };
+    }
+    let extended = id & CAN_EFF_FLAG != 0;
+    Received::Frame(CanFrame {
+        id: id & if extended { CAN_EFF_MASK } else { CAN_SFF_MASK },
+        extended,
+        // Nobody on this bus uses remote frames: a length no decoder takes marks them.
+        len: if id & CAN_RTR_FLAG != 0 {
+            0xFF
+        } else {
+            dlc.min(8)
+        },
+        data: if id & CAN_RTR_FLAG != 0 { [0; 8] } else { data },
+    })
+}
+
+impl SocketCanBus {
+    /// Asks the kernel to stamp every received frame (SO_TIMESTAMPNS).
+    pub fn enable_rx_timestamps(&self) -> Result<(), String> {
+        self.socket
+            .set_recv_timestamp(true)
+            .map_err(|e| format!("{}: cannot enable receive timestamps: {e}", self.interface))
+    }
+
+    /// Like [`CanBus::try_recv`], with the kernel's arrival time of the frame (wall clock),
+    /// after [`SocketCanBus::enable_rx_timestamps`].
+    pub fn try_recv_stamped(
+        &mut self,
+    ) -> Result<Option<(Received, Option<std::time::SystemTime>)>, BusError> {
+        use socketcan::Frame as _;
+        match self.socket.read_frame_with_timestamps() {
+            Ok((f, ts)) => {
+                let mut data = [0u8; 8];
+                let payload = f.data();
+                if let Some(d) = data.get_mut(..payload.len().min(8)) {
+                    d.copy_from_slice(payload.get(..d.len()).unwrap_or(&[]));
+                }
+                Ok(Some((
+                    from_parts(f.id_word(), payload.len() as u8, data),
+                    ts.socket,
+                )))
+            }
+            Err(e) => match classify(&self.interface, e) {
+                BusError::WouldBlock => Ok(None),
+                other => Err(other),
+            },
+        }
     }
 }

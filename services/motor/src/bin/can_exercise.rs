@@ -1,0 +1,171 @@
+//! `qolo-can-exercise`: the motor driver's CAN layer (the `Driver` core on a real SocketCAN
+//! interface) run through a fixed plan of drive commands, without the mesh: for the vcan test
+//! in User-Mode Linux (tests/uml/), where iceoryx2 does not run. Writes one JSON line per
+//! event (drive state changes, bus state changes, plan phases) and flushes each at once, so
+//! that a SIGKILL loses nothing.
+
+use clap::Parser;
+use qolo_config::{CanProfile, MotorConfig};
+use qolo_motor::socketcan_bus::SocketCanBus;
+use qolo_motor::{CanBus, Driver};
+use qolo_msg::{DriveCommand, DriveMode, DriveState, Header};
+use std::io::Write;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(about = "Run the motor driver's CAN layer on a SocketCAN interface through a fixed plan")]
+struct Cli {
+    /// SocketCAN interface.
+    #[arg(long, default_value = "vcan0")]
+    iface: String,
+    /// Wheel bus profile: cia402 or yamaha-jw.
+    #[arg(long, default_value = "cia402")]
+    profile: String,
+    /// The plan: `full` (enable, drive, quick stop, fault reset, drive until killed) or
+    /// `cruise` (enable, then drive until killed).
+    #[arg(long, default_value = "full")]
+    plan: String,
+    /// Event log (JSON lines).
+    #[arg(long)]
+    out: std::path::PathBuf,
+    /// File created at the plan's fault time: the simulated drives inject a fault on it.
+    #[arg(long)]
+    fault_trigger: Option<std::path::PathBuf>,
+    /// Consumer heartbeat time written into the drives [ms] (motor.drive_consumer_ms).
+    #[arg(long, default_value_t = 50.0)]
+    consumer_ms: f64,
+}
+
+/// (until [s], mode, v [m/s], phase name)
+type Step = (f64, DriveMode, f64, &'static str);
+
+const FULL: &[Step] = &[
+    (1.5, DriveMode::Drive, 0.0, "enable"),
+    (2.5, DriveMode::Drive, 0.5, "drive"),
+    (3.0, DriveMode::QuickStop, 0.0, "quick_stop"),
+    (3.5, DriveMode::Disabled, 0.0, "disable"),
+    (4.0, DriveMode::Drive, 0.0, "re_enable"),
+    (5.0, DriveMode::Drive, 0.0, "fault"),
+    (5.5, DriveMode::Disabled, 0.0, "fault_reset"),
+    (f64::INFINITY, DriveMode::Drive, 0.3, "cruise"),
+];
+const CRUISE: &[Step] = &[
+    (1.5, DriveMode::Drive, 0.0, "enable"),
+    (f64::INFINITY, DriveMode::Drive, 0.3, "cruise"),
+];
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("qolo-can-exercise: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: &Cli) -> Result<(), String> {
+    let profile = match cli.profile.as_str() {
+        "cia402" => CanProfile::Cia402,
+        "yamaha-jw" => CanProfile::YamahaJw,
+        p => return Err(format!("--profile {p:?}: expected cia402 or yamaha-jw")),
+    };
+    let plan = match cli.plan.as_str() {
+        "full" => FULL,
+        "cruise" => CRUISE,
+        p => return Err(format!("--plan {p:?}: expected full or cruise")),
+    };
+    let cfg = MotorConfig {
+        profile,
+        drive_consumer_ms: cli.consumer_ms,
+        ..MotorConfig::default()
+    };
+    let mut bus = SocketCanBus::open(&cli.iface)?;
+    let mut out =
+        std::fs::File::create(&cli.out).map_err(|e| format!("--out {}: {e}", cli.out.display()))?;
+    let mut log = |line: String| {
+        let _ = writeln!(out, "{line}");
+    };
+    let mut driver = Driver::new(cfg);
+    let start = Instant::now();
+    let period = Duration::from_micros(2500);
+    let mut deadline = start;
+    let mut last_states = [(u8::MAX, u16::MAX); 2];
+    let mut last_bus = 0u8;
+    let mut last_phase = "";
+    let mut triggered = false;
+    let mut sent_ok = 0u64;
+    let mut sent_failed = 0u64;
+    loop {
+        let now = Instant::now();
+        let t_s = now.duration_since(start).as_secs_f64();
+        let now_ns = now.duration_since(start).as_nanos() as u64 + 1_000_000_000;
+        let (mode, v, phase) = plan
+            .iter()
+            .find(|s| t_s < s.0)
+            .map(|s| (s.1, s.2, s.3))
+            .unwrap_or((DriveMode::Disabled, 0.0, "end"));
+        if phase != last_phase {
+            log(format!(
+                r#"{{"t_s":{t_s:.4},"event":"phase","phase":"{phase}"}}"#
+            ));
+            last_phase = phase;
+        }
+        if phase == "fault" && !triggered {
+            if let Some(p) = &cli.fault_trigger {
+                let _ = std::fs::write(p, b"left\n");
+            }
+            triggered = true;
+        }
+        while let Ok(Some(rx)) = bus.try_recv() {
+            driver.receive(&rx, now_ns);
+        }
+        let cmd = DriveCommand {
+            header: Header {
+                stamp_ns: now_ns,
+                ..Header::default()
+            },
+            v_mps: v,
+            omega_radps: 0.0,
+            mode: mode as u8,
+            brake_release: true,
+        };
+        let (frames, ws) = driver.step(Some(&cmd), now_ns);
+        let frames = frames.to_vec();
+        for f in &frames {
+            let r = bus.send(f);
+            if r.is_ok() {
+                sent_ok += 1;
+            } else {
+                sent_failed += 1;
+            }
+            driver.sent(&r);
+        }
+        for (i, w) in ws.wheel.iter().enumerate() {
+            if (w.drive_state, w.emcy_code) != last_states[i] {
+                let name = format!("{:?}", DriveState::from_u8(w.drive_state));
+                log(format!(
+                    r#"{{"t_s":{t_s:.4},"event":"drive_state","wheel":{i},"state":"{name}","fault":{},"emcy":{}}}"#,
+                    w.fault, w.emcy_code
+                ));
+                last_states[i] = (w.drive_state, w.emcy_code);
+            }
+        }
+        if ws.bus_state != last_bus {
+            log(format!(
+                r#"{{"t_s":{t_s:.4},"event":"bus_state","bus_state":{},"tx_errors":{},"sent_ok":{sent_ok},"sent_failed":{sent_failed}}}"#,
+                ws.bus_state, ws.tx_errors
+            ));
+            last_bus = ws.bus_state;
+        }
+        deadline += period;
+        let now = Instant::now();
+        if deadline > now {
+            std::thread::sleep(deadline - now);
+        } else {
+            deadline = now;
+        }
+    }
+}
