@@ -22,6 +22,15 @@ pub const EMCY_HEARTBEAT: u16 = 0x8130;
 /// A rebooting JW drive is silent this long [ns].
 const JW_BOOT_NS: u64 = 200_000_000;
 
+/// Deceleration of a drive's own stop at `own_mps2`: engaged brakes stop at least as hard.
+fn stop_decel(own_mps2: f64, brake_engaged: bool, sim: &SimConfig) -> f64 {
+    if brake_engaged {
+        sim.brake_decel_mps2.max(own_mps2)
+    } else {
+        own_mps2
+    }
+}
+
 fn approach_zero(x: f64, step: f64) -> f64 {
     if x > 0.0 {
         (x - step).max(0.0)
@@ -321,22 +330,14 @@ impl SimDrive {
             {
                 approach_zero(self.speed_mps, sim.brake_decel_mps2 * dt_s)
             }
-            State402::QuickStopActive => {
-                let a = if brake_engaged {
-                    sim.brake_decel_mps2.max(quick_stop_mps2)
-                } else {
-                    quick_stop_mps2
-                };
-                approach_zero(self.speed_mps, a * dt_s)
-            }
-            State402::Fault | State402::FaultReactionActive => {
-                let a = if brake_engaged {
-                    sim.brake_decel_mps2.max(sim.drive_quick_stop_mps2)
-                } else {
-                    sim.drive_quick_stop_mps2
-                };
-                approach_zero(self.speed_mps, a * dt_s)
-            }
+            State402::QuickStopActive => approach_zero(
+                self.speed_mps,
+                stop_decel(quick_stop_mps2, brake_engaged, sim) * dt_s,
+            ),
+            State402::Fault | State402::FaultReactionActive => approach_zero(
+                self.speed_mps,
+                stop_decel(sim.drive_quick_stop_mps2, brake_engaged, sim) * dt_s,
+            ),
             // unpowered and unbraked: rolling friction
             _ => approach_zero(self.speed_mps, 0.5 * dt_s),
         };
@@ -437,12 +438,10 @@ impl JwDrive {
             self.target_raw = 0;
         }
         self.speed_mps = if self.faulted || self.timed_out || self.silent(now_ns) {
-            let a = if brake_engaged {
-                sim.brake_decel_mps2.max(sim.drive_quick_stop_mps2)
-            } else {
-                sim.drive_quick_stop_mps2
-            };
-            approach_zero(self.speed_mps, a * dt_s)
+            approach_zero(
+                self.speed_mps,
+                stop_decel(sim.drive_quick_stop_mps2, brake_engaged, sim) * dt_s,
+            )
         } else if brake_engaged {
             approach_zero(self.speed_mps, sim.brake_decel_mps2 * dt_s)
         } else {

@@ -38,6 +38,7 @@ pub struct Candump<W: Write> {
     line: String,
     interface: String,
     failed: Option<io::Error>,
+    reported: bool,
 }
 
 impl<W: Write> Candump<W> {
@@ -48,6 +49,7 @@ impl<W: Write> Candump<W> {
             line: String::with_capacity(64),
             interface: interface.to_string(),
             failed: None,
+            reported: false,
         }
     }
 
@@ -68,24 +70,15 @@ impl<W: Write> Candump<W> {
         self.record(stamp_ns, &Received::Frame(*f));
     }
 
-    /// Flushes; returns the first write error, once.
+    /// Flushes; returns the error that stopped the trace, once.
     pub fn flush(&mut self) -> Option<io::Error> {
         if self.failed.is_none() {
-            if let Err(e) = self.out.flush() {
-                self.failed = Some(e);
-                return self
-                    .failed
-                    .as_ref()
-                    .map(|e| io::Error::new(e.kind(), e.to_string()));
-            }
-            return None;
+            self.failed = self.out.flush().err();
         }
-        None
-    }
-
-    /// The error that stopped the trace, if any.
-    pub fn error(&self) -> Option<&io::Error> {
-        self.failed.as_ref()
+        self.failed
+            .as_ref()
+            .filter(|_| !std::mem::replace(&mut self.reported, true))
+            .map(|e| io::Error::new(e.kind(), e.to_string()))
     }
 }
 

@@ -108,7 +108,6 @@ struct Link {
     last_nmt_ns: Option<u64>,
     /// The fault-reset bit sent last cycle (a reset acts on the rising edge).
     reset_bit: bool,
-    emcy_count: u32,
     emcy_code: u16,
     error_register: u8,
     /// The abort code of a refused configuration write (0x0504_0000: no answer).
@@ -131,7 +130,6 @@ impl Link {
             last_heartbeat_ns: None,
             last_nmt_ns: None,
             reset_bit: false,
-            emcy_count: 0,
             emcy_code: 0,
             error_register: 0,
             config_failed: None,
@@ -411,7 +409,6 @@ impl Driver {
                         register,
                     }) => match ours(node).and_then(|i| links.get_mut(i)) {
                         Some(l) => {
-                            l.emcy_count = l.emcy_count.saturating_add(1);
                             l.emcy_code = code;
                             l.error_register = register;
                         }
@@ -476,11 +473,6 @@ impl Driver {
             }
             Err(_) => self.tx_errors = self.tx_errors.saturating_add(1),
         }
-    }
-
-    /// Counts a frame the backend failed to send.
-    pub fn tx_failed(&mut self) {
-        self.tx_errors = self.tx_errors.saturating_add(1);
     }
 
     /// True if the command is younger than the watchdog limit at `now_ns`.

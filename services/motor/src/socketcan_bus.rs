@@ -57,11 +57,6 @@ impl SocketCanBus {
             interface: interface.to_string(),
         })
     }
-
-    /// The interface name.
-    pub fn interface(&self) -> &str {
-        &self.interface
-    }
 }
 
 impl std::os::fd::AsRawFd for SocketCanBus {

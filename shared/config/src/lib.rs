@@ -300,6 +300,19 @@ pub enum CanProfile {
     YamahaJw,
 }
 
+impl std::str::FromStr for CanProfile {
+    type Err = String;
+
+    /// The names the config file uses, for command lines.
+    fn from_str(s: &str) -> Result<CanProfile, String> {
+        match s {
+            "cia402" => Ok(CanProfile::Cia402),
+            "yamaha-jw" => Ok(CanProfile::YamahaJw),
+            _ => Err(format!("{s:?}: expected cia402 or yamaha-jw")),
+        }
+    }
+}
+
 /// CiA 402 velocity mode the drives are configured to at start-up (0x6060).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 pub enum VelocityMode {

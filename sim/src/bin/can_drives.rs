@@ -21,7 +21,7 @@ struct Cli {
     iface: String,
     /// Wheel bus profile: cia402 or yamaha-jw.
     #[arg(long, default_value = "cia402")]
-    profile: String,
+    profile: CanProfile,
     /// Run this long [s].
     #[arg(long, default_value_t = 10.0)]
     duration_s: f64,
@@ -49,13 +49,8 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: &Cli) -> Result<(), String> {
-    let profile = match cli.profile.as_str() {
-        "cia402" => CanProfile::Cia402,
-        "yamaha-jw" => CanProfile::YamahaJw,
-        p => return Err(format!("--profile {p:?}: expected cia402 or yamaha-jw")),
-    };
     let motor = MotorConfig {
-        profile,
+        profile: cli.profile,
         ..MotorConfig::default()
     };
     let sim = SimConfig {

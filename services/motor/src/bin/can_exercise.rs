@@ -21,7 +21,7 @@ struct Cli {
     iface: String,
     /// Wheel bus profile: cia402 or yamaha-jw.
     #[arg(long, default_value = "cia402")]
-    profile: String,
+    profile: CanProfile,
     /// The plan: `full` (enable, drive, quick stop, fault reset, drive until killed) or
     /// `cruise` (enable, then drive until killed).
     #[arg(long, default_value = "full")]
@@ -67,18 +67,13 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: &Cli) -> Result<(), String> {
-    let profile = match cli.profile.as_str() {
-        "cia402" => CanProfile::Cia402,
-        "yamaha-jw" => CanProfile::YamahaJw,
-        p => return Err(format!("--profile {p:?}: expected cia402 or yamaha-jw")),
-    };
     let plan = match cli.plan.as_str() {
         "full" => FULL,
         "cruise" => CRUISE,
         p => return Err(format!("--plan {p:?}: expected full or cruise")),
     };
     let cfg = MotorConfig {
-        profile,
+        profile: cli.profile,
         drive_consumer_ms: cli.consumer_ms,
         ..MotorConfig::default()
     };
