@@ -37,7 +37,7 @@ pub fn fault_names(bits: u32) -> impl Iterator<Item = &'static str> {
     names_of(bits, &fault::NAMES)
 }
 
-/// Faults that latch only while armed or stopping.
+/// Faults that latch only while armed or stopping (brakes released), not while inhibited.
 const LATCH_ONLY_ENGAGED: u32 = fault::TORSO_CHANNEL_INVALID | fault::WHEEL_FEEDBACK_STALE;
 
 /// The newest sample of each input, as received. The core judges their age against `now`
@@ -441,8 +441,10 @@ impl Supervisor {
         let (wh_bits, wh_faults) = self.judge_wheels(now_ns, stale_ns);
         let active = sw_faults | in_faults | wh_faults;
         // An invalid torso channel or stale wheel feedback is a fault of the drive in
-        // progress; at rest (power-up, a process restarting, a hiccup) it withholds motion
-        // without latching.
+        // progress, and "in progress" starts at arming: armed, the brakes are released and
+        // the user may lean at any moment, so it latches even at standstill. Inhibited, with
+        // the brakes engaged (power-up, a process restarting, a hiccup), it only withholds
+        // motion.
         let engaged = matches!(self.state, SafetyState::Armed | SafetyState::Stopping);
         self.latched |= if engaged {
             active

@@ -668,7 +668,18 @@ fn wheel_feedback_going_stale_is_a_fault_but_not_before_it_was_ever_fresh() {
         fault_names(out.latched_faults).collect::<Vec<_>>(),
         ["wheel_feedback_stale"]
     );
-    // at rest a hiccup of the wheel feedback withholds motion but latches nothing
+    // armed at rest the brakes are released and the user may lean at any moment: losing
+    // the wheels then is a fault of the drive too (DESIGN.md 6: stop and fault)
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let (out, t) = run(&mut s, &mut f, &World::standing(0.0), T0, 400);
+    assert_eq!((out.state, out.brake_release), (SafetyState::Armed, true));
+    let inputs = f.inputs(&World::standing(0.0), t, [0, 0, 10_000_001]);
+    let out = s.step(&inputs, t);
+    assert_eq!(out.latched_faults, fault::WHEEL_FEEDBACK_STALE);
+    assert!(!out.brake_release);
+    // inhibited, with the brakes engaged (seated, a process restarting), a hiccup of the
+    // wheel feedback withholds motion but latches nothing
     let mut s = Supervisor::new(cfg());
     let mut f = Feed::new();
     let (out, t) = run(&mut s, &mut f, &World::seated(), T0, 100);
