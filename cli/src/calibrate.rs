@@ -337,7 +337,8 @@ fn collect_and_compute(
     cfg: &Config,
     args: &CalibrateArgs,
 ) -> Result<UserCalibration, (u8, String)> {
-    let mesh = Mesh::join("calibrate", &args.common.instance).map_err(|e| (2, e.to_string()))?;
+    let mesh = Mesh::join("calibrate", &args.common.instance, &cfg.mesh)
+        .map_err(|e| (2, e.to_string()))?;
     let mut torso = mesh
         .subscriber::<TorsoSample>(64, false)
         .map_err(|e| (2, e.to_string()))?;

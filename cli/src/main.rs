@@ -43,10 +43,15 @@ enum Cmd {
     /// (a crashed child is reported and restarted) and show a live status line. Ctrl-C stops
     /// everything cleanly. With --scenario, runs it to its end and exits 0 if its assertions held.
     Up(UpArgs),
-    /// Remove shared memory left behind by crashed processes of an instance.
+    /// Remove shared memory left behind by crashed processes of an instance (refused while a
+    /// launcher runs it).
     Clean {
         #[command(flatten)]
         common: qolo_mesh::CommonArgs,
+        /// Also forget the supervisor's latched faults, as a restart of the machine would.
+        /// An operator's decision after checking the device: no launcher ever does this.
+        #[arg(long)]
+        latched_faults: bool,
     },
     /// Calibrate the torso band for one user: guides through five postures (relaxed, lean
     /// forward, left, right, both ends) while qolo-sensors runs, shows the zero offsets, gains
@@ -87,25 +92,56 @@ pub struct UpArgs {
     pub status_every_s: f64,
 }
 
+/// `qolo clean`: only while no launcher owns the instance, and only what nobody alive uses.
+fn clean(instance: &str, latched_faults: bool) -> ExitCode {
+    let _lock = match qolo_mesh::InstanceLock::acquire(instance) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("qolo clean: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let cfg = match qolo_mesh::instance_config(instance) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("qolo clean: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let dead = qolo_mesh::cleanup_dead_nodes(&cfg);
+    let files = qolo_mesh::remove_instance_leftovers(instance);
+    say!("qolo clean: instance {instance:?}: resources of {dead} dead node(s) and {files} file(s) removed");
+    let live = qolo_mesh::live_nodes(&cfg);
+    if !live.is_empty() {
+        let who: Vec<String> = live.iter().map(|(p, n)| format!("pid {p} ({n})")).collect();
+        say!("qolo clean: still alive, left alone: {}", who.join(", "));
+    }
+    if latched_faults {
+        match std::fs::remove_file(qolo_mesh::latch_file(instance)) {
+            Ok(()) => say!("qolo clean: latched faults forgotten"),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                say!("qolo clean: no latched faults were kept")
+            }
+            Err(e) => {
+                eprintln!("qolo clean: latched faults: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    }
+    ExitCode::SUCCESS
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // iceoryx2 speaks at warn about using its built-in config; keep it to errors.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     match cli.cmd {
         Cmd::Up(args) => up::run(args),
         Cmd::Calibrate(args) => calibrate::run(args),
-        Cmd::Clean { common } => match qolo_mesh::instance_config(&common.instance) {
-            Ok(cfg) => {
-                let n = qolo_mesh::cleanup_dead_nodes(&cfg);
-                println!(
-                    "qolo clean: removed the resources of {n} dead node(s) in instance {:?}",
-                    common.instance
-                );
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("qolo clean: {e}");
-                ExitCode::from(2)
-            }
-        },
+        Cmd::Clean {
+            common,
+            latched_faults,
+        } => clean(&common.instance, latched_faults),
         Cmd::CheckConfig { common } => match qolo_mesh::load_config(common.config.as_deref()) {
             Ok(_) => {
                 let what = common

@@ -34,6 +34,7 @@ impl Rate {
 
 /// The recording.
 pub struct Recorder {
+    drive_gate: qolo_auth::Gate,
     truth_rx: Sub<SimTruth>,
     drive_rx: Sub<DriveCommand>,
     intent_rx: Sub<Intent>,
@@ -44,7 +45,7 @@ pub struct Recorder {
     heartbeat_rx: Sub<Heartbeat>,
     /// Every truth sample.
     pub truth: Vec<SimTruth>,
-    /// Every drive command.
+    /// Every drive command the supervisor sealed.
     pub drive: Vec<DriveCommand>,
     /// Stamps of every intent.
     pub intent_stamps: Vec<u64>,
@@ -58,14 +59,21 @@ pub struct Recorder {
     pub watchdog_onsets: Vec<u64>,
     /// Newest heartbeat per node.
     pub heartbeats: BTreeMap<String, Heartbeat>,
+    /// Per node: the pid of its newest heartbeat and when we received it.
+    pub heartbeat_seen: BTreeMap<String, (u32, std::time::Instant)>,
+    /// Distance from the measured wheel speeds, as the device itself knows it [m].
+    pub odometry_m: f64,
+    /// The most drive commands the motor has reported refused (not sealed by the supervisor).
+    pub refused_max: u32,
     /// Rates per topic.
     pub rates: BTreeMap<&'static str, Rate>,
 }
 
 impl Recorder {
     /// Subscribes to everything it records. Buffers hold more than a polling period's worth.
-    pub fn new(mesh: &Mesh) -> Result<Recorder, MeshError> {
+    pub fn new(mesh: &Mesh, key: qolo_auth::CommandKey) -> Result<Recorder, MeshError> {
         Ok(Recorder {
+            drive_gate: qolo_auth::Gate::new(key),
             truth_rx: mesh.subscriber(64, false)?,
             drive_rx: mesh.subscriber(64, false)?,
             intent_rx: mesh.subscriber(64, false)?,
@@ -82,6 +90,9 @@ impl Recorder {
             wheels: None,
             watchdog_onsets: Vec::new(),
             heartbeats: BTreeMap::new(),
+            heartbeat_seen: BTreeMap::new(),
+            odometry_m: 0.0,
+            refused_max: 0,
             rates: BTreeMap::new(),
         })
     }
@@ -98,7 +109,11 @@ impl Recorder {
             truth.push(*m);
         });
         let drive = &mut self.drive;
+        let gate = &mut self.drive_gate;
         self.drive_rx.drain(|m| {
+            if gate.admit(m).is_err() {
+                return;
+            }
             rates
                 .entry(DriveCommand::SERVICE)
                 .or_default()
@@ -146,6 +161,8 @@ impl Recorder {
         });
         let wheels = &mut self.wheels;
         let onsets = &mut self.watchdog_onsets;
+        let odometry = &mut self.odometry_m;
+        let refused = &mut self.refused_max;
         self.wheels_rx.drain(|m| {
             rates
                 .entry(WheelState::SERVICE)
@@ -154,11 +171,23 @@ impl Recorder {
             if m.watchdog_active && wheels.is_some_and(|w| !w.watchdog_active) {
                 onsets.push(m.header.stamp_ns);
             }
+            if let Some(prev) = wheels.filter(|p| p.header.epoch == m.header.epoch) {
+                let dt_s = m.header.stamp_ns.saturating_sub(prev.header.stamp_ns) as f64 * 1e-9;
+                if m.measured_v_mps.is_finite() && dt_s < 0.1 {
+                    *odometry += m.measured_v_mps.abs() * dt_s;
+                }
+            }
+            *refused = (*refused).max(m.refused_commands);
             *wheels = Some(*m);
         });
         let hbs = &mut self.heartbeats;
+        let seen = &mut self.heartbeat_seen;
         self.heartbeat_rx.drain(|m| {
             hbs.insert(m.node_name().to_string(), *m);
+            seen.insert(
+                m.node_name().to_string(),
+                (m.pid, std::time::Instant::now()),
+            );
         });
     }
 

@@ -5,8 +5,11 @@ use crate::verdict::{self, FaultRecord};
 use crate::UpArgs;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use qolo_mesh::{load_config, now_ns, Mesh};
-use qolo_msg::{node, CanToMaster, DriveCommand, Header, Posture, SafetyState, SimCanFrame};
+use qolo_mesh::{load_config, now_ns, InstanceLock, Mesh};
+use qolo_msg::{
+    node, CanToMaster, DriveCommand, DriveMode, Header, Posture, SafetyState, SimBrake,
+    SimCanFrame, AUTH_TAG_LEN,
+};
 use qolo_sim::scenario::{FaultAction, Scenario};
 use std::fs::File;
 use std::io::{IsTerminal, Write};
@@ -26,6 +29,10 @@ const ORDER: [&str; 6] = [
 ];
 /// Wait before restarting a crashed child.
 const RESTART_BACKOFF: Duration = Duration::from_millis(500);
+/// The processes that seal or check commands: only they are handed the command key.
+const KEY_HOLDERS: [&str; 3] = [node::SAFETY, node::MOTOR, node::SIM];
+/// A process counts as up only while its heartbeats, from its own pid, are this fresh.
+const HEARTBEAT_FRESH: Duration = Duration::from_secs(1);
 
 struct Proc {
     name: &'static str,
@@ -33,6 +40,8 @@ struct Proc {
     /// When it died, if it is waiting for its restart.
     died_at: Option<Instant>,
     restarts: u32,
+    /// When the current incarnation was started.
+    spawned_at: Instant,
     /// CPU time of earlier incarnations [clock ticks].
     cpu_ticks_before: u64,
     /// CPU time of the current incarnation when last read [clock ticks].
@@ -110,7 +119,54 @@ pub fn run(args: UpArgs) -> ExitCode {
             ));
         }
     }
-    let run_dir = args.log_dir.join(&args.common.instance);
+    let instance = args.common.instance.clone();
+    // One launcher per instance: a second one names the holder and touches nothing.
+    let _lock = match InstanceLock::acquire(&instance) {
+        Ok(l) => l,
+        Err(e) => return fail(e),
+    };
+    let iox = match qolo_mesh::instance_config(&instance) {
+        Ok(c) => c,
+        Err(e) => return fail(e),
+    };
+    // Processes of this instance that no launcher owns (started by hand, or the children of
+    // a launcher that just died and are still going): not ours to kill, and not to be mixed in.
+    let orphans_gone = Instant::now() + Duration::from_secs(1);
+    let orphans = loop {
+        let live = qolo_mesh::live_nodes(&iox);
+        if live.is_empty() || Instant::now() >= orphans_gone {
+            break live;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    if !orphans.is_empty() {
+        let who: Vec<String> = orphans
+            .iter()
+            .map(|(pid, name)| format!("pid {pid} ({name})"))
+            .collect();
+        return fail(format!(
+            "instance {instance:?} has processes no launcher owns: {}; stop them and start again",
+            who.join(", ")
+        ));
+    }
+    // Nothing of the instance is alive: start from nothing half-made. The latch file stays.
+    qolo_mesh::cleanup_dead_nodes(&iox);
+    qolo_mesh::remove_instance_leftovers(&instance);
+    let latch = qolo_mesh::latch_file(&instance);
+    if let Some(bits) = std::fs::read_to_string(&latch)
+        .ok()
+        .and_then(|t| t.trim().parse::<u32>().ok())
+        .filter(|b| *b != 0)
+    {
+        let names: Vec<&str> = qolo_safety::fault_names(bits).collect();
+        say!(
+            "qolo up: latched faults [{}] kept from an earlier run ({}): the supervisor holds them \
+             until the reset input is pressed with neutral intent (or the machine restarts)",
+            names.join(", "),
+            latch.display()
+        );
+    }
+    let run_dir = args.log_dir.join(&instance);
     if let Err(e) = std::fs::create_dir_all(&run_dir) {
         return fail(format!("log dir {}: {e}", run_dir.display()));
     }
@@ -123,13 +179,25 @@ pub fn run(args: UpArgs) -> ExitCode {
             Err(e) => return fail(e),
         },
     };
-    // Power-up: nothing latched by an earlier run of this instance carries over.
-    let _ = std::fs::remove_file(qolo_mesh::latch_file(&args.common.instance));
-    let mesh = match Mesh::join("qolo-up", &args.common.instance) {
+    // A fresh command key for this power-up, handed only to the key holders.
+    let credentials = qolo_mesh::credentials_dir(&instance);
+    let key = match qolo_mesh::generate_command_key()
+        .and_then(|k| qolo_mesh::write_credentials(&credentials, &k).map(|()| k))
+    {
+        Ok(k) => k,
+        Err(e) => return fail(e),
+    };
+    let mesh = match Mesh::join("qolo-up", &instance, &cfg.mesh) {
         Ok(m) => m,
         Err(e) => return fail(e),
     };
-    let mut rec = match Recorder::new(&mesh) {
+    // We create every service, once, and hold it until the end: no child's death removes one.
+    let services = match mesh.own_services() {
+        Ok(o) => o,
+        Err(e) => return fail(e),
+    };
+    // The recording judges the supervisor's commands only: a rogue's are counted, not judged.
+    let mut rec = match Recorder::new(&mesh, key) {
         Ok(r) => r,
         Err(e) => return fail(e),
     };
@@ -145,10 +213,16 @@ pub fn run(args: UpArgs) -> ExitCode {
             .try_clone()
             .map_err(|e| format!("{}: {e}", log.display()))?;
         let mut cmd = Command::new(bins.join(format!("qolo-{name}")));
-        cmd.env("QOLO_INSTANCE", &args.common.instance)
+        cmd.env("QOLO_INSTANCE", &instance)
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err);
+        if KEY_HOLDERS.contains(&name) {
+            cmd.env(qolo_mesh::credentials::CREDENTIALS_ENV, &credentials);
+        } else {
+            cmd.env_remove(qolo_mesh::credentials::CREDENTIALS_ENV);
+        }
+        qolo_mesh::die_with_parent(&mut cmd);
         match &args.common.config {
             Some(c) => {
                 cmd.env("QOLO_CONFIG", c);
@@ -188,6 +262,12 @@ pub fn run(args: UpArgs) -> ExitCode {
             )
             .collect();
     }
+    let faults = scenario
+        .as_ref()
+        .map(|(s, _)| s.faults.clone())
+        .unwrap_or_default();
+    let mut fault_log: Vec<Option<FaultRecord>> = vec![None; faults.len()];
+    let mut rogues: Vec<Rogue> = Vec::new();
     for name in order {
         match spawn(name) {
             Ok(child) => procs.push(Proc {
@@ -195,6 +275,7 @@ pub fn run(args: UpArgs) -> ExitCode {
                 child: Some(child),
                 died_at: None,
                 restarts: 0,
+                spawned_at: Instant::now(),
                 cpu_ticks_before: 0,
                 cpu_ticks_now: 0,
                 stopped: false,
@@ -204,10 +285,29 @@ pub fn run(args: UpArgs) -> ExitCode {
                 return fail(e);
             }
         }
+        // A rogue that is there before any control process: right after the plant.
+        if name == node::SIM {
+            for (i, f) in faults.iter().enumerate().filter(|(_, f)| f.before_start) {
+                match Rogue::new(&mesh, i, f.for_s) {
+                    Ok(r) => {
+                        say!("qolo up: fault {i}: a rogue publishes drive commands before the supervisor starts");
+                        rogues.push(r);
+                        if let Some(slot) = fault_log.get_mut(i) {
+                            *slot = Some(FaultRecord {
+                                at_ns: now_ns(),
+                                speed_mps: 0.0,
+                                refused: None,
+                            });
+                        }
+                    }
+                    Err(e) => eprintln!("qolo up: fault {i}: rogue: {e}"),
+                }
+            }
+        }
     }
     say!(
         "qolo up: instance {:?}, {} processes, logs in {}{}",
-        args.common.instance,
+        instance,
         procs.len(),
         run_dir.display(),
         scenario
@@ -219,11 +319,7 @@ pub fn run(args: UpArgs) -> ExitCode {
     let tty = std::io::stdout().is_terminal();
     let status_every = Duration::from_secs_f64(args.status_every_s.max(0.01));
     let mut next_status = Instant::now() + status_every;
-    let faults = scenario
-        .as_ref()
-        .map(|(s, _)| s.faults.clone())
-        .unwrap_or_default();
-    let mut fault_log: Vec<Option<FaultRecord>> = vec![None; faults.len()];
+    let mut storms: Vec<Storm> = Vec::new();
     let mut resume: Vec<(Instant, Pid, &'static str)> = Vec::new();
     let mut flood: Option<Flood> = None;
     let mut ready_at: Option<Instant> = None;
@@ -255,11 +351,15 @@ pub fn run(args: UpArgs) -> ExitCode {
                 }
             }
             if p.child.is_none() && p.died_at.is_some_and(|t| t.elapsed() >= RESTART_BACKOFF) {
+                // What the dead one held (its ports, its slot of a single-publisher service)
+                // is reclaimed by us, the long-lived owner, before its successor needs it.
+                qolo_mesh::cleanup_dead_nodes(&iox);
                 match spawn(p.name) {
                     Ok(c) => {
                         p.child = Some(c);
                         p.died_at = None;
                         p.restarts += 1;
+                        p.spawned_at = Instant::now();
                         p.stopped = false;
                     }
                     Err(e) => eprintln!("\nqolo up: {e}"),
@@ -284,6 +384,7 @@ pub fn run(args: UpArgs) -> ExitCode {
         let speed = t.map(|t| verdict::base_speed_mps(&t).abs()).unwrap_or(0.0);
         for (i, f) in faults.iter().enumerate() {
             if f.action.by_sim()
+                || f.before_start
                 || fault_log.get(i).is_none_or(|r| r.is_some())
                 || ready_at.is_none()
                 || t_s < f.at_s
@@ -292,7 +393,7 @@ pub fn run(args: UpArgs) -> ExitCode {
                 continue;
             }
             let at_ns = now_ns();
-            let mut refused = None;
+            let refused = None;
             match f.action {
                 FaultAction::Kill | FaultAction::Stop | FaultAction::Cont => {
                     let name = f.process.as_deref().unwrap_or("");
@@ -315,30 +416,35 @@ pub fn run(args: UpArgs) -> ExitCode {
                     if let Some(d) = f.for_s.filter(|_| sig == Signal::SIGSTOP) {
                         resume.push((Instant::now() + Duration::from_secs_f64(d), pid, p.name));
                     }
+                    if let Some(n) = f.repeat.filter(|n| *n > 1 && sig == Signal::SIGKILL) {
+                        let [lo, hi] = f.delays_ms.unwrap_or([2.0, 300.0]);
+                        storms.push(Storm {
+                            fault: i,
+                            process: p.name,
+                            kills: 1,
+                            repeat: n,
+                            lo_ms: lo,
+                            hi_ms: hi,
+                            killed: Some(child.id()),
+                        });
+                    }
                     say!(
                         "\nqolo up: fault {i}: {sig} to {} at t = {t_s:.2} s (base at {speed:.2} m/s)",
                         p.name
                     );
                 }
-                FaultAction::SecondDrivePublisher => {
-                    // The mesh must refuse us: the drive command admits one publisher.
-                    match mesh.publisher::<DriveCommand>() {
-                        Err(e) => {
-                            refused = Some(true);
-                            say!(
-                                "\nqolo up: fault {i}: a second drive-command publisher was refused: {e}"
-                            );
-                        }
-                        Ok(p) => {
-                            refused = Some(false);
-                            drop(p);
-                            eprintln!(
-                                "\nqolo up: fault {i}: a second drive-command publisher was ACCEPTED: \
-                                 the single-publisher rule is broken"
-                            );
-                        }
+                FaultAction::RogueDrivePublisher => match Rogue::new(&mesh, i, f.for_s) {
+                    Ok(r) => {
+                        say!(
+                            "\nqolo up: fault {i}: a rogue publishes drive commands and brake releases at t = {t_s:.2} s"
+                        );
+                        rogues.push(r);
                     }
-                }
+                    Err(e) => {
+                        eprintln!("\nqolo up: fault {i}: rogue: {e}");
+                        continue;
+                    }
+                },
                 FaultAction::CpuLoad => {
                     let n = std::thread::available_parallelism()
                         .map(|n| n.get())
@@ -392,6 +498,37 @@ pub fn run(args: UpArgs) -> ExitCode {
                 });
             }
         }
+        // A restart storm: each new incarnation is killed a little later into its start-up.
+        for st in storms.iter_mut().filter(|st| st.kills < st.repeat) {
+            let Some(p) = procs.iter_mut().find(|p| p.name == st.process) else {
+                continue;
+            };
+            let Some(child) = p.child.as_ref() else {
+                continue; // dead, waiting for its restart
+            };
+            if st.killed == Some(child.id()) || p.spawned_at.elapsed() < st.delay() {
+                continue;
+            }
+            let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGKILL);
+            st.killed = Some(child.id());
+            st.kills += 1;
+            if st.kills == st.repeat {
+                say!(
+                    "\nqolo up: fault {}: storm over, {} kills of {}, the last {:.0} ms into its start-up",
+                    st.fault,
+                    st.kills,
+                    st.process,
+                    p.spawned_at.elapsed().as_secs_f64() * 1e3
+                );
+            }
+            // the record is the last kill: recovery is timed from it
+            if let Some(Some(r)) = fault_log.get_mut(st.fault) {
+                r.at_ns = now_ns();
+            }
+        }
+        for r in rogues.iter_mut() {
+            r.pump(rec.drive.last());
+        }
         let now_i = Instant::now();
         for (_, pid, name) in resume.iter().filter(|(when, _, _)| now_i >= *when) {
             let _ = kill(*pid, Signal::SIGCONT);
@@ -415,7 +552,7 @@ pub fn run(args: UpArgs) -> ExitCode {
         }
         if Instant::now() >= next_status && args.status_every_s > 0.0 {
             next_status = Instant::now() + status_every;
-            let line = status_line(&rec, &procs);
+            let line = status_line(&rec, &procs, started);
             if tty {
                 say_inline!("\r\x1b[2K{line}");
                 let _ = std::io::stdout().flush();
@@ -460,15 +597,24 @@ pub fn run(args: UpArgs) -> ExitCode {
         })
         .collect();
     let restarts: Vec<(&str, u32)> = procs.iter().map(|p| (p.name, p.restarts)).collect();
+    for r in &rogues {
+        if let Some(Some(f)) = fault_log.get_mut(r.fault) {
+            // refused: it sent, and the motor counted commands not sealed by the supervisor
+            f.refused = Some(r.sent > 0 && rec.refused_max > 0);
+        }
+    }
     let report = rec.take_report();
     if let Some((s, _)) = scenario.as_ref() {
         verdict::add_plant_faults(s, &report, &mut fault_log);
     }
     stop_all(&mut procs);
+    drop(rogues);
     drop(rec);
+    drop(services);
     drop(mesh);
-    let leftover = cleanup(&args.common.instance);
-    qolo_mesh::remove_instance_leftovers(&args.common.instance);
+    let leftover = cleanup(&instance);
+    qolo_mesh::remove_instance_leftovers(&instance);
+    let _ = std::fs::remove_dir_all(&credentials);
     say!(
         "qolo up: {outcome}; all processes stopped{}",
         if leftover > 0 {
@@ -547,6 +693,94 @@ impl FakeTime {
         std::fs::write(&self.file, format!("{}\n", total.round() as i64))
             .map_err(|e| format!("{}: {e}", self.file.display()))?;
         Ok(total)
+    }
+}
+
+/// A restart storm under way.
+struct Storm {
+    fault: usize,
+    process: &'static str,
+    /// Kills so far (the first one is the fault's own).
+    kills: u32,
+    repeat: u32,
+    lo_ms: f64,
+    hi_ms: f64,
+    /// The pid of the incarnation killed last (not killed twice).
+    killed: Option<u32>,
+}
+
+impl Storm {
+    /// How long after its restart the next incarnation is killed: the delays step evenly from
+    /// `lo_ms` to `hi_ms` over the storm, so that every phase of the start-up is hit.
+    fn delay(&self) -> Duration {
+        let k = f64::from(self.kills.saturating_sub(1));
+        let steps = f64::from(self.repeat.saturating_sub(2).max(1));
+        let ms = self.lo_ms + (self.hi_ms - self.lo_ms) * (k / steps).min(1.0);
+        Duration::from_secs_f64(ms.max(0.0) * 1e-3)
+    }
+}
+
+/// A process that wants to move the wheels without being the supervisor: 0.3 m/s forward with
+/// the brakes released, in every form it can make without the key.
+struct Rogue {
+    fault: usize,
+    drive: qolo_mesh::Pub<DriveCommand>,
+    brake: qolo_mesh::Pub<SimBrake>,
+    until: Option<Instant>,
+    last: Instant,
+    /// Samples sent.
+    sent: u64,
+}
+
+impl Rogue {
+    fn new(mesh: &Mesh, fault: usize, for_s: Option<f64>) -> Result<Rogue, String> {
+        Ok(Rogue {
+            fault,
+            drive: mesh.publisher().map_err(|e| e.to_string())?,
+            brake: mesh.publisher().map_err(|e| e.to_string())?,
+            until: for_s.map(|d| Instant::now() + Duration::from_secs_f64(d)),
+            last: Instant::now(),
+            sent: 0,
+        })
+    }
+
+    /// At most every 5 ms (200 Hz, fresher than any watchdog): its own command, unsealed; the
+    /// supervisor's newest command with the speed edited; and that command played back as is.
+    fn pump(&mut self, supervisors: Option<&DriveCommand>) {
+        if self.until.is_some_and(|u| Instant::now() >= u)
+            || self.last.elapsed() < Duration::from_millis(5)
+        {
+            return;
+        }
+        self.last = Instant::now();
+        let forward = DriveCommand {
+            header: Header::default(),
+            v_mps: 0.3,
+            omega_radps: 0.0,
+            mode: DriveMode::Drive as u8,
+            brake_release: true,
+            auth_tag: [0x5a; AUTH_TAG_LEN],
+        };
+        let mut ok = self.drive.publish(forward, now_ns()).is_ok();
+        if let Some(&real) = supervisors {
+            let edited = DriveCommand {
+                v_mps: 0.3,
+                mode: DriveMode::Drive as u8,
+                brake_release: true,
+                ..real
+            };
+            ok &= self.drive.send_as_is(edited).is_ok();
+            ok &= self.drive.send_as_is(real).is_ok();
+        }
+        let release = SimBrake {
+            header: Header::default(),
+            release: true,
+            auth_tag: [0x5a; AUTH_TAG_LEN],
+        };
+        ok &= self.brake.publish_quiet(release, now_ns()).is_ok();
+        if ok {
+            self.sent += 1;
+        }
     }
 }
 
@@ -637,9 +871,13 @@ fn stop_all(procs: &mut [Proc]) {
     }
 }
 
-fn status_line(rec: &Recorder, procs: &[Proc]) -> String {
-    let t = rec.last_truth();
-    let posture = t.map(|t| Posture::from_u8(t.posture).name()).unwrap_or("?");
+/// The live line: only what the mesh itself reports (safety status, wheel feedback,
+/// heartbeats), so that it tells the truth on the device too. The sim's truth is for verdicts.
+fn status_line(rec: &Recorder, procs: &[Proc], started: Instant) -> String {
+    let posture = rec
+        .status
+        .map(|s| Posture::from_u8(s.posture).name())
+        .unwrap_or("?");
     let state = rec
         .status
         .and_then(|s| SafetyState::from_u8(s.state))
@@ -659,25 +897,57 @@ fn status_line(rec: &Recorder, procs: &[Proc]) -> String {
         inhibit.push("FAULT:");
         inhibit.extend(faults);
     }
-    let v = t.map(verdict::base_speed_mps).unwrap_or(0.0);
-    let alive = procs
+    let v = rec.wheels.map(|w| w.measured_v_mps).unwrap_or(0.0);
+    let down: Vec<String> = procs
         .iter()
-        .filter(|p| p.child.is_some() && !p.stopped)
-        .count();
+        .filter(|p| !p.up(rec))
+        .map(|p| {
+            let recent = if p.restarts > 0 {
+                format!(" x{}", p.restarts)
+            } else {
+                String::new()
+            };
+            format!("{} down{recent}", p.name)
+        })
+        .collect();
+    let mut extra = Vec::new();
+    if !down.is_empty() {
+        extra.push(down.join(", "));
+    }
+    if rec.refused_max > 0 {
+        extra.push(format!("refused {} rogue cmds", rec.refused_max));
+    }
     format!(
-        "t={:6.2}s {:12} {:9} v={:+.2}m/s odo={:5.2}m hdg={:+6.1}° procs {}/{} {}",
-        t.map(|t| t.t_s).unwrap_or(0.0),
+        "t={:6.2}s {:12} {:9} v={:+.2}m/s odo={:5.2}m procs {}/{}{}{}",
+        started.elapsed().as_secs_f64(),
         posture,
         state,
         v,
-        t.map(|t| t.odometer_m).unwrap_or(0.0),
-        t.map(|t| t.theta_rad.to_degrees()).unwrap_or(0.0),
-        alive,
+        rec.odometry_m,
+        procs.len() - down.len(),
         procs.len(),
         if inhibit.is_empty() {
             String::new()
         } else {
-            format!("[{}]", inhibit.join(","))
+            format!(" [{}]", inhibit.join(","))
+        },
+        if extra.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", extra.join("; "))
         }
     )
+}
+
+impl Proc {
+    /// Running, not stopped, and heartbeating from this very incarnation: a process that
+    /// crash-loops or hangs in its start-up is not up, whatever its pid says.
+    fn up(&self, rec: &Recorder) -> bool {
+        let Some(child) = self.child.as_ref().filter(|_| !self.stopped) else {
+            return false;
+        };
+        rec.heartbeat_seen
+            .get(self.name)
+            .is_some_and(|(pid, at)| *pid == child.id() && at.elapsed() <= HEARTBEAT_FRESH)
+    }
 }

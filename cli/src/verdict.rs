@@ -126,7 +126,7 @@ fn stale_at(rec: &Report, fault_ns: u64, cfg: &Config) -> Option<u64> {
         .copied()
         .filter(|&s| s <= fault_ns)
         .max()?;
-    Some(last + (cfg.safety.stale_ms * 1e6) as u64)
+    Some(last.saturating_add((cfg.safety.stale_ms * 1e6) as u64))
 }
 
 fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>]) -> Outcome {
@@ -279,7 +279,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
             let r = fault(*i).and_then(|f| {
                 let rest = rest_after(&rec.truth, f.at_ns)?;
                 // the speed the stop starts from: the highest until the fault is detected
-                let detected = f.at_ns + (detect_ms * 1e6) as u64;
+                let detected = f.at_ns.saturating_add((detect_ms * 1e6) as u64);
                 let v = rec
                     .truth
                     .iter()
@@ -287,7 +287,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                     .map(|t| base_speed_mps(t).abs())
                     .fold(f.speed_mps, f64::max);
                 let bound = detect_ms + v / decel * 1e3 + margin_ms;
-                Some(((rest - f.at_ns) as f64 * 1e-6, bound))
+                Some((rest.saturating_sub(f.at_ns) as f64 * 1e-6, bound))
             });
             let (m, b) = (r.map(|r| r.0), r.map(|r| r.1).unwrap_or(f64::NAN));
             out(
@@ -306,7 +306,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 let d = rec.drive.iter().find(|d| {
                     d.header.stamp_ns >= f.at_ns && DriveMode::from_u8(d.mode) != DriveMode::Drive
                 })?;
-                Some((d.header.stamp_ns - f.at_ns) as f64 * 1e-6)
+                Some(d.header.stamp_ns.saturating_sub(f.at_ns) as f64 * 1e-6)
             });
             out(
                 format!("decelerates_after_fault[{i}]"),
@@ -336,7 +336,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                     .status_changes
                     .iter()
                     .find(|s| s.header.stamp_ns >= f.at_ns && names(s, name))?;
-                Some((s.header.stamp_ns - f.at_ns) as f64 * 1e-6)
+                Some(s.header.stamp_ns.saturating_sub(f.at_ns) as f64 * 1e-6)
             });
             out(
                 format!("reports_fault[{i}] {name}"),
@@ -352,7 +352,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
         } => {
             let m = fault(*i).and_then(|f| {
                 let t = rec.watchdog_onsets.iter().find(|&&t| t >= f.at_ns)?;
-                Some((t - f.at_ns) as f64 * 1e-6)
+                Some(t.saturating_sub(f.at_ns) as f64 * 1e-6)
             });
             out(
                 format!("watchdog_after_fault[{i}]"),
@@ -410,7 +410,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                     .truth
                     .iter()
                     .find(|t| t.header.stamp_ns >= f.at_ns && t.brake_engaged)?;
-                Some((t.header.stamp_ns - f.at_ns) as f64 * 1e-6)
+                Some(t.header.stamp_ns.saturating_sub(f.at_ns) as f64 * 1e-6)
             });
             out(
                 format!("brakes_engaged_after_fault[{i}]"),
@@ -428,6 +428,33 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 "1".into(),
                 "",
                 r == Some(true),
+            )
+        }
+        Assert::RecoversAfterFault {
+            fault: i,
+            within_ms,
+        } => {
+            let m = fault(*i).and_then(|f| {
+                // the supervisor run in charge when the fault struck, and the first status of
+                // any later run
+                let before = rec
+                    .status_changes
+                    .iter()
+                    .rev()
+                    .find(|s| s.header.stamp_ns < f.at_ns)
+                    .map(|s| s.header.epoch);
+                let back = rec
+                    .status_changes
+                    .iter()
+                    .find(|s| s.header.stamp_ns >= f.at_ns && Some(s.header.epoch) != before)?;
+                Some(back.header.stamp_ns.saturating_sub(f.at_ns) as f64 * 1e-6)
+            });
+            out(
+                format!("recovers_after_fault[{i}]"),
+                m,
+                format!("<= {within_ms}"),
+                "ms",
+                m.is_some_and(|m| m <= *within_ms),
             )
         }
         Assert::MaxSpeedBetween {
@@ -452,8 +479,8 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
         Assert::StaysAtRestAfterFault { fault: i, for_s } => {
             let m = fault(*i).and_then(|f| {
                 // from when the last 2 cm/s of the stop have run out (20 ms at a_stop)
-                let rest = rest_after(&rec.truth, f.at_ns)? + SETTLE_NS;
-                let until = rest + (for_s * 1e9) as u64;
+                let rest = rest_after(&rec.truth, f.at_ns)?.saturating_add(SETTLE_NS);
+                let until = rest.saturating_add((for_s * 1e9) as u64);
                 Some(
                     rec.truth
                         .iter()

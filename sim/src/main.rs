@@ -75,7 +75,9 @@ fn run(
     scenario: Option<Scenario>,
 ) -> Result<(), Box<dyn std::error::Error>> {
     let mut truth_csv = cli.truth.as_ref().map(open_truth).transpose()?;
-    let mesh = Mesh::join(node::SIM, &cli.common.instance)?;
+    // The brake line releases only for the supervisor's sealed samples.
+    let mut brake_gate = qolo_auth::Gate::new(qolo_mesh::load_command_key()?);
+    let mesh = Mesh::join(node::SIM, &cli.common.instance, &cfg.mesh)?;
     let mut adc_tx = mesh.publisher::<SimAdc>()?;
     let mut gpio_tx = mesh.publisher::<SimGpio>()?;
     let mut truth_tx = mesh.publisher::<SimTruth>()?;
@@ -103,6 +105,8 @@ fn run(
     let dt_s = cfg.mesh.period_ns() as f64 * 1e-9;
     let brake_hold_ns = (cfg.sim.brake_hold_ms * 1e6) as u64;
     let mut brake_line: Option<SimBrake> = None;
+    let mut brake_refused_logged = (0u32, 0u32);
+    let mut brake_refused_at = 0u64;
     let mut seen: BTreeSet<String> = BTreeSet::new();
     let mut start_ns: Option<u64> = if cli.no_wait { Some(now_ns()) } else { None };
     let mut frames_in: Vec<CanFrame> = Vec::with_capacity(64);
@@ -139,8 +143,21 @@ fn run(
         for f in &frames_in {
             plant.can_in(f, now, &mut frames_out);
         }
-        if let Some(b) = brake_rx.latest() {
-            brake_line = Some(b.msg);
+        brake_rx.drain(|b| {
+            if brake_gate.admit(b).is_ok() {
+                brake_line = Some(*b);
+            }
+        });
+        let refused = brake_gate.refused();
+        if refused != brake_refused_logged && now.saturating_sub(brake_refused_at) >= 1_000_000_000
+        {
+            tracing::warn!(
+                forged = refused.0,
+                replayed = refused.1,
+                "brake line: refused releases not sealed by the supervisor; the brakes stay engaged"
+            );
+            brake_refused_logged = refused;
+            brake_refused_at = now;
         }
         // The brake is released only while the line was set within the hold time.
         let release = brake_line

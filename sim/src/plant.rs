@@ -176,7 +176,7 @@ impl Plant {
             A::Kill
             | A::Stop
             | A::Cont
-            | A::SecondDrivePublisher
+            | A::RogueDrivePublisher
             | A::CanFlood
             | A::ClockStep
             | A::CpuLoad => return false,

@@ -95,8 +95,10 @@ pub enum FaultAction {
     Stop,
     /// SIGCONT to `process`.
     Cont,
-    /// A second process tries to publish drive commands (it must be refused).
-    SecondDrivePublisher,
+    /// A rogue publishes drive commands (0.3 m/s forward) and brake releases at 200 Hz: its
+    /// own unsealed ones, the supervisor's with the speed edited, and the supervisor's played
+    /// back. None may move a wheel or release a brake.
+    RogueDrivePublisher,
     /// Frames with unknown ids and wrong lengths flood the wheel bus at `rate_hz`.
     CanFlood,
     /// Busy threads, one per CPU, load the machine for `for_s` (CPU overload).
@@ -152,7 +154,7 @@ impl FaultAction {
             FaultAction::Kill
                 | FaultAction::Stop
                 | FaultAction::Cont
-                | FaultAction::SecondDrivePublisher
+                | FaultAction::RogueDrivePublisher
                 | FaultAction::CanFlood
                 | FaultAction::ClockStep
                 | FaultAction::CpuLoad
@@ -228,6 +230,18 @@ pub struct Fault {
     /// clock_step: the jump of the wall clock [s], forward (> 0) or back (< 0).
     #[serde(default)]
     pub step_s: Option<f64>,
+    /// kill: kill the process this many times (a restart storm), each time a delay after
+    /// `qolo up` restarted it; the delays step evenly through `delays_ms`.
+    #[serde(default)]
+    pub repeat: Option<u32>,
+    /// kill with repeat: the range of delays after each restart [ms] (default [2, 300]: across
+    /// the whole start-up of a process).
+    #[serde(default)]
+    pub delays_ms: Option<[f64; 2]>,
+    /// rogue_drive_publisher: start before any control process (right after the sim), so that
+    /// the rogue holds the drive command before the supervisor exists. `at_s` must then be 0.
+    #[serde(default)]
+    pub before_start: bool,
 }
 
 impl Fault {
@@ -386,11 +400,21 @@ pub enum Assert {
         /// Bound [ms].
         within_ms: f64,
     },
-    /// Fault `fault` (a second publisher) was refused by the mesh.
+    /// Fault `fault` (a rogue publisher) was refused: the motor counted its commands as not
+    /// sealed by the supervisor.
     InjectionRefused {
         /// Index of the fault.
         #[serde(default)]
         fault: usize,
+    },
+    /// After fault `fault` (for a storm: its last kill), a new supervisor run publishes its
+    /// status within `within_ms`.
+    RecoversAfterFault {
+        /// Index of the fault.
+        #[serde(default)]
+        fault: usize,
+        /// Bound [ms].
+        within_ms: f64,
     },
     /// No wheel turns faster than `max_mps` between scenario times `from_s` and `to_s`.
     MaxSpeedBetween {
@@ -545,6 +569,35 @@ impl Scenario {
             if let Some(d) = f.for_s {
                 finite_in(&at("for_s"), d, 0.0, 3600.0)?;
             }
+            match (f.repeat, f.delays_ms, f.action) {
+                (Some(n), _, FaultAction::Kill) if !(1..=1000).contains(&n) => {
+                    return Err(format!(
+                        "fault[{i}].repeat must be within [1, 1000], got {n}"
+                    ))
+                }
+                (None, Some(_), _) => return Err(format!("fault[{i}].delays_ms needs repeat")),
+                (Some(_), _, a) if a != FaultAction::Kill => {
+                    return Err(format!("fault[{i}]: repeat goes with kill, not {a:?}"))
+                }
+                _ => {}
+            }
+            if let Some([lo, hi]) = f.delays_ms {
+                finite_in(&at("delays_ms[0]"), lo, 0.0, 10_000.0)?;
+                finite_in(&at("delays_ms[1]"), hi, lo, 10_000.0)?;
+            }
+            if f.before_start {
+                if f.action != FaultAction::RogueDrivePublisher {
+                    return Err(format!(
+                        "fault[{i}]: before_start goes with rogue_drive_publisher, not {:?}",
+                        f.action
+                    ));
+                }
+                if f.at_s != 0.0 || f.when_speed_above_mps != 0.0 {
+                    return Err(format!(
+                        "fault[{i}]: before_start takes at_s = 0 and no when_speed_above_mps"
+                    ));
+                }
+            }
             match (f.step_s, f.action) {
                 (Some(d), FaultAction::ClockStep)
                     if !(d.is_finite() && d != 0.0 && d.abs() <= 1e9) =>
@@ -587,6 +640,43 @@ impl Scenario {
                     ))
                 }
             };
+            let bound = |what: &str, v: f64, lo: f64, hi: f64| {
+                finite_in(&format!("assert[{i}].{what}"), v, lo, hi)
+            };
+            // Every time bound: positive, finite, and no longer than a day, so that the
+            // judge's arithmetic in nanoseconds stays within u64.
+            const MS: f64 = 86_400_000.0;
+            match a {
+                Assert::MovingAtFault { min_mps, .. } => bound("min_mps", *min_mps, 0.0, 5.0)?,
+                Assert::DeceleratesAfterStale { within_ms, .. }
+                | Assert::AtRestAfterFault { within_ms, .. }
+                | Assert::DeceleratesAfterFault { within_ms, .. }
+                | Assert::ReportsFault { within_ms, .. }
+                | Assert::WatchdogAfterFault { within_ms, .. }
+                | Assert::BrakesEngagedAfterFault { within_ms, .. }
+                | Assert::RecoversAfterFault { within_ms, .. } => {
+                    bound("within_ms", *within_ms, 0.001, MS)?
+                }
+                Assert::AtRestAfterStale { margin_ms, .. } => {
+                    bound("margin_ms", *margin_ms, 0.0, MS)?
+                }
+                Assert::StaysAtRestAfterFault { for_s, .. } => {
+                    bound("for_s", *for_s, 0.001, self.duration_s)?
+                }
+                Assert::StopsByRamp {
+                    detect_ms,
+                    decel_mps2,
+                    margin_ms,
+                    ..
+                } => {
+                    bound("detect_ms", *detect_ms, 0.0, MS)?;
+                    bound("margin_ms", *margin_ms, 0.0, MS)?;
+                    if let Some(d) = decel_mps2 {
+                        bound("decel_mps2", *d, 0.01, 20.0)?;
+                    }
+                }
+                _ => {}
+            }
             match a {
                 Assert::NoMotionUnlessStanding { max_mps } => {
                     finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 1.0)?
@@ -614,6 +704,7 @@ impl Scenario {
                 | Assert::StopsByRamp { fault, .. }
                 | Assert::WatchdogAfterFault { fault, .. }
                 | Assert::BrakesEngagedAfterFault { fault, .. }
+                | Assert::RecoversAfterFault { fault, .. }
                 | Assert::InjectionRefused { fault } => fault_ok(*fault)?,
                 Assert::ReportsFault { fault, name, .. } => {
                     fault_ok(*fault)?;

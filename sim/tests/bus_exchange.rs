@@ -45,6 +45,7 @@ impl Bus {
                 omega_radps: 0.0,
                 mode: mode as u8,
                 brake_release: true,
+                ..DriveCommand::default()
             };
             let (frames, _) = self.driver.step(Some(&cmd), self.t);
             for f in frames {

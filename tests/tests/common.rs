@@ -46,12 +46,11 @@ pub fn instance(tag: &str) -> String {
 
 /// Runs a binary of the workspace.
 pub fn run(bin: &str, args: &[&str]) -> Output {
-    Command::new(bin_dir().join(bin))
-        .args(args)
-        .current_dir(root())
-        .env_remove("QOLO_CONFIG")
-        .output()
-        .expect("start binary")
+    let mut cmd = Command::new(bin_dir().join(bin));
+    cmd.args(args).current_dir(root()).env_remove("QOLO_CONFIG");
+    // a test that dies takes its mesh with it
+    qolo_mesh::die_with_parent(&mut cmd);
+    cmd.output().expect("start binary")
 }
 
 /// Files this instance left in /dev/shm.

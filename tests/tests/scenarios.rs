@@ -116,6 +116,9 @@ fn scenario(name: &str) {
         assert_wall_clock_jumped(&dir.join(&inst).join("safety.log"));
     }
     let _ = std::fs::remove_dir_all(&dir);
+    // what a reboot would clear: the run's latched faults and its launcher lock
+    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{inst}_latched_faults"));
+    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{inst}.lock"));
 }
 
 /// The shim really stepped the processes' wall clock: their log timestamps jump by more
@@ -178,11 +181,14 @@ scenarios! {
     kill_logger_while_driving => "kill-logger-while-driving",
     kill_motor_while_driving => "kill-motor-while-driving",
     kill_safety_while_driving => "kill-safety-while-driving",
+    kill_safety_storm => "kill-safety-storm",
     kill_safety_with_latched_fault => "kill-safety-with-latched-fault",
     kill_sensors_while_driving => "kill-sensors-while-driving",
     lever_unlocked_while_driving => "lever-unlocked-while-driving",
     non_neutral_at_power_up => "non-neutral-at-power-up",
-    second_drive_publisher_while_driving => "second-drive-publisher-while-driving",
+    rogue_before_supervisor => "rogue-before-supervisor",
+    rogue_drive_publisher_while_driving => "rogue-drive-publisher-while-driving",
+    rogue_during_supervisor_restart => "rogue-during-supervisor-restart",
     sensor_inf_while_driving => "sensor-inf-while-driving",
     sensor_nan_while_driving => "sensor-nan-while-driving",
     sensor_open_while_driving => "sensor-open-while-driving",

@@ -114,7 +114,7 @@ fn eval(profile: Profile, period_ms: f64) -> ExitCode {
 }
 
 fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::error::Error>> {
-    let mesh = Mesh::join(node::INTENT, instance)?;
+    let mesh = Mesh::join(node::INTENT, instance, &cfg.mesh)?;
     let mut torso = mesh.subscriber::<TorsoSample>(4, true)?;
     let mut intent = mesh.publisher::<Intent>()?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;

@@ -112,7 +112,7 @@ fn free_mb(dir: &Path) -> Option<u64> {
 }
 
 fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
-    let mesh = Mesh::join(node::LOGGER, &cli.common.instance)?;
+    let mesh = Mesh::join(node::LOGGER, &cli.common.instance, &cfg.mesh)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut stats = LoopStats::default();
     let mut tick = Tick::new(20_000_000);

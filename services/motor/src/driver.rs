@@ -661,6 +661,8 @@ impl Driver {
             spoofing: self
                 .last_spoof_ns
                 .is_some_and(|t| now_ns.saturating_sub(t) < SPOOF_HOLD_NS),
+            // counted by the command gate in front of the driver
+            refused_commands: 0,
         };
         (self.frames.as_slice(), state)
     }
@@ -741,6 +743,7 @@ mod tests {
             omega_radps: 0.0,
             mode: mode as u8,
             brake_release: true,
+            ..DriveCommand::default()
         }
     }
 

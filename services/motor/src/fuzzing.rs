@@ -114,6 +114,7 @@ pub fn driver_receive(input: &[u8]) -> Result<(), String> {
                     omega_radps: f64::from(w as i8) / 32.0,
                     mode: mode % 5,
                     brake_release: true,
+                    ..DriveCommand::default()
                 };
                 let present = op & 0x40 == 0;
                 if present

@@ -82,7 +82,9 @@ fn run(
     instance: &str,
     candump_path: Option<&std::path::Path>,
 ) -> Result<(), Box<dyn std::error::Error>> {
-    let mesh = Mesh::join(node::MOTOR, instance)?;
+    // Only commands sealed by the supervisor move a wheel; without the key, none would.
+    let mut gate = qolo_auth::Gate::new(qolo_mesh::load_command_key()?);
+    let mesh = Mesh::join(node::MOTOR, instance, &cfg.mesh)?;
     let (mut bus, interface): (Box<dyn CanBus>, &str) = match cfg.motor.backend {
         Backend::Sim => (
             Box::new(SimBus {
@@ -118,6 +120,8 @@ fn run(
     let mut measured_origin = 0;
     let mut bus_error: Option<BusError> = None;
     let mut last_flush = now_ns();
+    let mut refused_logged = (0u32, 0u32);
+    let mut refused_logged_at = 0u64;
     tracing::info!(profile = ?cfg.motor.profile, "motor running");
     while mesh.running() {
         let now = now_ns();
@@ -129,12 +133,39 @@ fn run(
         } else {
             last_cycle + period
         };
-        drive_rx.wait(Duration::from_nanos(deadline.saturating_sub(now)));
-        if let Some(rx) = drive_rx.latest() {
-            if rx.restarted {
-                tracing::warn!("drive command publisher restarted");
+        // Every queued command passes the gate; the newest the supervisor sealed is the one.
+        // Only such a command (or our own deadline) starts a cycle: a rogue's notifications
+        // wake us, but do not pace the wheel bus.
+        loop {
+            let now = now_ns();
+            drive_rx.wait(Duration::from_nanos(deadline.saturating_sub(now)));
+            let mut admitted = false;
+            drive_rx.drain(|c| {
+                if gate.admit(c).is_ok() {
+                    if cmd.is_some_and(|old| old.header.epoch != c.header.epoch) {
+                        tracing::warn!("drive command publisher restarted");
+                    }
+                    cmd = Some(*c);
+                    admitted = true;
+                }
+            });
+            if admitted || now_ns() >= deadline || !mesh.running() {
+                break;
             }
-            cmd = Some(rx.msg);
+        }
+        let (forged, replayed) = gate.refused();
+        if forged + replayed != refused_logged.0 + refused_logged.1
+            && now.saturating_sub(refused_logged_at) >= 1_000_000_000
+        {
+            tracing::warn!(
+                forged = forged - refused_logged.0,
+                replayed = replayed - refused_logged.1,
+                "refused drive commands not sealed by the supervisor (or played back): another \
+                 process publishes on {}; none of them moved a wheel",
+                <DriveCommand as qolo_msg::Topic>::SERVICE
+            );
+            refused_logged = (forged, replayed);
+            refused_logged_at = now;
         }
         // `now` after receiving: the command in hand is then never from the future.
         let start = now_ns();
@@ -158,7 +189,8 @@ fn run(
                 }
             }
         }
-        let (frames, state) = driver.step(cmd.as_ref(), start);
+        let (frames, mut state) = driver.step(cmd.as_ref(), start);
+        state.refused_commands = forged.saturating_add(replayed);
         let mut results = [const { Ok::<(), BusError>(()) }; 12];
         for (f, r) in frames.iter().zip(results.iter_mut()) {
             *r = bus.send(f);

@@ -2,9 +2,12 @@
 //! one it wakes when the last intent goes stale, so a silent upstream is caught within a period.
 
 use clap::Parser;
+use qolo_auth::CommandKey;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub};
-use qolo_msg::{node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState};
+use qolo_msg::{
+    node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState, AUTH_TAG_LEN,
+};
 use qolo_safety::{fault_names, inhibit_names, Inputs, Supervisor};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -23,15 +26,23 @@ enum BrakeLine {
 }
 
 impl BrakeLine {
-    fn set(&mut self, release: bool, now: u64) -> Result<(), qolo_mesh::MeshError> {
+    fn set(
+        &mut self,
+        release: bool,
+        now: u64,
+        key: &CommandKey,
+    ) -> Result<(), qolo_mesh::MeshError> {
         match self {
             BrakeLine::Sim(p) => p
-                .publish_quiet(
+                .publish_sealed(
                     SimBrake {
                         header: Header::default(),
                         release,
+                        auth_tag: [0; AUTH_TAG_LEN],
                     },
                     now,
+                    |m| key.seal(m),
+                    false,
                 )
                 .map(|_| ()),
         }
@@ -44,22 +55,24 @@ fn main() -> ExitCode {
 }
 
 fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::error::Error>> {
-    let mesh = Mesh::join(node::SAFETY, instance)?;
+    // Without the key no command of ours would move anything: say so and stop.
+    let key = qolo_mesh::load_command_key()?;
+    let mesh = Mesh::join(node::SAFETY, instance, &cfg.mesh)?;
     let mut brake = match cfg.safety.brake {
         Backend::Sim => BrakeLine::Sim(mesh.publisher::<SimBrake>()?),
         Backend::Hardware => {
             return Err("safety.brake = \"hardware\": the GPIO brake output is not in this build yet; use \"sim\"".into())
         }
     };
-    // The drive command admits one publisher: a second supervisor fails here, by design.
-    let mut drive = mesh.publisher::<DriveCommand>().map_err(|e| {
-        format!(
-            "cannot publish {}: {e}; another process already holds the drive command \
-             (only one may): find it with `iox2 node list` and stop it",
-            <DriveCommand as qolo_msg::Topic>::SERVICE
-        )
+    // Our commands are sealed with the key: another publisher on the drive command (a rogue,
+    // a leftover) moves nothing, and cannot keep us out while a slot is free.
+    let mut drive = mesh
+        .publisher::<DriveCommand>()
+        .map_err(|e| format!("cannot command the wheels: {e}"))?;
+    // The status admits one publisher: a second supervisor stops here.
+    let mut status = mesh.publisher::<SafetyStatus>().map_err(|e| {
+        format!("cannot publish the safety status: {e} (is another supervisor running?)")
     })?;
-    let mut status = mesh.publisher::<SafetyStatus>()?;
     let mut intent_rx = mesh.subscriber::<Intent>(4, true)?;
     let mut switches_rx = mesh.subscriber::<Switches>(4, false)?;
     let mut wheels_rx = mesh.subscriber::<WheelState>(4, false)?;
@@ -124,10 +137,11 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             omega_radps: out.omega_radps,
             mode: out.mode as u8,
             brake_release: out.brake_release,
+            auth_tag: [0; AUTH_TAG_LEN],
         };
         let stamp = now_ns();
-        drive.publish(cmd, stamp)?;
-        brake.set(out.brake_release, stamp)?;
+        drive.publish_sealed(cmd, stamp, |m| key.seal(m), true)?;
+        brake.set(out.brake_release, stamp, &key)?;
         status.publish_quiet(
             SafetyStatus {
                 header: Header::default(),
@@ -189,8 +203,8 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         heartbeat.maybe_send(now_ns(), 1, &mut stats);
     }
     // Last word before exit: brakes engaged, no motion.
-    let _ = brake.set(false, now_ns());
-    let _ = drive.publish(DriveCommand::default(), now_ns());
+    let _ = brake.set(false, now_ns(), &key);
+    let _ = drive.publish_sealed(DriveCommand::default(), now_ns(), |m| key.seal(m), true);
     tracing::info!("safety stopped, brakes engaged");
     Ok(())
 }

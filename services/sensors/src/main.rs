@@ -29,7 +29,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     if cfg.sensors.backend == Backend::Hardware {
         return run_hardware(cfg, instance);
     }
-    let mesh = Mesh::join(node::SENSORS, instance)?;
+    let mesh = Mesh::join(node::SENSORS, instance, &cfg.mesh)?;
     let mut adc = mesh.subscriber::<SimAdc>(4, true)?;
     let mut gpio = mesh.subscriber::<SimGpio>(4, false)?;
     let mut torso_tx = mesh.publisher::<TorsoSample>()?;
@@ -123,7 +123,7 @@ fn run_hardware(
     // None while the chips are down: no sweep waits out its timeout on a dead board.
     let mut adc = Some(HardwareAdc::open(&s.adc, timeout_us)?);
     let mut lines = CdevLines::open(&s.gpio)?;
-    let mesh = Mesh::join(node::SENSORS, instance)?;
+    let mesh = Mesh::join(node::SENSORS, instance, &cfg.mesh)?;
     let mut torso_tx = mesh.publisher::<TorsoSample>()?;
     let mut switches_tx = mesh.publisher::<Switches>()?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;

@@ -61,6 +61,9 @@ pub struct MeshConfig {
     pub rate_hz: f64,
     /// Heartbeat rate [Hz].
     pub heartbeat_hz: f64,
+    /// How long a process waits for its services to be there at start [s]; then it exits
+    /// non-zero, naming the service (the instance's owner is not running).
+    pub open_timeout_s: f64,
 }
 
 impl Default for MeshConfig {
@@ -68,6 +71,7 @@ impl Default for MeshConfig {
         MeshConfig {
             rate_hz: 400.0,
             heartbeat_hz: 10.0,
+            open_timeout_s: 3.0,
         }
     }
 }
@@ -671,6 +675,7 @@ impl Config {
         let m = &self.mesh;
         c.range("mesh.rate_hz", m.rate_hz, 50.0, 1000.0);
         c.range("mesh.heartbeat_hz", m.heartbeat_hz, 1.0, 50.0);
+        c.range("mesh.open_timeout_s", m.open_timeout_s, 0.1, 60.0);
 
         let s = &self.sensors;
         c.range("sensors.debounce_ms", s.debounce_ms, 0.0, 100.0);

@@ -9,9 +9,15 @@ pub struct CommonArgs {
     /// Config file. Without it, /etc/qolo/qolo.toml if present, else built-in defaults (sim).
     #[arg(long, env = "QOLO_CONFIG")]
     pub config: Option<PathBuf>,
-    /// Mesh instance: processes only see others of the same instance.
-    #[arg(long, env = "QOLO_INSTANCE", default_value = "qolo")]
+    /// Mesh instance: processes only see others of the same instance (1 to 32 letters, digits
+    /// or '-').
+    #[arg(long, env = "QOLO_INSTANCE", default_value = "qolo", value_parser = parse_instance)]
     pub instance: String,
+}
+
+/// The instance name is checked when the command line is read, before anything is created.
+fn parse_instance(s: &str) -> Result<String, String> {
+    crate::mesh::validate_instance(s).map(|()| s.to_string())
 }
 
 /// Where the device's config lives when none is named.

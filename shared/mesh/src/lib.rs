@@ -4,22 +4,27 @@
 //! table in `qolo-msg`, and runs its loop until [`Mesh::running`] turns false (SIGINT/SIGTERM).
 //! Consumers sleep in [`Sub::wait`] until the producer notifies, so nothing polls; producers pace
 //! themselves with [`Tick`], which sleeps to absolute monotonic deadlines.
-// One unsafe call in the whole runtime: borrowing the listener's fd for ppoll (mesh.rs).
+// Two unsafe calls in the whole runtime: borrowing the listener's fd for ppoll (mesh.rs), and
+// the pre-exec hook that ties a child to its launcher (launch.rs).
 #![deny(unsafe_code)]
 #![deny(missing_docs)]
 
 pub mod clock;
 pub mod config;
+pub mod credentials;
 pub mod freshness;
+pub mod launch;
 pub mod mesh;
 pub mod stats;
 
 pub use clock::{now_ns, Tick};
 pub use config::{load_config, load_or_exit, service_main, CommonArgs};
+pub use credentials::{generate_command_key, load_command_key, write_credentials};
 pub use freshness::{Freshness, Received};
+pub use launch::{credentials_dir, die_with_parent, lock_path, InstanceLock};
 pub use mesh::{
-    cleanup_dead_nodes, instance_config, latch_file, remove_instance_leftovers, Mesh, MeshError,
-    Pub, Sub,
+    cleanup_dead_nodes, instance_config, latch_file, live_nodes, remove_instance_leftovers,
+    validate_instance, Mesh, MeshError, Pub, ServiceOwner, Sub,
 };
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};
 

@@ -32,23 +32,34 @@ fn err(what: impl fmt::Display, e: impl fmt::Debug) -> MeshError {
 /// This process's place in the mesh: its iceoryx2 node, its instance, its shutdown flag.
 pub struct Mesh {
     node: Node<ipc::Service>,
+    config: Config,
     name: String,
     instance: String,
     running: Arc<AtomicBool>,
+    open_timeout: Duration,
 }
 
-/// The iceoryx2 prefix of an instance: meshes with different instances never see each other.
-pub fn instance_config(instance: &str) -> Result<Config, MeshError> {
+/// Checks a mesh instance name. It becomes a file-name prefix (`/dev/shm/iox2_NAME_...`), a
+/// log folder and a lock file, so it is refused before anything is created: 1 to 32 letters,
+/// digits or '-' ('_' would let one instance's prefix match another's files).
+pub fn validate_instance(instance: &str) -> Result<(), String> {
     if instance.is_empty()
         || instance.len() > 32
         || !instance
             .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-')
+        || instance.starts_with('-')
     {
-        return Err(MeshError(format!(
-            "instance name {instance:?} must be 1 to 32 characters of letters, digits, '-' or '_'"
-        )));
+        return Err(format!(
+            "instance name {instance:?} must be 1 to 32 letters, digits or '-' (not first)"
+        ));
     }
+    Ok(())
+}
+
+/// The iceoryx2 prefix of an instance: meshes with different instances never see each other.
+pub fn instance_config(instance: &str) -> Result<Config, MeshError> {
+    validate_instance(instance).map_err(MeshError)?;
     let mut config = Config::global_config().clone();
     let prefix = format!("iox2_{instance}_");
     config.global.prefix = FileName::new(prefix.as_bytes())
@@ -70,16 +81,64 @@ pub fn cleanup_dead_nodes(config: &Config) -> usize {
     cleaned
 }
 
+/// The live nodes of an instance: (pid, node name).
+pub fn live_nodes(config: &Config) -> Vec<(u32, String)> {
+    use iceoryx2::node::NodeView as _;
+    let mut out = Vec::new();
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Alive(view) = state {
+            let name = view
+                .details()
+                .as_ref()
+                .map(|d| d.name().to_string())
+                .unwrap_or_default();
+            let pid = view
+                .details()
+                .as_ref()
+                .map(|d| d.process_id().value() as u32)
+                .unwrap_or(0);
+            out.push((pid, name));
+        }
+        CallbackProgression::Continue
+    });
+    out
+}
+
 /// Where the supervisor keeps its latched faults while the machine runs: a tmpfs file that
-/// outlives a crashed or restarted supervisor but not a reboot (nor a clean stop of the whole
-/// mesh by `qolo up`, its power-off).
+/// outlives a crashed or restarted supervisor and every launcher, but not a reboot.
 pub fn latch_file(instance: &str) -> std::path::PathBuf {
     std::path::PathBuf::from(format!("/dev/shm/qolo_{instance}_latched_faults"))
 }
 
-/// Once no node of the instance is left (alive or dead), removes the segment iceoryx2 keeps
-/// per prefix and the latch file, so that a finished run leaves nothing in /dev/shm. Returns
-/// iceoryx2 files removed.
+/// Every file iceoryx2 keeps for an instance: in /dev/shm and under its root folder.
+fn instance_files(instance: &str) -> Vec<std::path::PathBuf> {
+    let prefix = format!("iox2_{instance}_");
+    let root = instance_config(instance)
+        .ok()
+        .map(|c| std::path::PathBuf::from(c.global.root_path().to_string()))
+        .unwrap_or_else(|| "/tmp/iceoryx2".into());
+    let mut out = Vec::new();
+    let mut dirs = vec![std::path::PathBuf::from("/dev/shm"), root];
+    while let Some(dir) = dirs.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.filter_map(|e| e.ok()) {
+            let path = e.path();
+            if e.file_type().is_ok_and(|t| t.is_dir()) && dir != std::path::Path::new("/dev/shm") {
+                dirs.push(path);
+            } else if e.file_name().to_string_lossy().starts_with(&prefix) {
+                out.push(path);
+            }
+        }
+    }
+    out
+}
+
+/// Once no node of the instance is left (alive or dead), removes every file iceoryx2 keeps
+/// for it, so that a finished run leaves nothing in /dev/shm and the next one starts from
+/// nothing half-made. The latch file is not touched (faults clear by reset or reboot only).
+/// Returns the files removed.
 pub fn remove_instance_leftovers(instance: &str) -> usize {
     let Ok(config) = instance_config(instance) else {
         return 0;
@@ -92,31 +151,87 @@ pub fn remove_instance_leftovers(instance: &str) -> usize {
     if nodes > 0 {
         return 0;
     }
-    let _ = std::fs::remove_file(latch_file(instance));
-    let prefix = format!("iox2_{instance}_");
-    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
-        return 0;
-    };
-    dir.filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-        .filter(|e| std::fs::remove_file(e.path()).is_ok())
+    instance_files(instance)
+        .iter()
+        .filter(|p| std::fs::remove_file(p).is_ok())
         .count()
 }
 
+/// Why opening a port failed, and whether a later try may succeed.
+enum OpenFailure {
+    /// Not there yet (the owner is starting) or being cleaned up: try again.
+    Transient(String),
+    /// Will not change by waiting (a different contract, no permission).
+    Fatal(String),
+}
+
+/// Holds every service of the table open for as long as it lives, so that no other process's
+/// death removes one or leaves one half-made: the long-lived owner of an instance (`qolo up`,
+/// or on the device the first unit of `qolo.target`) creates them once, with their final QoS;
+/// everyone else only opens.
+pub struct ServiceOwner {
+    _pubsub: Vec<Box<dyn std::any::Any>>,
+}
+
+struct Creator<'a> {
+    mesh: &'a Mesh,
+    held: Vec<Box<dyn std::any::Any>>,
+}
+
+impl qolo_msg::TopicVisitor for Creator<'_> {
+    type Error = MeshError;
+    fn visit<T: Topic>(&mut self) -> Result<(), MeshError> {
+        let name = service_name(T::SERVICE)?;
+        let q = T::QOS;
+        let pubsub = self
+            .mesh
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<T>()
+            .history_size(q.history)
+            .subscriber_max_buffer_size(q.subscriber_max_buffer)
+            .max_publishers(q.max_publishers)
+            .max_subscribers(q.max_subscribers)
+            .max_nodes(q.max_nodes)
+            .enable_safe_overflow(true)
+            .subscriber_max_borrowed_samples(2)
+            .open_or_create()
+            .map_err(|e| err(format!("creating service {}", T::SERVICE), e))?;
+        let event = self
+            .mesh
+            .node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(q.max_publishers)
+            .max_listeners(q.max_subscribers)
+            .max_nodes(q.max_nodes)
+            .open_or_create()
+            .map_err(|e| err(format!("creating event service {}", T::SERVICE), e))?;
+        self.held.push(Box::new(pubsub));
+        self.held.push(Box::new(event));
+        Ok(())
+    }
+}
+
 impl Mesh {
-    /// Joins the mesh of `instance` as `name`: cleans up what dead nodes left behind, installs
-    /// the SIGINT/SIGTERM handler and creates the node.
-    pub fn join(name: &str, instance: &str) -> Result<Mesh, MeshError> {
+    /// Joins the mesh of `instance` as `name`: installs the SIGINT/SIGTERM handler first (so
+    /// that every later step can be interrupted), cleans up what dead nodes left behind and
+    /// creates the node. Ports then open within `cfg.open_timeout_s`.
+    pub fn join(
+        name: &str,
+        instance: &str,
+        cfg: &qolo_config::MeshConfig,
+    ) -> Result<Mesh, MeshError> {
         let config = instance_config(instance)?;
-        let cleaned = cleanup_dead_nodes(&config);
-        if cleaned > 0 {
-            tracing::info!(cleaned, "removed resources of dead nodes");
-        }
         let running = Arc::new(AtomicBool::new(true));
         let flag = running.clone();
         // ctrlc owns the signals; iceoryx2's own handler is disabled so that there is one owner.
         ctrlc::set_handler(move || flag.store(false, Ordering::SeqCst))
             .map_err(|e| err("installing the SIGINT/SIGTERM handler", e))?;
+        let cleaned = cleanup_dead_nodes(&config);
+        if cleaned > 0 {
+            tracing::info!(cleaned, "removed resources of dead nodes");
+        }
         let node_name = NodeName::new(name).map_err(|e| err(format!("node name {name:?}"), e))?;
         let node = NodeBuilder::new()
             .name(&node_name)
@@ -131,10 +246,23 @@ impl Mesh {
             })?;
         Ok(Mesh {
             node,
+            config,
             name: name.into(),
             instance: instance.into(),
             running,
+            open_timeout: Duration::from_secs_f64(cfg.open_timeout_s),
         })
+    }
+
+    /// Creates (or takes over) every service of the table and keeps it until the returned
+    /// owner is dropped. Only the instance's long-lived owner calls this.
+    pub fn own_services(&self) -> Result<ServiceOwner, MeshError> {
+        let mut c = Creator {
+            mesh: self,
+            held: Vec::new(),
+        };
+        qolo_msg::visit_all(&mut c)?;
+        Ok(ServiceOwner { _pubsub: c.held })
     }
 
     /// False once SIGINT or SIGTERM arrived.
@@ -157,15 +285,57 @@ impl Mesh {
         &self.instance
     }
 
+    /// Retries `f` until it succeeds, fails for good, the open deadline passes or a signal
+    /// asks us to stop; each way out says which service and what to do.
+    fn open_port<R>(
+        &self,
+        what: &str,
+        mut f: impl FnMut() -> Result<R, OpenFailure>,
+    ) -> Result<R, MeshError> {
+        let deadline = std::time::Instant::now() + self.open_timeout;
+        let mut pause = Duration::from_millis(2);
+        loop {
+            let last = match f() {
+                Ok(r) => return Ok(r),
+                Err(OpenFailure::Fatal(e)) => {
+                    return Err(MeshError(format!(
+                        "opening {what}: {e} (the service was made by a different build of the \
+                         message contract, or with other rights: stop the instance and start it again)"
+                    )))
+                }
+                Err(OpenFailure::Transient(e)) => e,
+            };
+            if !self.running() {
+                return Err(MeshError(format!(
+                    "opening {what}: stopped by a signal before it was open"
+                )));
+            }
+            if std::time::Instant::now() >= deadline {
+                return Err(MeshError(format!(
+                    "opening {what}: not open after {:.1} s ({last}); is the instance {:?} \
+                     running (`qolo up --instance {}`, or the device's qolo.target)?",
+                    self.open_timeout.as_secs_f64(),
+                    self.instance,
+                    self.instance
+                )));
+            }
+            // a few dead nodes' ports may be in the way: clean them and try again
+            cleanup_dead_nodes(&self.config);
+            std::thread::sleep(pause);
+            pause = (pause * 2).min(Duration::from_millis(50));
+        }
+    }
+
     fn pubsub<T: Topic>(
         &self,
     ) -> Result<
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
         MeshError,
     > {
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as E;
         let name = service_name(T::SERVICE)?;
         let q = T::QOS;
-        retry(T::SERVICE, || {
+        self.open_port(&format!("service {}", T::SERVICE), || {
             self.node
                 .service_builder(&name)
                 .publish_subscribe::<T>()
@@ -176,43 +346,94 @@ impl Mesh {
                 .max_nodes(q.max_nodes)
                 .enable_safe_overflow(true)
                 .subscriber_max_borrowed_samples(2)
-                .open_or_create()
+                .open()
+                .map_err(|e| match e {
+                    E::DoesNotExist
+                    | E::InternalFailure
+                    | E::ServiceInCorruptedState
+                    | E::HangsInCreation
+                    | E::IsMarkedForDestruction
+                    | E::ExceedsMaxNumberOfNodes
+                    | E::Interrupt => OpenFailure::Transient(format!("{e:?}")),
+                    _ => OpenFailure::Fatal(format!("{e:?}")),
+                })
         })
     }
 
     fn event<T: Topic>(
         &self,
     ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, MeshError> {
+        use iceoryx2::service::builder::event::EventOpenError as E;
         let name = service_name(T::SERVICE)?;
         let q = T::QOS;
-        retry(T::SERVICE, || {
+        self.open_port(&format!("event service {}", T::SERVICE), || {
             self.node
                 .service_builder(&name)
                 .event()
                 .max_notifiers(q.max_publishers)
                 .max_listeners(q.max_subscribers)
                 .max_nodes(q.max_nodes)
-                .open_or_create()
+                .open()
+                .map_err(|e| match e {
+                    E::DoesNotExist
+                    | E::InternalFailure
+                    | E::ServiceInCorruptedState
+                    | E::HangsInCreation
+                    | E::IsMarkedForDestruction
+                    | E::ExceedsMaxNumberOfNodes
+                    | E::Interrupt => OpenFailure::Transient(format!("{e:?}")),
+                    _ => OpenFailure::Fatal(format!("{e:?}")),
+                })
         })
     }
 
     /// A publisher of `T` that notifies the topic's listeners on every sample. Fails with a
-    /// clear message if the service already has its maximum of publishers (the drive command
-    /// admits one).
+    /// clear message naming who holds the slots if the service already has its maximum of
+    /// publishers (a dead holder's slot is reclaimed and retried first).
     pub fn publisher<T: Topic>(&self) -> Result<Pub<T>, MeshError> {
+        use iceoryx2::service::port_factory::PortFactory as _;
         let service = self.pubsub::<T>()?;
-        let publisher = service.publisher_builder().create().map_err(|e| {
+        let publisher = self.open_port(&format!("a publisher on {}", T::SERVICE), || {
+            service
+                .publisher_builder()
+                .create()
+                .map_err(|e| OpenFailure::Transient(format!("{e:?}")))
+        });
+        let publisher = publisher.map_err(|e| {
+            let mut holders = Vec::new();
+            service.dynamic_config().list_publishers(|p| {
+                holders.push(p.node_id);
+                CallbackProgression::Continue
+            });
+            let live = live_nodes(&self.config);
+            let names: Vec<String> = holders
+                .iter()
+                .map(|id| {
+                    let pid = id
+                        .pid::<ipc::Service>()
+                        .map(|p| p.value() as u32)
+                        .unwrap_or(0);
+                    let name = live
+                        .iter()
+                        .find(|(p, _)| *p == pid)
+                        .map(|(_, n)| n.as_str())
+                        .unwrap_or("not alive");
+                    format!("pid {pid} ({name})")
+                })
+                .collect();
             MeshError(format!(
-                "publishing on {}: {e:?} (this service admits {} publisher(s); is another one running?)",
-                T::SERVICE,
-                T::QOS.max_publishers
+                "{e}; the service admits {} publisher(s), held by {}: stop them",
+                T::QOS.max_publishers,
+                names.join(", ")
             ))
         })?;
-        let notifier = self
-            .event::<T>()?
-            .notifier_builder()
-            .create()
-            .map_err(|e| err(format!("notifier on {}", T::SERVICE), e))?;
+        let event = self.event::<T>()?;
+        let notifier = self.open_port(&format!("a notifier on {}", T::SERVICE), || {
+            event
+                .notifier_builder()
+                .create()
+                .map_err(|e| OpenFailure::Transient(format!("{e:?}")))
+        })?;
         Ok(Pub {
             publisher,
             notifier,
@@ -225,17 +446,22 @@ impl Mesh {
     /// so [`Sub::wait`] sleeps until the producer publishes.
     pub fn subscriber<T: Topic>(&self, buffer: usize, wake: bool) -> Result<Sub<T>, MeshError> {
         let service = self.pubsub::<T>()?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(buffer.clamp(1, T::QOS.subscriber_max_buffer))
-            .create()
-            .map_err(|e| err(format!("subscribing to {}", T::SERVICE), e))?;
+        let subscriber = self.open_port(&format!("a subscriber to {}", T::SERVICE), || {
+            service
+                .subscriber_builder()
+                .buffer_size(buffer.clamp(1, T::QOS.subscriber_max_buffer))
+                .create()
+                .map_err(|e| OpenFailure::Transient(format!("{e:?}")))
+        })?;
         let listener = if wake {
+            let event = self.event::<T>()?;
             Some(
-                self.event::<T>()?
-                    .listener_builder()
-                    .create()
-                    .map_err(|e| err(format!("listener on {}", T::SERVICE), e))?,
+                self.open_port(&format!("a listener on {}", T::SERVICE), || {
+                    event
+                        .listener_builder()
+                        .create()
+                        .map_err(|e| OpenFailure::Transient(format!("{e:?}")))
+                })?,
             )
         } else {
             None
@@ -268,28 +494,6 @@ fn service_name(name: &str) -> Result<ServiceName, MeshError> {
     ServiceName::new(name).map_err(|e| err(format!("service name {name:?}"), e))
 }
 
-/// Opening races with a peer creating the same service, or meets a half-made service left by a
-/// crash; both clear within a few tries. Anything else fails closed with the cause.
-fn retry<R, E: fmt::Debug>(
-    what: &str,
-    mut f: impl FnMut() -> Result<R, E>,
-) -> Result<R, MeshError> {
-    let mut last = None;
-    for attempt in 0..20 {
-        match f() {
-            Ok(r) => return Ok(r),
-            Err(e) => {
-                last = Some(format!("{e:?}"));
-                std::thread::sleep(Duration::from_millis(5 + 5 * attempt));
-            }
-        }
-    }
-    Err(MeshError(format!(
-        "opening service {what} failed: {} (stale shared memory from a crashed run? `qolo clean` removes it)",
-        last.unwrap_or_default()
-    )))
-}
-
 /// A random-enough epoch: distinct per process start.
 fn new_epoch() -> u64 {
     let mut x = now_ns() ^ ((std::process::id() as u64) << 32) ^ 0x9E37_79B9_7F4A_7C15;
@@ -311,14 +515,23 @@ impl<T: Topic> Pub<T> {
     /// Publishes `msg` with the next seq, this publisher's epoch and `stamp_ns` (its
     /// `origin_ns` is kept), then notifies. Never blocks: a full subscriber loses its oldest.
     pub fn publish(&mut self, msg: T, stamp_ns: u64) -> Result<T, MeshError> {
-        let msg = self.publish_quiet(msg, stamp_ns)?;
-        // notify() may report MissedDeadline although delivered (DESIGN.md 9): not an error here.
-        let _ = self.notifier.notify();
-        Ok(msg)
+        self.publish_sealed(msg, stamp_ns, |_| {}, true)
     }
 
     /// Publishes without waking anyone (for streams nobody waits on).
-    pub fn publish_quiet(&mut self, mut msg: T, stamp_ns: u64) -> Result<T, MeshError> {
+    pub fn publish_quiet(&mut self, msg: T, stamp_ns: u64) -> Result<T, MeshError> {
+        self.publish_sealed(msg, stamp_ns, |_| {}, false)
+    }
+
+    /// Publishes `msg` after `seal` has seen its final header (it writes the command's tag:
+    /// `qolo-auth`); notifies the listeners if `wake`.
+    pub fn publish_sealed(
+        &mut self,
+        mut msg: T,
+        stamp_ns: u64,
+        seal: impl FnOnce(&mut T),
+        wake: bool,
+    ) -> Result<T, MeshError> {
         self.seq += 1;
         {
             let h = msg.header_mut();
@@ -326,6 +539,23 @@ impl<T: Topic> Pub<T> {
             h.epoch = self.epoch;
             h.stamp_ns = stamp_ns;
         }
+        seal(&mut msg);
+        let sent = self.send(msg);
+        if wake && sent.is_ok() {
+            // notify() may report MissedDeadline although delivered (DESIGN.md 9).
+            let _ = self.notifier.notify();
+        }
+        sent
+    }
+
+    /// Sends `msg` exactly as given, header and tag included. For fault injection only: a
+    /// rogue must be able to play back another publisher's samples.
+    #[doc(hidden)]
+    pub fn send_as_is(&mut self, msg: T) -> Result<T, MeshError> {
+        self.send(msg)
+    }
+
+    fn send(&mut self, msg: T) -> Result<T, MeshError> {
         self.publisher
             .send_copy(msg)
             .map_err(|e| err(format!("sending on {}", T::SERVICE), e))?;

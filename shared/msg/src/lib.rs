@@ -212,6 +212,9 @@ impl DriveMode {
     }
 }
 
+/// Length of the tag that seals a command [bytes] (HMAC-SHA256, truncated: `qolo-auth`).
+pub const AUTH_TAG_LEN: usize = 16;
+
 /// The gated drive command: the only message allowed to cause motion.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
 #[repr(C)]
@@ -227,6 +230,9 @@ pub struct DriveCommand {
     pub mode: u8,
     /// Brakes released. Brakes engage whenever this is not refreshed.
     pub brake_release: bool,
+    /// The supervisor's seal over every other field: the motor acts only on commands whose
+    /// tag it can verify with the command key (`qolo-auth`).
+    pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
 /// Supervisor state as published in [`SafetyStatus::state`].
@@ -399,6 +405,9 @@ pub struct WheelState {
     pub spoofed: u32,
     /// Such a frame arrived within the last second: somebody else speaks as us.
     pub spoofing: bool,
+    /// Drive commands refused since start: not sealed by the supervisor, edited, or played
+    /// back. None of them moved a wheel.
+    pub refused_commands: u32,
 }
 
 /// Maximum length of a node name in a heartbeat.
@@ -501,6 +510,8 @@ pub struct SimBrake {
     pub header: Header,
     /// Release requested this cycle.
     pub release: bool,
+    /// The supervisor's seal (as [`DriveCommand::auth_tag`]): the line releases only for it.
+    pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
 /// One classic CAN frame on the sim bus.

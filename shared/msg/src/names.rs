@@ -30,13 +30,22 @@ pub trait Topic: ZeroCopySend + Copy + Default + core::fmt::Debug + Serialize + 
     fn header_mut(&mut self) -> &mut Header;
 }
 
-/// QoS of control data: newest wins, never blocks a publisher, one publisher.
+/// QoS of control data: newest wins, never blocks a publisher, one publisher (a second
+/// supervisor, sensors or motor process is refused at once).
 pub const CONTROL_QOS: Qos = Qos {
     history: 0,
     subscriber_max_buffer: 64,
     max_publishers: 1,
     max_subscribers: 8,
     max_nodes: 16,
+};
+
+/// QoS of commands (the drive command, the brake line). Only the supervisor's sealed samples
+/// act (`qolo-auth`), so the transport's publisher limit is not what keeps a rogue out; spare
+/// slots keep a process that opened the service first from locking the supervisor out.
+pub const COMMAND_QOS: Qos = Qos {
+    max_publishers: 4,
+    ..CONTROL_QOS
 };
 
 /// QoS of the heartbeat: every node publishes.
@@ -75,13 +84,13 @@ macro_rules! topic {
 topic!(TorsoSample, "qolo/sensors/torso", CONTROL_QOS);
 topic!(Switches, "qolo/sensors/switches", CONTROL_QOS);
 topic!(Intent, "qolo/intent/velocity", CONTROL_QOS);
-topic!(DriveCommand, "qolo/safety/drive", CONTROL_QOS);
+topic!(DriveCommand, "qolo/safety/drive", COMMAND_QOS);
 topic!(SafetyStatus, "qolo/safety/status", CONTROL_QOS);
 topic!(WheelState, "qolo/motor/wheels", CONTROL_QOS);
 topic!(Heartbeat, "qolo/health/heartbeat", HEARTBEAT_QOS);
 topic!(SimAdc, "qolo/sim/adc", CONTROL_QOS);
 topic!(SimGpio, "qolo/sim/gpio", CONTROL_QOS);
-topic!(SimBrake, "qolo/sim/brake", CONTROL_QOS);
+topic!(SimBrake, "qolo/sim/brake", COMMAND_QOS);
 topic!(SimTruth, "qolo/sim/truth", CONTROL_QOS);
 
 /// Frames from the master (motor process) to the wheel drives on the sim bus.
@@ -128,4 +137,72 @@ pub mod node {
     pub const SIM: &str = "sim";
     /// The control processes, in data-flow order.
     pub const CONTROL: [&str; 4] = [SENSORS, INTENT, SAFETY, MOTOR];
+}
+
+/// Something done once per service of the table (the service owner creates them all).
+pub trait TopicVisitor {
+    /// Why a visit failed.
+    type Error;
+    /// Visits the service of `T`.
+    fn visit<T: Topic>(&mut self) -> Result<(), Self::Error>;
+}
+
+/// Visits every service of the table, in the order of the data flow.
+pub fn visit_all<V: TopicVisitor>(v: &mut V) -> Result<(), V::Error> {
+    v.visit::<SimAdc>()?;
+    v.visit::<SimGpio>()?;
+    v.visit::<TorsoSample>()?;
+    v.visit::<Switches>()?;
+    v.visit::<Intent>()?;
+    v.visit::<DriveCommand>()?;
+    v.visit::<SafetyStatus>()?;
+    v.visit::<SimBrake>()?;
+    v.visit::<CanToDrives>()?;
+    v.visit::<CanToMaster>()?;
+    v.visit::<WheelState>()?;
+    v.visit::<SimTruth>()?;
+    v.visit::<Heartbeat>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Names(Vec<&'static str>);
+    impl TopicVisitor for Names {
+        type Error = ();
+        fn visit<T: Topic>(&mut self) -> Result<(), ()> {
+            self.0.push(T::SERVICE);
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn every_service_is_visited_once() {
+        let mut n = Names(Vec::new());
+        visit_all(&mut n).unwrap();
+        let mut sorted = n.0.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        assert_eq!(sorted.len(), n.0.len(), "{:?}", n.0);
+        // the topics of DESIGN.md section 4 and the sim's side of the boundary
+        for s in [
+            "qolo/sensors/torso",
+            "qolo/sensors/switches",
+            "qolo/intent/velocity",
+            "qolo/safety/drive",
+            "qolo/safety/status",
+            "qolo/motor/wheels",
+            "qolo/health/heartbeat",
+            "qolo/sim/adc",
+            "qolo/sim/gpio",
+            "qolo/sim/brake",
+            "qolo/sim/truth",
+            "qolo/sim/can/to_drives",
+            "qolo/sim/can/to_master",
+        ] {
+            assert!(n.0.contains(&s), "{s} not visited");
+        }
+        assert_eq!(n.0.len(), 13);
+    }
 }

@@ -149,6 +149,8 @@ fn run(cli: &Cli) -> Result<(), String> {
             omega_radps: 0.0,
             mode: mode as u8,
             brake_release: true,
+            // the driver core behind the gate: this exercise is the supervisor itself
+            ..DriveCommand::default()
         };
         let (frames, ws) = driver.step(Some(&cmd), now_ns);
         let frames = frames.to_vec();

@@ -1,0 +1,55 @@
+//! The command key: made fresh by the launcher (`qolo up`, or on the device a unit that runs
+//! once per boot), handed only to the processes that seal or check commands, the way systemd
+//! hands credentials to a unit: a file named [`KEY_NAME`] in `$CREDENTIALS_DIRECTORY`.
+
+use qolo_auth::{CommandKey, KEY_LEN, KEY_NAME};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+/// The environment variable that names the credentials folder (systemd's `LoadCredential=`).
+pub const CREDENTIALS_ENV: &str = "CREDENTIALS_DIRECTORY";
+
+/// Reads the command key handed to this process. The error is one line saying what to do.
+pub fn load_command_key() -> Result<CommandKey, String> {
+    let dir = std::env::var_os(CREDENTIALS_ENV).ok_or_else(|| {
+        format!(
+            "no command key: ${CREDENTIALS_ENV} is not set; `qolo up` hands it to safety, motor \
+             and sim, and on the device their units load it (LoadCredential={KEY_NAME}:...)"
+        )
+    })?;
+    let path = PathBuf::from(dir).join(KEY_NAME);
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| format!("command key {}: cannot read: {e}", path.display()))?;
+    CommandKey::from_hex(&text).map_err(|e| format!("command key {}: {e}", path.display()))
+}
+
+/// A fresh random key from the kernel.
+pub fn generate_command_key() -> Result<CommandKey, String> {
+    let mut bytes = [0u8; KEY_LEN];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .map_err(|e| format!("/dev/urandom: {e}"))?;
+    CommandKey::from_bytes(bytes).map_err(|e| format!("a fresh command key {e}"))
+}
+
+/// Writes `key` as the only file of credentials folder `dir`, readable by its owner alone
+/// (folder 0700, file 0400), replacing what an earlier launch left.
+pub fn write_credentials(dir: &Path, key: &CommandKey) -> Result<(), String> {
+    use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt, PermissionsExt};
+    let what = |e: std::io::Error| format!("credentials {}: {e}", dir.display());
+    let _ = std::fs::remove_dir_all(dir);
+    std::fs::DirBuilder::new()
+        .mode(0o700)
+        .recursive(true)
+        .create(dir)
+        .map_err(what)?;
+    std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700)).map_err(what)?;
+    let path = dir.join(KEY_NAME);
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o400)
+        .open(&path)
+        .map_err(what)?;
+    std::io::Write::write_all(&mut f, format!("{}\n", key.to_hex()).as_bytes()).map_err(what)
+}

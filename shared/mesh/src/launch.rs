@@ -1,0 +1,90 @@
+//! What a launcher needs: one launcher per instance at a time, children that die with it,
+//! and the places it keeps an instance's lock and credentials.
+
+use std::fs::File;
+use std::io::{Read, Seek, Write};
+use std::path::PathBuf;
+use std::process::Command;
+
+/// The lock that makes a launcher the one owner of an instance (tmpfs: gone with a reboot).
+pub fn lock_path(instance: &str) -> PathBuf {
+    PathBuf::from(format!("/dev/shm/qolo_{instance}.lock"))
+}
+
+/// Where the launcher hands the command key to the processes that seal or check commands.
+pub fn credentials_dir(instance: &str) -> PathBuf {
+    PathBuf::from(format!("/dev/shm/qolo_{instance}.credentials"))
+}
+
+/// Held for as long as a launcher owns its instance. The kernel releases it when the holder
+/// dies, however it dies, so a crash never leaves an instance locked.
+pub struct InstanceLock {
+    _file: nix::fcntl::Flock<File>,
+}
+
+impl InstanceLock {
+    /// Takes the instance, or says who holds it (touching nothing of theirs).
+    pub fn acquire(instance: &str) -> Result<InstanceLock, String> {
+        crate::mesh::validate_instance(instance)?;
+        let path = lock_path(instance);
+        let what = |e: &dyn std::fmt::Display| format!("lock {}: {e}", path.display());
+        let file = File::options()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| what(&e))?;
+        let mut file =
+            match nix::fcntl::Flock::lock(file, nix::fcntl::FlockArg::LockExclusiveNonblock) {
+                Ok(f) => f,
+                Err((mut f, nix::errno::Errno::EWOULDBLOCK)) => {
+                    let mut holder = String::new();
+                    let _ = f.read_to_string(&mut holder);
+                    let holder = holder.trim();
+                    return Err(format!(
+                        "instance {instance:?} is already run by {} (lock {}): stop it first, \
+                         or use another --instance",
+                        if holder.is_empty() {
+                            "another launcher".to_string()
+                        } else {
+                            format!("pid {holder}")
+                        },
+                        path.display()
+                    ));
+                }
+                Err((_, e)) => return Err(what(&e)),
+            };
+        // Ours now: say who holds it, for the next one who asks.
+        file.set_len(0).map_err(|e| what(&e))?;
+        file.rewind().map_err(|e| what(&e))?;
+        writeln!(file, "{}", std::process::id()).map_err(|e| what(&e))?;
+        Ok(InstanceLock { _file: file })
+    }
+}
+
+/// Makes the child started by `cmd` die when this process dies, even by SIGKILL: the kernel
+/// sends it SIGKILL when its parent goes (PR_SET_PDEATHSIG). A launcher that vanishes then
+/// takes its children with it instead of leaving them running unsupervised; for the device
+/// that is the same as a kill of every process, which the design handles.
+///
+/// The signal follows the thread that spawned the child: spawn from a thread that lives as
+/// long as the children (the main thread).
+#[allow(unsafe_code)]
+pub fn die_with_parent(cmd: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    let parent = nix::unistd::getpid();
+    // SAFETY: the closure runs in the child between fork and exec. It calls prctl and getppid
+    // only (both async-signal-safe), allocates nothing and touches no lock of the parent.
+    unsafe {
+        cmd.pre_exec(move || {
+            nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)
+                .map_err(std::io::Error::from)?;
+            // The parent may have died before the line above: then nobody would signal us.
+            if nix::unistd::getppid() != parent {
+                return Err(std::io::Error::other("the launcher is gone"));
+            }
+            Ok(())
+        });
+    }
+}
