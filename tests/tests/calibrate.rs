@@ -33,13 +33,18 @@ fn calibration_without_leaning_is_refused_and_the_old_file_stays() {
     let out = dir.join("calibration.toml");
     std::fs::write(&out, "old\n").unwrap();
 
-    // Nobody publishes torso samples yet.
+    // No mesh runs this instance yet: its services are not there, and it says what to start.
     let r = calibrate(&inst, &out);
     let stderr = String::from_utf8_lossy(&r.stderr);
     assert_eq!(r.status.code(), Some(2), "{stderr}");
-    assert!(stderr.contains("is qolo-sensors running"), "{stderr}");
+    assert!(
+        stderr.contains(&format!("`qolo up --instance {inst}`")),
+        "{stderr}"
+    );
 
-    let mut up = Command::new(bin_dir().join("qolo"))
+    let mut up = Command::new(bin_dir().join("qolo"));
+    qolo_mesh::die_with_parent(&mut up);
+    let mut up = up
         .args([
             "up",
             "--config",
