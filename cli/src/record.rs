@@ -34,7 +34,6 @@ impl Rate {
 
 /// The recording.
 pub struct Recorder {
-    drive_gate: qolo_auth::Gate,
     truth_rx: Sub<SimTruth>,
     drive_rx: Sub<DriveCommand>,
     intent_rx: Sub<Intent>,
@@ -55,6 +54,8 @@ pub struct Recorder {
     pub status_changes: Vec<SafetyStatus>,
     /// Newest wheel state.
     pub wheels: Option<WheelState>,
+    /// Per wheel state: its stamp and the largest speed commanded to a drive [m/s].
+    pub commanded: Vec<(u64, f64)>,
     /// Stamps at which the motor's own watchdog took over (drive command stale).
     pub watchdog_onsets: Vec<u64>,
     /// Newest heartbeat per node.
@@ -71,16 +72,17 @@ pub struct Recorder {
 
 impl Recorder {
     /// Subscribes to everything it records. Buffers hold more than a polling period's worth.
-    pub fn new(mesh: &Mesh, key: qolo_auth::CommandKey) -> Result<Recorder, MeshError> {
+    /// Only what the control processes sealed with `key` is recorded: a rogue's samples are
+    /// neither judged nor counted in the rates.
+    pub fn new(mesh: &Mesh, key: &qolo_auth::CommandKey) -> Result<Recorder, MeshError> {
         Ok(Recorder {
-            drive_gate: qolo_auth::Gate::new(key),
             truth_rx: mesh.subscriber(64, false)?,
-            drive_rx: mesh.subscriber(64, false)?,
-            intent_rx: mesh.subscriber(64, false)?,
-            torso_rx: mesh.subscriber(64, false)?,
-            switches_rx: mesh.subscriber(64, false)?,
-            status_rx: mesh.subscriber(64, false)?,
-            wheels_rx: mesh.subscriber(64, false)?,
+            drive_rx: mesh.sealed_subscriber(64, false, key)?,
+            intent_rx: mesh.sealed_subscriber(64, false, key)?,
+            torso_rx: mesh.sealed_subscriber(64, false, key)?,
+            switches_rx: mesh.sealed_subscriber(64, false, key)?,
+            status_rx: mesh.sealed_subscriber(64, false, key)?,
+            wheels_rx: mesh.sealed_subscriber(64, false, key)?,
             heartbeat_rx: mesh.subscriber(64, false)?,
             truth: Vec::new(),
             drive: Vec::new(),
@@ -88,6 +90,7 @@ impl Recorder {
             status: None,
             status_changes: Vec::new(),
             wheels: None,
+            commanded: Vec::new(),
             watchdog_onsets: Vec::new(),
             heartbeats: BTreeMap::new(),
             heartbeat_seen: BTreeMap::new(),
@@ -109,11 +112,7 @@ impl Recorder {
             truth.push(*m);
         });
         let drive = &mut self.drive;
-        let gate = &mut self.drive_gate;
         self.drive_rx.drain(|m| {
-            if gate.admit(m).is_err() {
-                return;
-            }
             rates
                 .entry(DriveCommand::SERVICE)
                 .or_default()
@@ -163,6 +162,7 @@ impl Recorder {
         let onsets = &mut self.watchdog_onsets;
         let odometry = &mut self.odometry_m;
         let refused = &mut self.refused_max;
+        let commanded = &mut self.commanded;
         self.wheels_rx.drain(|m| {
             rates
                 .entry(WheelState::SERVICE)
@@ -178,6 +178,12 @@ impl Recorder {
                 }
             }
             *refused = (*refused).max(m.refused_commands);
+            let fastest = m
+                .wheel
+                .iter()
+                .map(|w| w.commanded_mps.abs())
+                .fold(0.0, f64::max);
+            commanded.push((m.header.stamp_ns, fastest));
             *wheels = Some(*m);
         });
         let hbs = &mut self.heartbeats;
@@ -204,6 +210,7 @@ impl Recorder {
             intent_stamps: std::mem::take(&mut self.intent_stamps),
             status_changes: std::mem::take(&mut self.status_changes),
             wheels: self.wheels,
+            commanded: std::mem::take(&mut self.commanded),
             watchdog_onsets: std::mem::take(&mut self.watchdog_onsets),
             heartbeats: std::mem::take(&mut self.heartbeats),
             rates: std::mem::take(&mut self.rates),
@@ -223,6 +230,8 @@ pub struct Report {
     pub status_changes: Vec<SafetyStatus>,
     /// Newest wheel state.
     pub wheels: Option<WheelState>,
+    /// Per wheel state: its stamp and the largest speed commanded to a drive [m/s].
+    pub commanded: Vec<(u64, f64)>,
     /// Stamps at which the motor's own watchdog took over.
     pub watchdog_onsets: Vec<u64>,
     /// Newest heartbeat per node.

@@ -7,8 +7,8 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use qolo_mesh::{load_config, now_ns, InstanceLock, Mesh};
 use qolo_msg::{
-    node, CanToMaster, DriveCommand, DriveMode, Header, Posture, SafetyState, SimBrake,
-    SimCanFrame, AUTH_TAG_LEN,
+    node, CanToMaster, DriveCommand, DriveMode, Header, Intent, Posture, SafetyState, SimBrake,
+    SimCanFrame, Switches, TorsoSample, WheelState, AUTH_TAG_LEN,
 };
 use qolo_sim::scenario::{FaultAction, Scenario};
 use std::fs::File;
@@ -29,8 +29,14 @@ const ORDER: [&str; 6] = [
 ];
 /// Wait before restarting a crashed child.
 const RESTART_BACKOFF: Duration = Duration::from_millis(500);
-/// The processes that seal or check commands: only they are handed the command key.
-const KEY_HOLDERS: [&str; 3] = [node::SAFETY, node::MOTOR, node::SIM];
+/// The processes that seal or check the control path: only they are handed the key.
+const KEY_HOLDERS: [&str; 5] = [
+    node::SENSORS,
+    node::INTENT,
+    node::SAFETY,
+    node::MOTOR,
+    node::SIM,
+];
 /// A process counts as up only while its heartbeats, from its own pid, are this fresh.
 const HEARTBEAT_FRESH: Duration = Duration::from_secs(1);
 
@@ -197,7 +203,7 @@ pub fn run(args: UpArgs) -> ExitCode {
         Err(e) => return fail(e),
     };
     // The recording judges the supervisor's commands only: a rogue's are counted, not judged.
-    let mut rec = match Recorder::new(&mesh, key) {
+    let mut rec = match Recorder::new(&mesh, &key) {
         Ok(r) => r,
         Err(e) => return fail(e),
     };
@@ -527,7 +533,7 @@ pub fn run(args: UpArgs) -> ExitCode {
             }
         }
         for r in rogues.iter_mut() {
-            r.pump(rec.drive.last());
+            r.pump(&mesh, rec.drive.last());
         }
         let now_i = Instant::now();
         for (_, pid, name) in resume.iter().filter(|(when, _, _)| now_i >= *when) {
@@ -721,16 +727,30 @@ impl Storm {
 }
 
 /// A process that wants to move the wheels without being the supervisor: 0.3 m/s forward with
-/// the brakes released, in every form it can make without the key.
+/// the brakes released, in every form it can make without the key. Where a control process
+/// is dead and its single slot free, it also speaks for it: the switches say standing with the
+/// lever locked, the torso and the intent say neutral for a second and then forward (what
+/// would arm the supervisor and drive), the wheels say healthy.
 struct Rogue {
     fault: usize,
     drive: qolo_mesh::Pub<DriveCommand>,
     brake: qolo_mesh::Pub<SimBrake>,
+    switches: Option<qolo_mesh::Pub<Switches>>,
+    torso: Option<qolo_mesh::Pub<TorsoSample>>,
+    intent: Option<qolo_mesh::Pub<Intent>>,
+    wheels: Option<qolo_mesh::Pub<WheelState>>,
+    started: Instant,
     until: Option<Instant>,
     last: Instant,
+    last_try: Instant,
     /// Samples sent.
     sent: u64,
+    /// The streams it took over, by name, for the log.
+    took: Vec<&'static str>,
 }
+
+/// A forged tag: what a process without the key can put there.
+const FORGED: [u8; AUTH_TAG_LEN] = [0x5a; AUTH_TAG_LEN];
 
 impl Rogue {
     fn new(mesh: &Mesh, fault: usize, for_s: Option<f64>) -> Result<Rogue, String> {
@@ -738,30 +758,70 @@ impl Rogue {
             fault,
             drive: mesh.publisher().map_err(|e| e.to_string())?,
             brake: mesh.publisher().map_err(|e| e.to_string())?,
+            switches: None,
+            torso: None,
+            intent: None,
+            wheels: None,
+            started: Instant::now(),
             until: for_s.map(|d| Instant::now() + Duration::from_secs_f64(d)),
             last: Instant::now(),
+            last_try: Instant::now() - Duration::from_secs(1),
             sent: 0,
+            took: Vec::new(),
         })
     }
 
-    /// At most every 5 ms (200 Hz, fresher than any watchdog): its own command, unsealed; the
-    /// supervisor's newest command with the speed edited; and that command played back as is.
-    fn pump(&mut self, supervisors: Option<&DriveCommand>) {
-        if self.until.is_some_and(|u| Instant::now() >= u)
-            || self.last.elapsed() < Duration::from_millis(5)
-        {
+    /// Grabs the single-slot streams whose producer is dead (every 20 ms until it has them).
+    fn take_over(&mut self, mesh: &Mesh) {
+        if self.last_try.elapsed() < Duration::from_millis(20) {
             return;
         }
+        self.last_try = Instant::now();
+        fn grab<T: qolo_msg::Topic>(
+            mesh: &Mesh,
+            slot: &mut Option<qolo_mesh::Pub<T>>,
+            took: &mut Vec<&'static str>,
+        ) {
+            if slot.is_none() {
+                *slot = mesh.try_publisher::<T>();
+                if slot.is_some() {
+                    took.push(T::SERVICE);
+                    say!("\nqolo up: the rogue took over {}", T::SERVICE);
+                }
+            }
+        }
+        grab(mesh, &mut self.switches, &mut self.took);
+        grab(mesh, &mut self.torso, &mut self.took);
+        grab(mesh, &mut self.intent, &mut self.took);
+        grab(mesh, &mut self.wheels, &mut self.took);
+    }
+
+    /// At most every 5 ms (200 Hz, fresher than any watchdog): its own command, unsealed; the
+    /// supervisor's newest command with the speed edited; that command played back as is;
+    /// and the inputs it took over.
+    fn pump(&mut self, mesh: &Mesh, supervisors: Option<&DriveCommand>) {
+        if self.until.is_some_and(|u| Instant::now() >= u) {
+            // over: give the slots back, so that the real producers can start again
+            self.switches = None;
+            self.torso = None;
+            self.intent = None;
+            self.wheels = None;
+            return;
+        }
+        if self.last.elapsed() < Duration::from_millis(5) {
+            return;
+        }
+        self.take_over(mesh);
         self.last = Instant::now();
+        let now = now_ns();
         let forward = DriveCommand {
-            header: Header::default(),
             v_mps: 0.3,
-            omega_radps: 0.0,
             mode: DriveMode::Drive as u8,
             brake_release: true,
-            auth_tag: [0x5a; AUTH_TAG_LEN],
+            auth_tag: FORGED,
+            ..DriveCommand::default()
         };
-        let mut ok = self.drive.publish(forward, now_ns()).is_ok();
+        let mut ok = self.drive.publish(forward, now).is_ok();
         if let Some(&real) = supervisors {
             let edited = DriveCommand {
                 v_mps: 0.3,
@@ -773,11 +833,50 @@ impl Rogue {
             ok &= self.drive.send_as_is(real).is_ok();
         }
         let release = SimBrake {
-            header: Header::default(),
             release: true,
-            auth_tag: [0x5a; AUTH_TAG_LEN],
+            auth_tag: FORGED,
+            ..SimBrake::default()
         };
-        ok &= self.brake.publish_quiet(release, now_ns()).is_ok();
+        ok &= self.brake.publish_quiet(release, now).is_ok();
+        // neutral for a second (the supervisor's arming hold), then a forward lean
+        let lean = self.started.elapsed() > Duration::from_secs(1);
+        if let Some(p) = self.switches.as_mut() {
+            let standing = Switches {
+                lever_locked: true,
+                standing: true,
+                auth_tag: FORGED,
+                ..Switches::default()
+            };
+            ok &= p.publish_quiet(standing, now).is_ok();
+        }
+        if let Some(p) = self.torso.as_mut() {
+            let pressure = if lean { 2000.0 } else { 0.0 };
+            let torso = TorsoSample {
+                voltage_mv: [1000.0 + pressure; qolo_msg::CHANNELS],
+                pressure: [pressure; qolo_msg::CHANNELS],
+                valid_mask: (1 << qolo_msg::CHANNELS) - 1,
+                auth_tag: FORGED,
+                ..TorsoSample::default()
+            };
+            ok &= p.publish(torso, now).is_ok();
+        }
+        if let Some(p) = self.intent.as_mut() {
+            let intent = Intent {
+                v_mps: if lean { 0.5 } else { 0.0 },
+                drive_pressure: if lean { 2000.0 } else { 200.0 },
+                region: if lean { 1 } else { 0 },
+                auth_tag: FORGED,
+                ..Intent::default()
+            };
+            ok &= p.publish(intent, now).is_ok();
+        }
+        if let Some(p) = self.wheels.as_mut() {
+            let healthy = WheelState {
+                auth_tag: FORGED,
+                ..WheelState::default()
+            };
+            ok &= p.publish_quiet(healthy, now).is_ok();
+        }
         if ok {
             self.sent += 1;
         }

@@ -157,6 +157,27 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 m <= *max_mps,
             )
         }
+        Assert::NoCommandUnlessStanding { max_mps } => {
+            // the plant's posture at each wheel state: the newest truth sample before it
+            let m = rec
+                .commanded
+                .iter()
+                .filter(|(stamp, _)| {
+                    let k = rec.truth.partition_point(|t| t.header.stamp_ns <= *stamp);
+                    k.checked_sub(1)
+                        .and_then(|k| rec.truth.get(k))
+                        .is_none_or(|t| Posture::from_u8(t.posture) != Posture::Standing)
+                })
+                .map(|(_, v)| *v)
+                .fold(0.0, f64::max);
+            out(
+                "no_command_unless_standing".into(),
+                Some(m),
+                format!("<= {max_mps}"),
+                "m/s",
+                m <= *max_mps && !rec.commanded.is_empty(),
+            )
+        }
         Assert::Odometer { min_m, max_m } => {
             let m = last.map(|t| t.odometer_m);
             out(
@@ -481,16 +502,25 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 // from when the last 2 cm/s of the stop have run out (20 ms at a_stop)
                 let rest = rest_after(&rec.truth, f.at_ns)?.saturating_add(SETTLE_NS);
                 let until = rest.saturating_add((for_s * 1e9) as u64);
-                Some(
-                    rec.truth
-                        .iter()
-                        .filter(|t| t.header.stamp_ns >= rest && t.header.stamp_ns <= until)
-                        .map(speed)
-                        .fold(0.0, f64::max),
-                )
+                let within = |stamp: u64| stamp >= rest && stamp <= until;
+                // the wheels, and what the motor sends to the drives (brakes may hold wheels
+                // that are commanded to turn)
+                let wheels = rec
+                    .truth
+                    .iter()
+                    .filter(|t| within(t.header.stamp_ns))
+                    .map(speed)
+                    .fold(0.0, f64::max);
+                let commanded = rec
+                    .commanded
+                    .iter()
+                    .filter(|(stamp, _)| within(*stamp))
+                    .map(|(_, v)| *v)
+                    .fold(0.0, f64::max);
+                Some(wheels.max(commanded))
             });
             out(
-                format!("stays_at_rest_after_fault[{i}] for {for_s} s"),
+                format!("stays_at_rest_after_fault[{i}] for {for_s} s (wheels and commands)"),
                 m,
                 format!("<= {REST_MPS}"),
                 "m/s",

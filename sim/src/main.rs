@@ -76,14 +76,14 @@ fn run(
 ) -> Result<(), Box<dyn std::error::Error>> {
     let mut truth_csv = cli.truth.as_ref().map(open_truth).transpose()?;
     // The brake line releases only for the supervisor's sealed samples.
-    let mut brake_gate = qolo_auth::Gate::new(qolo_mesh::load_command_key()?);
+    let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SIM, &cli.common.instance, &cfg.mesh)?;
     let mut adc_tx = mesh.publisher::<SimAdc>()?;
     let mut gpio_tx = mesh.publisher::<SimGpio>()?;
     let mut truth_tx = mesh.publisher::<SimTruth>()?;
     let mut can_tx = mesh.publisher::<CanToMaster>()?;
     let mut can_rx = mesh.subscriber::<CanToDrives>(256, false)?;
-    let mut brake_rx = mesh.subscriber::<SimBrake>(4, false)?;
+    let mut brake_rx = mesh.sealed_subscriber::<SimBrake>(4, false, &key)?;
     let mut heartbeats = mesh.subscriber::<Heartbeat>(64, false)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let steps = scenario
@@ -143,12 +143,10 @@ fn run(
         for f in &frames_in {
             plant.can_in(f, now, &mut frames_out);
         }
-        brake_rx.drain(|b| {
-            if brake_gate.admit(b).is_ok() {
-                brake_line = Some(*b);
-            }
-        });
-        let refused = brake_gate.refused();
+        if let Some(b) = brake_rx.latest() {
+            brake_line = Some(b.msg);
+        }
+        let refused = brake_rx.refused();
         if refused != brake_refused_logged && now.saturating_sub(brake_refused_at) >= 1_000_000_000
         {
             tracing::warn!(

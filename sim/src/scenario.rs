@@ -266,6 +266,14 @@ pub enum Assert {
         #[serde(default = "default_rest_mps")]
         max_mps: f64,
     },
+    /// No wheel speed commanded to the drives (what the motor process sends on the bus)
+    /// exceeds `max_mps` while the posture is not standing: a rogue held back only by the
+    /// brakes still fails this.
+    NoCommandUnlessStanding {
+        /// Limit [m/s].
+        #[serde(default)]
+        max_mps: f64,
+    },
     /// Distance travelled by the base centre over the run [m].
     Odometer {
         /// Lower bound [m].
@@ -325,8 +333,8 @@ pub enum Assert {
         /// Bound [ms].
         within_ms: f64,
     },
-    /// After the wheels came to rest following fault `fault`, they stay at rest for the rest of
-    /// the run unless the script drives again (checked up to `for_s`).
+    /// After the wheels came to rest following fault `fault`, they stay at rest, and the motor
+    /// commands the drives no speed, for `for_s`.
     StaysAtRestAfterFault {
         /// Index of the fault.
         #[serde(default)]
@@ -678,7 +686,8 @@ impl Scenario {
                 _ => {}
             }
             match a {
-                Assert::NoMotionUnlessStanding { max_mps } => {
+                Assert::NoMotionUnlessStanding { max_mps }
+                | Assert::NoCommandUnlessStanding { max_mps } => {
                     finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 1.0)?
                 }
                 Assert::Odometer { min_m, max_m } if !(min_m.is_finite() && max_m.is_finite()) || min_m > max_m => {

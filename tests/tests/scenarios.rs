@@ -189,6 +189,7 @@ scenarios! {
     rogue_before_supervisor => "rogue-before-supervisor",
     rogue_drive_publisher_while_driving => "rogue-drive-publisher-while-driving",
     rogue_during_supervisor_restart => "rogue-during-supervisor-restart",
+    rogue_inputs_during_restarts => "rogue-inputs-during-restarts",
     sensor_inf_while_driving => "sensor-inf-while-driving",
     sensor_nan_while_driving => "sensor-nan-while-driving",
     sensor_open_while_driving => "sensor-open-while-driving",

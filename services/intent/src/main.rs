@@ -114,9 +114,11 @@ fn eval(profile: Profile, period_ms: f64) -> ExitCode {
 }
 
 fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::error::Error>> {
+    // Only our sensors' sealed samples are mapped; our intents are sealed for the supervisor.
+    let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::INTENT, instance, &cfg.mesh)?;
-    let mut torso = mesh.subscriber::<TorsoSample>(4, true)?;
-    let mut intent = mesh.publisher::<Intent>()?;
+    let mut torso = mesh.sealed_subscriber::<TorsoSample>(4, true, &key)?;
+    let mut intent = mesh.sealed_publisher::<Intent>(&key)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut mapper = Mapper::new(&cfg.intent);
     let mut stats = LoopStats::default();
@@ -142,6 +144,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 drive_pressure: m.drive_pressure,
                 region: m.region as u8,
                 flags: m.flags,
+                ..Intent::default()
             };
             intent.publish(msg, now_ns())?;
             stats

@@ -663,6 +663,8 @@ impl Driver {
                 .is_some_and(|t| now_ns.saturating_sub(t) < SPOOF_HOLD_NS),
             // counted by the command gate in front of the driver
             refused_commands: 0,
+            // sealed by the publisher
+            auth_tag: [0; qolo_msg::AUTH_TAG_LEN],
         };
         (self.frames.as_slice(), state)
     }

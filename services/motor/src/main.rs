@@ -83,7 +83,7 @@ fn run(
     candump_path: Option<&std::path::Path>,
 ) -> Result<(), Box<dyn std::error::Error>> {
     // Only commands sealed by the supervisor move a wheel; without the key, none would.
-    let mut gate = qolo_auth::Gate::new(qolo_mesh::load_command_key()?);
+    let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::MOTOR, instance, &cfg.mesh)?;
     let (mut bus, interface): (Box<dyn CanBus>, &str) = match cfg.motor.backend {
         Backend::Sim => (
@@ -109,8 +109,8 @@ fn run(
         )),
         None => None,
     };
-    let mut drive_rx = mesh.subscriber::<DriveCommand>(4, true)?;
-    let mut wheels_tx = mesh.publisher::<WheelState>()?;
+    let mut drive_rx = mesh.sealed_subscriber::<DriveCommand>(4, true, &key)?;
+    let mut wheels_tx = mesh.sealed_publisher::<WheelState>(&key)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut driver = Driver::new(cfg.motor.clone());
     let mut stats = LoopStats::default();
@@ -139,21 +139,18 @@ fn run(
         loop {
             let now = now_ns();
             drive_rx.wait(Duration::from_nanos(deadline.saturating_sub(now)));
-            let mut admitted = false;
-            drive_rx.drain(|c| {
-                if gate.admit(c).is_ok() {
-                    if cmd.is_some_and(|old| old.header.epoch != c.header.epoch) {
-                        tracing::warn!("drive command publisher restarted");
-                    }
-                    cmd = Some(*c);
-                    admitted = true;
+            let admitted = drive_rx.latest();
+            if let Some(rx) = admitted {
+                if rx.restarted {
+                    tracing::warn!("drive command publisher restarted");
                 }
-            });
-            if admitted || now_ns() >= deadline || !mesh.running() {
+                cmd = Some(rx.msg);
+            }
+            if admitted.is_some() || now_ns() >= deadline || !mesh.running() {
                 break;
             }
         }
-        let (forged, replayed) = gate.refused();
+        let (forged, replayed) = drive_rx.refused();
         if forged + replayed != refused_logged.0 + refused_logged.1
             && now.saturating_sub(refused_logged_at) >= 1_000_000_000
         {

@@ -2,12 +2,9 @@
 //! one it wakes when the last intent goes stale, so a silent upstream is caught within a period.
 
 use clap::Parser;
-use qolo_auth::CommandKey;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub};
-use qolo_msg::{
-    node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState, AUTH_TAG_LEN,
-};
+use qolo_msg::{node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState};
 use qolo_safety::{fault_names, inhibit_names, Inputs, Supervisor};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -26,23 +23,15 @@ enum BrakeLine {
 }
 
 impl BrakeLine {
-    fn set(
-        &mut self,
-        release: bool,
-        now: u64,
-        key: &CommandKey,
-    ) -> Result<(), qolo_mesh::MeshError> {
+    fn set(&mut self, release: bool, now: u64) -> Result<(), qolo_mesh::MeshError> {
         match self {
             BrakeLine::Sim(p) => p
-                .publish_sealed(
+                .publish_quiet(
                     SimBrake {
-                        header: Header::default(),
                         release,
-                        auth_tag: [0; AUTH_TAG_LEN],
+                        ..SimBrake::default()
                     },
                     now,
-                    |m| key.seal(m),
-                    false,
                 )
                 .map(|_| ()),
         }
@@ -55,11 +44,12 @@ fn main() -> ExitCode {
 }
 
 fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::error::Error>> {
-    // Without the key no command of ours would move anything: say so and stop.
+    // Without the key no command of ours would move anything, and no input of ours could
+    // be told from a rogue's: say so and stop.
     let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SAFETY, instance, &cfg.mesh)?;
     let mut brake = match cfg.safety.brake {
-        Backend::Sim => BrakeLine::Sim(mesh.publisher::<SimBrake>()?),
+        Backend::Sim => BrakeLine::Sim(mesh.sealed_publisher::<SimBrake>(&key)?),
         Backend::Hardware => {
             return Err("safety.brake = \"hardware\": the GPIO brake output is not in this build yet; use \"sim\"".into())
         }
@@ -67,15 +57,16 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     // Our commands are sealed with the key: another publisher on the drive command (a rogue,
     // a leftover) moves nothing, and cannot keep us out while a slot is free.
     let mut drive = mesh
-        .publisher::<DriveCommand>()
+        .sealed_publisher::<DriveCommand>(&key)
         .map_err(|e| format!("cannot command the wheels: {e}"))?;
     // The status admits one publisher: a second supervisor stops here.
-    let mut status = mesh.publisher::<SafetyStatus>().map_err(|e| {
+    let mut status = mesh.sealed_publisher::<SafetyStatus>(&key).map_err(|e| {
         format!("cannot publish the safety status: {e} (is another supervisor running?)")
     })?;
-    let mut intent_rx = mesh.subscriber::<Intent>(4, true)?;
-    let mut switches_rx = mesh.subscriber::<Switches>(4, false)?;
-    let mut wheels_rx = mesh.subscriber::<WheelState>(4, false)?;
+    // Only our producers' sealed samples are inputs: a rogue's count as nothing (stale).
+    let mut intent_rx = mesh.sealed_subscriber::<Intent>(4, true, &key)?;
+    let mut switches_rx = mesh.sealed_subscriber::<Switches>(4, false, &key)?;
+    let mut wheels_rx = mesh.sealed_subscriber::<WheelState>(4, false, &key)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut sup = Supervisor::new(cfg.safety.clone());
     // Latched faults outlive us: a previous run of this supervisor may have left some.
@@ -137,11 +128,11 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             omega_radps: out.omega_radps,
             mode: out.mode as u8,
             brake_release: out.brake_release,
-            auth_tag: [0; AUTH_TAG_LEN],
+            auth_tag: [0; qolo_msg::AUTH_TAG_LEN],
         };
         let stamp = now_ns();
-        drive.publish_sealed(cmd, stamp, |m| key.seal(m), true)?;
-        brake.set(out.brake_release, stamp, &key)?;
+        drive.publish(cmd, stamp)?;
+        brake.set(out.brake_release, stamp)?;
         status.publish_quiet(
             SafetyStatus {
                 header: Header::default(),
@@ -150,6 +141,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 inhibit: out.inhibit,
                 active_faults: out.active_faults,
                 latched_faults: out.latched_faults,
+                ..SafetyStatus::default()
             },
             stamp,
         )?;
@@ -203,8 +195,8 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         heartbeat.maybe_send(now_ns(), 1, &mut stats);
     }
     // Last word before exit: brakes engaged, no motion.
-    let _ = brake.set(false, now_ns(), &key);
-    let _ = drive.publish_sealed(DriveCommand::default(), now_ns(), |m| key.seal(m), true);
+    let _ = brake.set(false, now_ns());
+    let _ = drive.publish(DriveCommand::default(), now_ns());
     tracing::info!("safety stopped, brakes engaged");
     Ok(())
 }

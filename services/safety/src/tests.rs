@@ -103,7 +103,7 @@ impl Feed {
             reset: w.reset,
             emergency: w.emergency,
             brake_engaged: if w.brake_ok { !released } else { released },
-            raw_bits: 0,
+            ..Switches::default()
         };
         let intent = Intent {
             header: self.header(1, ia),

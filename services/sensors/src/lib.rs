@@ -254,6 +254,7 @@ impl Acquisition {
             emergency: d[SwitchBit::Emergency as usize],
             brake_engaged: d[SwitchBit::BrakeEngaged as usize],
             raw_bits,
+            ..Switches::default()
         }
     }
 }

@@ -29,11 +29,13 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     if cfg.sensors.backend == Backend::Hardware {
         return run_hardware(cfg, instance);
     }
+    // Our samples are sealed, so that the supervisor can tell them from a rogue's.
+    let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SENSORS, instance, &cfg.mesh)?;
     let mut adc = mesh.subscriber::<SimAdc>(4, true)?;
     let mut gpio = mesh.subscriber::<SimGpio>(4, false)?;
-    let mut torso_tx = mesh.publisher::<TorsoSample>()?;
-    let mut switches_tx = mesh.publisher::<Switches>()?;
+    let mut torso_tx = mesh.sealed_publisher::<TorsoSample>(&key)?;
+    let mut switches_tx = mesh.sealed_publisher::<Switches>(&key)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut acq = Acquisition::new(cfg.sensors.clone(), cfg.calibration.clone());
     let mut stats = LoopStats::default();
@@ -123,9 +125,10 @@ fn run_hardware(
     // None while the chips are down: no sweep waits out its timeout on a dead board.
     let mut adc = Some(HardwareAdc::open(&s.adc, timeout_us)?);
     let mut lines = CdevLines::open(&s.gpio)?;
+    let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SENSORS, instance, &cfg.mesh)?;
-    let mut torso_tx = mesh.publisher::<TorsoSample>()?;
-    let mut switches_tx = mesh.publisher::<Switches>()?;
+    let mut torso_tx = mesh.sealed_publisher::<TorsoSample>(&key)?;
+    let mut switches_tx = mesh.sealed_publisher::<Switches>(&key)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut acq = Acquisition::new(s.clone(), cfg.calibration.clone());
     let mut stats = LoopStats::default();

@@ -1,11 +1,12 @@
-//! Only the supervisor moves the wheels.
+//! Only the supervisor moves the wheels, and only our sensors, intent and motor feed it.
 //!
-//! Any process on the machine can open `qolo/safety/drive` (or the brake line) and publish on
-//! it: the transport cannot tell who sends. So the supervisor seals every command with an
-//! HMAC-SHA256 tag over the whole message under a key that is handed, per boot (or per `qolo
-//! up`), only to the supervisor and to the command's consumers (the motor process, the
-//! brake line). A consumer acts only on samples that [`Gate`] admits: authentic, and newer
-//! than the last one it admitted, so a forged, edited or replayed command moves nothing.
+//! Any process on the machine can open `qolo/safety/drive` (or the brake line, or take the
+//! slot of a dead producer) and publish: the transport cannot tell who sends. So every
+//! producer on the control path seals each sample with an HMAC-SHA256 tag over the whole
+//! message under a key that is handed, per boot (or per `qolo up`), only to the control
+//! processes. A consumer acts only on samples that [`Gate`] admits: authentic, and newer than
+//! the last one it admitted, so a forged, edited or replayed sample counts as nothing: a
+//! command moves nothing, an input is as good as missing (stale).
 //!
 //! Pure: no I/O, no clock. Loading the key is the runtime's job (`qolo-mesh`).
 #![forbid(unsafe_code)]
@@ -21,7 +22,10 @@
 )]
 
 use hmac::{Hmac, Mac};
-use qolo_msg::{DriveCommand, Header, SimBrake, AUTH_TAG_LEN};
+use qolo_msg::{
+    DriveCommand, Intent, SafetyStatus, SimBrake, Switches, Topic, TorsoSample, WheelState,
+    AUTH_TAG_LEN,
+};
 use sha2::Sha256;
 use std::fmt;
 
@@ -93,102 +97,72 @@ impl CommandKey {
         self.0.iter().map(|b| format!("{b:02x}")).collect()
     }
 
-    fn mac(&self, msg: &impl Sealed) -> Hmac<Sha256> {
+    /// The MAC of `msg` so far: the service name, a zero byte, then every field but the tag.
+    /// None only for a message shape the contract does not have.
+    fn mac<T: Sealed>(&self, msg: &T) -> Option<Hmac<Sha256>> {
         // new_from_slice fails only for key lengths HMAC cannot take; it takes every length.
-        let mut mac = match Hmac::<Sha256>::new_from_slice(&self.0) {
-            Ok(m) => m,
-            Err(_) => unreachable_key(),
-        };
+        let mut mac = Hmac::<Sha256>::new_from_slice(&self.0).ok()?;
         // The service name separates domains: a brake tag is no drive tag.
-        mac.update(msg.domain().as_bytes());
+        mac.update(T::SERVICE.as_bytes());
         mac.update(&[0]);
-        msg.feed(&mut |bytes| mac.update(bytes));
-        mac
+        feed::feed(msg, &mut |bytes| mac.update(bytes)).ok()?;
+        Some(mac)
     }
 
-    /// Seals `msg`: writes its tag over every other field, header included.
+    /// Seals `msg`: writes its tag over every other field, header included. (A message that
+    /// cannot be fed keeps a zero tag, which no key makes: it is then never authentic.)
     pub fn seal<T: Sealed>(&self, msg: &mut T) {
-        let tag = self.mac(msg).finalize().into_bytes();
+        let tag = self.mac(msg).map(|m| m.finalize().into_bytes());
         let out = msg.tag_mut();
-        for (dst, src) in out.iter_mut().zip(tag.iter()) {
-            *dst = *src;
+        *out = [0; AUTH_TAG_LEN];
+        if let Some(tag) = tag {
+            for (dst, src) in out.iter_mut().zip(tag.iter()) {
+                *dst = *src;
+            }
         }
     }
 
     /// The tag of `msg` was made with this key over exactly these field values (checked in
     /// constant time).
     pub fn authentic<T: Sealed>(&self, msg: &T) -> bool {
-        self.mac(msg).verify_truncated_left(msg.tag()).is_ok()
+        self.mac(msg)
+            .is_some_and(|m| m.verify_truncated_left(msg.tag()).is_ok())
     }
 }
 
-#[cold]
-fn unreachable_key() -> ! {
-    // HMAC accepts keys of any length (RFC 2104 section 2); there is no way here.
-    std::process::abort()
-}
-
-/// A message that carries a tag over its fields.
-pub trait Sealed {
-    /// The service the message travels on (separates the tags of different services).
-    fn domain(&self) -> &'static str;
-    /// Hands every field except the tag to `f`, in a fixed order and encoding (little-endian),
-    /// so that padding and layout never enter the tag.
-    fn feed(&self, f: &mut dyn FnMut(&[u8]));
+/// A message of the contract that carries a tag (field `auth_tag`) over all its other
+/// fields. Which fields, in which order and encoding, comes from its `Serialize` derive
+/// (`feed`): declaration order, little-endian, bools as one byte.
+pub trait Sealed: Topic {
     /// The tag.
     fn tag(&self) -> &[u8; AUTH_TAG_LEN];
     /// The tag, for sealing.
     fn tag_mut(&mut self) -> &mut [u8; AUTH_TAG_LEN];
-    /// The header (for [`Gate`]'s order checks).
-    fn header(&self) -> &Header;
 }
 
-fn feed_header(h: &Header, f: &mut dyn FnMut(&[u8])) {
-    f(&h.seq.to_le_bytes());
-    f(&h.epoch.to_le_bytes());
-    f(&h.stamp_ns.to_le_bytes());
-    f(&h.origin_ns.to_le_bytes());
+macro_rules! sealed {
+    ($($ty:ty),*) => {
+        $(impl Sealed for $ty {
+            fn tag(&self) -> &[u8; AUTH_TAG_LEN] {
+                &self.auth_tag
+            }
+            fn tag_mut(&mut self) -> &mut [u8; AUTH_TAG_LEN] {
+                &mut self.auth_tag
+            }
+        })*
+    };
 }
 
-impl Sealed for DriveCommand {
-    fn domain(&self) -> &'static str {
-        <DriveCommand as qolo_msg::Topic>::SERVICE
-    }
-    fn feed(&self, f: &mut dyn FnMut(&[u8])) {
-        feed_header(&self.header, f);
-        f(&self.v_mps.to_le_bytes());
-        f(&self.omega_radps.to_le_bytes());
-        f(&[self.mode, u8::from(self.brake_release)]);
-    }
-    fn tag(&self) -> &[u8; AUTH_TAG_LEN] {
-        &self.auth_tag
-    }
-    fn tag_mut(&mut self) -> &mut [u8; AUTH_TAG_LEN] {
-        &mut self.auth_tag
-    }
-    fn header(&self) -> &Header {
-        &self.header
-    }
-}
-
-impl Sealed for SimBrake {
-    fn domain(&self) -> &'static str {
-        <SimBrake as qolo_msg::Topic>::SERVICE
-    }
-    fn feed(&self, f: &mut dyn FnMut(&[u8])) {
-        feed_header(&self.header, f);
-        f(&[u8::from(self.release)]);
-    }
-    fn tag(&self) -> &[u8; AUTH_TAG_LEN] {
-        &self.auth_tag
-    }
-    fn tag_mut(&mut self) -> &mut [u8; AUTH_TAG_LEN] {
-        &mut self.auth_tag
-    }
-    fn header(&self) -> &Header {
-        &self.header
-    }
-}
+// The control path: every stream a control process acts on.
+sealed!(
+    TorsoSample,
+    Switches,
+    Intent,
+    DriveCommand,
+    SafetyStatus,
+    WheelState,
+    SimBrake
+);
 
 /// Why a command was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -230,7 +204,7 @@ impl Gate {
             self.forged = self.forged.saturating_add(1);
             return Err(Refusal::Forged);
         }
-        let h = msg.header();
+        let h = Topic::header(msg);
         let newer = match self.last {
             None => true,
             Some((epoch, seq, stamp)) if epoch == h.epoch => h.seq > seq && h.stamp_ns >= stamp,
@@ -249,6 +223,8 @@ impl Gate {
         (self.forged, self.replayed)
     }
 }
+
+mod feed;
 
 #[cfg(test)]
 mod tests;

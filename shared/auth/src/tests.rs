@@ -1,6 +1,6 @@
 use super::*;
 use proptest::prelude::*;
-use qolo_msg::DriveMode;
+use qolo_msg::{DriveMode, Header};
 
 fn key(b: u8) -> CommandKey {
     CommandKey::from_bytes([b; KEY_LEN]).unwrap()
@@ -197,4 +197,141 @@ fn key_files_are_checked() {
         "CommandKey(..)",
         "the key never reaches a log"
     );
+}
+
+/// Seals `base`, then applies each change in turn to a copy: every one must break the seal.
+/// The lists below name every field of every sealed message, written out here on purpose
+/// (the tag's coverage comes from the Serialize derive; this is the independent account).
+/// A field's name and a change to it.
+type Change<T> = (&'static str, fn(&mut T));
+
+fn each_change_breaks<T: Sealed + Copy>(base: T, changes: &[Change<T>]) {
+    let k = key(0x33);
+    let mut sealed = base;
+    k.seal(&mut sealed);
+    assert!(k.authentic(&sealed));
+    for (name, change) in changes {
+        let mut m = sealed;
+        change(&mut m);
+        assert!(
+            !k.authentic(&m),
+            "{}: field {name} is not covered",
+            T::SERVICE
+        );
+    }
+}
+
+fn header_changes<T: Topic>() -> Vec<Change<T>> {
+    vec![
+        ("seq", |m| m.header_mut().seq += 1),
+        ("epoch", |m| m.header_mut().epoch ^= 1),
+        ("stamp_ns", |m| m.header_mut().stamp_ns += 1),
+        ("origin_ns", |m| m.header_mut().origin_ns += 1),
+    ]
+}
+
+#[test]
+fn every_field_of_every_sealed_message_is_covered() {
+    let mut c = header_changes::<TorsoSample>();
+    c.extend::<[Change<TorsoSample>; 6]>([
+        ("raw_code", |m| m.raw_code[9] += 1),
+        ("voltage_mv", |m| m.voltage_mv[0] += 0.001),
+        ("pressure", |m| m.pressure[5] = -0.0),
+        ("valid_mask", |m| m.valid_mask ^= 1 << 9),
+        ("channel_fault", |m| m.channel_fault[3] = 1),
+        ("adc_status", |m| m.adc_status = 1),
+    ]);
+    each_change_breaks(TorsoSample::default(), &c);
+
+    let mut c = header_changes::<Switches>();
+    c.extend::<[Change<Switches>; 7]>([
+        ("lever_locked", |m| m.lever_locked ^= true),
+        ("standing", |m| m.standing ^= true),
+        ("sitting", |m| m.sitting ^= true),
+        ("reset", |m| m.reset ^= true),
+        ("emergency", |m| m.emergency ^= true),
+        ("brake_engaged", |m| m.brake_engaged ^= true),
+        ("raw_bits", |m| m.raw_bits ^= 0x80),
+    ]);
+    each_change_breaks(Switches::default(), &c);
+
+    let mut c = header_changes::<Intent>();
+    c.extend::<[Change<Intent>; 6]>([
+        ("v_mps", |m| m.v_mps = 0.5),
+        ("omega_radps", |m| m.omega_radps = -0.5),
+        ("cop", |m| m.cop = 1.0),
+        ("drive_pressure", |m| m.drive_pressure = 700.0),
+        ("region", |m| m.region = 1),
+        ("flags", |m| m.flags = 1),
+    ]);
+    each_change_breaks(Intent::default(), &c);
+
+    let mut c = header_changes::<DriveCommand>();
+    c.extend::<[Change<DriveCommand>; 4]>([
+        ("v_mps", |m| m.v_mps = 0.3),
+        ("omega_radps", |m| m.omega_radps = 0.3),
+        ("mode", |m| m.mode = DriveMode::Drive as u8),
+        ("brake_release", |m| m.brake_release ^= true),
+    ]);
+    each_change_breaks(DriveCommand::default(), &c);
+
+    let mut c = header_changes::<SafetyStatus>();
+    c.extend::<[Change<SafetyStatus>; 5]>([
+        ("state", |m| m.state = 2),
+        ("posture", |m| m.posture = 3),
+        ("inhibit", |m| m.inhibit ^= 1 << 31),
+        ("active_faults", |m| m.active_faults ^= 1),
+        ("latched_faults", |m| m.latched_faults ^= 1 << 20),
+    ]);
+    each_change_breaks(SafetyStatus::default(), &c);
+
+    let mut c = header_changes::<WheelState>();
+    c.extend::<[Change<WheelState>; 18]>([
+        ("wheel[1].commanded_mps", |m| m.wheel[1].commanded_mps = 0.1),
+        ("wheel[0].measured_mps", |m| m.wheel[0].measured_mps = 0.1),
+        ("wheel[0].current_a", |m| m.wheel[0].current_a = 1.0),
+        ("wheel[1].drive_state", |m| m.wheel[1].drive_state = 2),
+        ("wheel[0].fault", |m| m.wheel[0].fault ^= true),
+        ("wheel[1].stale", |m| m.wheel[1].stale ^= true),
+        ("wheel[0].emcy_code", |m| m.wheel[0].emcy_code = 0x8130),
+        ("wheel[1].error_register", |m| m.wheel[1].error_register = 1),
+        ("measured_v_mps", |m| m.measured_v_mps = 0.1),
+        ("measured_omega_radps", |m| m.measured_omega_radps = 0.1),
+        ("bus_state", |m| m.bus_state = 3),
+        ("watchdog_active", |m| m.watchdog_active ^= true),
+        ("tx_errors", |m| m.tx_errors += 1),
+        ("rx_rejected", |m| m.rx_rejected += 1),
+        ("bus_errors", |m| m.bus_errors += 1),
+        ("spoofed", |m| m.spoofed += 1),
+        ("spoofing", |m| m.spoofing ^= true),
+        ("refused_commands", |m| m.refused_commands += 1),
+    ]);
+    each_change_breaks(WheelState::default(), &c);
+
+    let mut c = header_changes::<SimBrake>();
+    c.push(("release", |m| m.release ^= true));
+    each_change_breaks(SimBrake::default(), &c);
+}
+
+#[test]
+fn a_tag_from_one_stream_is_refused_on_another() {
+    // the same header and no other content: a switches tag is no brake tag
+    let k = key(5);
+    let h = Header {
+        seq: 1,
+        epoch: 2,
+        stamp_ns: 3,
+        origin_ns: 0,
+    };
+    let mut sw = Switches {
+        header: h,
+        ..Switches::default()
+    };
+    k.seal(&mut sw);
+    let brake = SimBrake {
+        header: h,
+        auth_tag: sw.auth_tag,
+        ..SimBrake::default()
+    };
+    assert!(!k.authentic(&brake));
 }

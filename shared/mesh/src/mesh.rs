@@ -7,6 +7,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use qolo_auth::{CommandKey, Gate, Sealed};
 use qolo_msg::Topic;
 use std::fmt;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -439,7 +440,46 @@ impl Mesh {
             notifier,
             seq: 0,
             epoch: new_epoch(),
+            seal: None,
         })
+    }
+
+    /// One try at a publisher of `T`, reclaiming dead nodes' slots first: for fault injection,
+    /// which must not wait for a slot a live process holds.
+    #[doc(hidden)]
+    pub fn try_publisher<T: Topic>(&self) -> Option<Pub<T>> {
+        cleanup_dead_nodes(&self.config);
+        let service = self.pubsub::<T>().ok()?;
+        let publisher = service.publisher_builder().create().ok()?;
+        let notifier = self.event::<T>().ok()?.notifier_builder().create().ok()?;
+        Some(Pub {
+            publisher,
+            notifier,
+            seq: 0,
+            epoch: new_epoch(),
+            seal: None,
+        })
+    }
+
+    /// A publisher whose every sample is sealed with `key` (`qolo-auth`): what a producer
+    /// on the control path uses, so that its consumers can tell its samples from a rogue's.
+    pub fn sealed_publisher<T: Sealed>(&self, key: &CommandKey) -> Result<Pub<T>, MeshError> {
+        let mut p = self.publisher::<T>()?;
+        p.seal = Some((key.clone(), |k, m| k.seal(m)));
+        Ok(p)
+    }
+
+    /// A subscriber that hands out only samples sealed with `key` and newer than the last
+    /// one it handed out; the rest it counts ([`Sub::refused`]) and drops.
+    pub fn sealed_subscriber<T: Sealed>(
+        &self,
+        buffer: usize,
+        wake: bool,
+        key: &CommandKey,
+    ) -> Result<Sub<T>, MeshError> {
+        let mut s = self.subscriber::<T>(buffer, wake)?;
+        s.gate = Some((Gate::new(key.clone()), |g, m| g.admit(m).is_ok()));
+        Ok(s)
     }
 
     /// A subscriber of `T` keeping up to `buffer` samples. With `wake` it also gets a listener,
@@ -470,6 +510,7 @@ impl Mesh {
             subscriber,
             listener,
             freshness: Freshness::default(),
+            gate: None,
         })
     }
 }
@@ -503,35 +544,36 @@ fn new_epoch() -> u64 {
     (x ^ (x >> 31)).max(1)
 }
 
+/// How a sealed publisher seals a `T` (`T: Sealed` is known where it is made).
+type SealFn<T> = fn(&CommandKey, &mut T);
+/// How a sealed subscriber's gate admits a `T`.
+type AdmitFn<T> = fn(&mut Gate, &T) -> bool;
+
 /// Typed publisher: fills in the header and wakes the listeners.
 pub struct Pub<T: Topic> {
     publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
     seq: u64,
     epoch: u64,
+    /// The key and the sealing of `T`, for a sealed publisher.
+    seal: Option<(CommandKey, SealFn<T>)>,
 }
 
 impl<T: Topic> Pub<T> {
     /// Publishes `msg` with the next seq, this publisher's epoch and `stamp_ns` (its
     /// `origin_ns` is kept), then notifies. Never blocks: a full subscriber loses its oldest.
     pub fn publish(&mut self, msg: T, stamp_ns: u64) -> Result<T, MeshError> {
-        self.publish_sealed(msg, stamp_ns, |_| {}, true)
+        self.publish_as(msg, stamp_ns, true)
     }
 
     /// Publishes without waking anyone (for streams nobody waits on).
     pub fn publish_quiet(&mut self, msg: T, stamp_ns: u64) -> Result<T, MeshError> {
-        self.publish_sealed(msg, stamp_ns, |_| {}, false)
+        self.publish_as(msg, stamp_ns, false)
     }
 
-    /// Publishes `msg` after `seal` has seen its final header (it writes the command's tag:
-    /// `qolo-auth`); notifies the listeners if `wake`.
-    pub fn publish_sealed(
-        &mut self,
-        mut msg: T,
-        stamp_ns: u64,
-        seal: impl FnOnce(&mut T),
-        wake: bool,
-    ) -> Result<T, MeshError> {
+    /// Fills in the header, seals (a sealed publisher: the tag covers the final header),
+    /// sends, and notifies the listeners if `wake`.
+    fn publish_as(&mut self, mut msg: T, stamp_ns: u64, wake: bool) -> Result<T, MeshError> {
         self.seq += 1;
         {
             let h = msg.header_mut();
@@ -539,7 +581,9 @@ impl<T: Topic> Pub<T> {
             h.epoch = self.epoch;
             h.stamp_ns = stamp_ns;
         }
-        seal(&mut msg);
+        if let Some((key, seal)) = &self.seal {
+            seal(key, &mut msg);
+        }
         let sent = self.send(msg);
         if wake && sent.is_ok() {
             // notify() may report MissedDeadline although delivered (DESIGN.md 9).
@@ -568,6 +612,8 @@ pub struct Sub<T: Topic> {
     subscriber: Subscriber<ipc::Service, T, ()>,
     listener: Option<Listener<ipc::Service>>,
     freshness: Freshness,
+    /// A sealed subscriber's gate, and how it admits a `T`.
+    gate: Option<(Gate, AdmitFn<T>)>,
 }
 
 impl<T: Topic> Sub<T> {
@@ -598,6 +644,9 @@ impl<T: Topic> Sub<T> {
         let mut lost = 0;
         while let Ok(Some(sample)) = self.subscriber.receive() {
             let msg = *sample.payload();
+            if !self.admit(&msg) {
+                continue;
+            }
             let (r, l) = self.freshness.observe(msg.header());
             restarted |= r;
             lost += l;
@@ -615,6 +664,9 @@ impl<T: Topic> Sub<T> {
         let mut n = 0;
         while let Ok(Some(sample)) = self.subscriber.receive() {
             let msg = sample.payload();
+            if !self.admit(msg) {
+                continue;
+            }
             self.freshness.observe(msg.header());
             f(msg);
             n += 1;
@@ -622,17 +674,34 @@ impl<T: Topic> Sub<T> {
         n
     }
 
+    /// A plain subscriber admits everything; a sealed one what its gate admits.
+    fn admit(&mut self, msg: &T) -> bool {
+        match self.gate.as_mut() {
+            Some((gate, admit)) => admit(gate, msg),
+            None => true,
+        }
+    }
+
+    /// Samples a sealed subscriber refused so far: (forged or edited, played back).
+    pub fn refused(&self) -> (u32, u32) {
+        self.gate
+            .as_ref()
+            .map(|(g, _)| g.refused())
+            .unwrap_or((0, 0))
+    }
+
     /// Takes the oldest queued sample, if any, handing it to `f`; returns whether one was there.
     pub fn drain_one(&mut self, f: impl FnOnce(&T)) -> bool {
-        match self.subscriber.receive() {
-            Ok(Some(sample)) => {
-                let msg = sample.payload();
-                self.freshness.observe(msg.header());
-                f(msg);
-                true
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            let msg = sample.payload();
+            if !self.admit(msg) {
+                continue;
             }
-            _ => false,
+            self.freshness.observe(msg.header());
+            f(msg);
+            return true;
         }
+        false
     }
 
     /// Seq/epoch statistics of this stream.

@@ -17,6 +17,10 @@ pub use names::*;
 /// Number of pressure channels on the torso band (bar order 0..9).
 pub const CHANNELS: usize = 10;
 
+/// Length of the tag that seals a control-path message [bytes] (HMAC-SHA256, truncated:
+/// `qolo-auth`).
+pub const AUTH_TAG_LEN: usize = 16;
+
 /// Common header of every message.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
 #[repr(C)]
@@ -51,6 +55,8 @@ pub struct TorsoSample {
     pub channel_fault: [u8; CHANNELS],
     /// ADC status: 0 healthy, otherwise an [`AdcStatus`] code.
     pub adc_status: u8,
+    /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
+    pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
 /// Why a torso channel is invalid.
@@ -105,6 +111,8 @@ pub struct Switches {
     pub brake_engaged: bool,
     /// Raw, undebounced lines; bit order as [`SwitchBit`].
     pub raw_bits: u8,
+    /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
+    pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
 /// Bit positions of [`Switches::raw_bits`].
@@ -184,6 +192,8 @@ pub struct Intent {
     pub region: u8,
     /// `INTENT_*` bits; 0 is healthy.
     pub flags: u8,
+    /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
+    pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
 /// Mode of the gated drive command.
@@ -211,9 +221,6 @@ impl DriveMode {
         }
     }
 }
-
-/// Length of the tag that seals a command [bytes] (HMAC-SHA256, truncated: `qolo-auth`).
-pub const AUTH_TAG_LEN: usize = 16;
 
 /// The gated drive command: the only message allowed to cause motion.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
@@ -318,6 +325,8 @@ pub struct SafetyStatus {
     pub active_faults: u32,
     /// Bits of [`fault`] latched until the reset input is pressed with neutral intent.
     pub latched_faults: u32,
+    /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
+    pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
 /// Per wheel feedback.
@@ -408,6 +417,8 @@ pub struct WheelState {
     /// Drive commands refused since start: not sealed by the supervisor, edited, or played
     /// back. None of them moved a wheel.
     pub refused_commands: u32,
+    /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
+    pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
 /// Maximum length of a node name in a heartbeat.
