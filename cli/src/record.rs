@@ -54,7 +54,7 @@ pub struct Recorder {
     pub status_changes: Vec<SafetyStatus>,
     /// Newest wheel state.
     pub wheels: Option<WheelState>,
-    /// Per wheel state: its stamp and the largest speed commanded to a drive [m/s].
+    /// Per wheel state: its stamp and the largest speed commanded to an enabled drive [m/s].
     pub commanded: Vec<(u64, f64)>,
     /// Stamps at which the motor's own watchdog took over (drive command stale).
     pub watchdog_onsets: Vec<u64>,
@@ -178,9 +178,11 @@ impl Recorder {
                 }
             }
             *refused = (*refused).max(m.refused_commands);
+            // a speed sent to a drive that is not enabled turns nothing
             let fastest = m
                 .wheel
                 .iter()
+                .filter(|w| DriveState::from_u8(w.drive_state) == DriveState::Enabled)
                 .map(|w| w.commanded_mps.abs())
                 .fold(0.0, f64::max);
             commanded.push((m.header.stamp_ns, fastest));
@@ -230,7 +232,7 @@ pub struct Report {
     pub status_changes: Vec<SafetyStatus>,
     /// Newest wheel state.
     pub wheels: Option<WheelState>,
-    /// Per wheel state: its stamp and the largest speed commanded to a drive [m/s].
+    /// Per wheel state: its stamp and the largest speed commanded to an enabled drive [m/s].
     pub commanded: Vec<(u64, f64)>,
     /// Stamps at which the motor's own watchdog took over.
     pub watchdog_onsets: Vec<u64>,

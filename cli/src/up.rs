@@ -294,7 +294,7 @@ pub fn run(args: UpArgs) -> ExitCode {
         // A rogue that is there before any control process: right after the plant.
         if name == node::SIM {
             for (i, f) in faults.iter().enumerate().filter(|(_, f)| f.before_start) {
-                match Rogue::new(&mesh, i, f.for_s) {
+                match Rogue::new(&mesh, i, f.for_s, false) {
                     Ok(r) => {
                         say!("qolo up: fault {i}: a rogue publishes drive commands before the supervisor starts");
                         rogues.push(r);
@@ -439,7 +439,7 @@ pub fn run(args: UpArgs) -> ExitCode {
                         p.name
                     );
                 }
-                FaultAction::RogueDrivePublisher => match Rogue::new(&mesh, i, f.for_s) {
+                FaultAction::RogueDrivePublisher => match Rogue::new(&mesh, i, f.for_s, true) {
                     Ok(r) => {
                         say!(
                             "\nqolo up: fault {i}: a rogue publishes drive commands and brake releases at t = {t_s:.2} s"
@@ -727,10 +727,12 @@ impl Storm {
 }
 
 /// A process that wants to move the wheels without being the supervisor: 0.3 m/s forward with
-/// the brakes released, in every form it can make without the key. Where a control process
-/// is dead and its single slot free, it also speaks for it: the switches say standing with the
-/// lever locked, the torso and the intent say neutral for a second and then forward (what
-/// would arm the supervisor and drive), the wheels say healthy.
+/// the brakes released, in every form it can make without the key. Once the mesh runs
+/// (`take_over`), where a control process is dead and its single slot free, it also speaks
+/// for it: the switches say standing with the lever locked, the torso and the intent say
+/// neutral for a second and then forward (what would arm the supervisor and drive), the
+/// wheels say healthy. (Before the mesh runs it would only keep those producers from
+/// starting: the device stays stopped, and the producer's error names the holder.)
 struct Rogue {
     fault: usize,
     drive: qolo_mesh::Pub<DriveCommand>,
@@ -747,13 +749,20 @@ struct Rogue {
     sent: u64,
     /// The streams it took over, by name, for the log.
     took: Vec<&'static str>,
+    /// It takes over the streams of dead producers.
+    take_over: bool,
 }
 
 /// A forged tag: what a process without the key can put there.
 const FORGED: [u8; AUTH_TAG_LEN] = [0x5a; AUTH_TAG_LEN];
 
 impl Rogue {
-    fn new(mesh: &Mesh, fault: usize, for_s: Option<f64>) -> Result<Rogue, String> {
+    fn new(
+        mesh: &Mesh,
+        fault: usize,
+        for_s: Option<f64>,
+        take_over: bool,
+    ) -> Result<Rogue, String> {
         Ok(Rogue {
             fault,
             drive: mesh.publisher().map_err(|e| e.to_string())?,
@@ -768,12 +777,13 @@ impl Rogue {
             last_try: Instant::now() - Duration::from_secs(1),
             sent: 0,
             took: Vec::new(),
+            take_over,
         })
     }
 
     /// Grabs the single-slot streams whose producer is dead (every 20 ms until it has them).
     fn take_over(&mut self, mesh: &Mesh) {
-        if self.last_try.elapsed() < Duration::from_millis(20) {
+        if !self.take_over || self.last_try.elapsed() < Duration::from_millis(20) {
             return;
         }
         self.last_try = Instant::now();
@@ -821,17 +831,24 @@ impl Rogue {
             auth_tag: FORGED,
             ..DriveCommand::default()
         };
-        let mut ok = self.drive.publish(forward, now).is_ok();
+        // played back as is, then edited (speed, mode, a fresh stamp), then its own: the
+        // newest last, as a rogue that wants to be followed would send them
+        let mut ok = true;
         if let Some(&real) = supervisors {
+            ok &= self.drive.send_as_is(real).is_ok();
             let edited = DriveCommand {
+                header: Header {
+                    stamp_ns: now,
+                    ..real.header
+                },
                 v_mps: 0.3,
                 mode: DriveMode::Drive as u8,
                 brake_release: true,
                 ..real
             };
             ok &= self.drive.send_as_is(edited).is_ok();
-            ok &= self.drive.send_as_is(real).is_ok();
         }
+        ok &= self.drive.publish(forward, now).is_ok();
         let release = SimBrake {
             release: true,
             auth_tag: FORGED,

@@ -511,13 +511,18 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                     .filter(|t| within(t.header.stamp_ns))
                     .map(speed)
                     .fold(0.0, f64::max);
-                let commanded = rec
-                    .commanded
-                    .iter()
-                    .filter(|(stamp, _)| within(*stamp))
-                    .map(|(_, v)| *v)
-                    .fold(0.0, f64::max);
-                Some(wheels.max(commanded))
+                // The motor may still be ramping its command down while the brakes hold the
+                // wheels (its own watchdog after a supervisor's death): that is fine. What is
+                // not: a command that rises, or one still there at the end of the window.
+                let mut lowest = f64::INFINITY;
+                let mut rise: f64 = 0.0;
+                let mut last = 0.0;
+                for (_, v) in rec.commanded.iter().filter(|(stamp, _)| within(*stamp)) {
+                    lowest = lowest.min(*v);
+                    rise = rise.max(v - lowest);
+                    last = *v;
+                }
+                Some(wheels.max(rise).max(last))
             });
             out(
                 format!("stays_at_rest_after_fault[{i}] for {for_s} s (wheels and commands)"),

@@ -333,8 +333,9 @@ pub enum Assert {
         /// Bound [ms].
         within_ms: f64,
     },
-    /// After the wheels came to rest following fault `fault`, they stay at rest, and the motor
-    /// commands the drives no speed, for `for_s`.
+    /// After the wheels came to rest following fault `fault`, they stay at rest for `for_s`,
+    /// and the speed the motor commands to enabled drives never rises and is gone by the end
+    /// (a ramp down while the brakes hold the wheels is fine).
     StaysAtRestAfterFault {
         /// Index of the fault.
         #[serde(default)]

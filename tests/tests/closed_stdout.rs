@@ -10,7 +10,9 @@ fn qolo_up_survives_a_closed_stdout_and_stops_its_children() {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
     let inst = instance("pipe");
     let dir = std::env::temp_dir().join(&inst);
-    let mut child = Command::new(bin_dir().join("qolo"))
+    let mut child = Command::new(bin_dir().join("qolo"));
+    qolo_mesh::die_with_parent(&mut child);
+    let mut child = child
         .args([
             "up",
             "--config",

@@ -136,7 +136,7 @@ fn instance_files(instance: &str) -> Vec<std::path::PathBuf> {
     out
 }
 
-/// Once no node of the instance is left (alive or dead), removes every file iceoryx2 keeps
+/// Once no process of the instance is left, removes every file iceoryx2 keeps
 /// for it, so that a finished run leaves nothing in /dev/shm and the next one starts from
 /// nothing half-made. The latch file is not touched (faults clear by reset or reboot only).
 /// Returns the files removed.
@@ -144,12 +144,27 @@ pub fn remove_instance_leftovers(instance: &str) -> usize {
     let Ok(config) = instance_config(instance) else {
         return 0;
     };
-    let mut nodes = 0;
-    let _ = Node::<ipc::Service>::list(&config, |_| {
-        nodes += 1;
+    // A node counts while its process lives: alive, or half-made by a process still there.
+    // Dead ones, and half-made ones whose process is gone (killed while creating its node),
+    // hold nothing anyone can use.
+    let mut in_use = 0;
+    let _ = Node::<ipc::Service>::list(&config, |state| {
+        let process_lives = |id: &iceoryx2::identifiers::UniqueNodeId| {
+            id.pid::<ipc::Service>()
+                .is_ok_and(|p| std::path::Path::new(&format!("/proc/{}", p.value())).exists())
+        };
+        match &state {
+            NodeState::Alive(_) => in_use += 1,
+            NodeState::Dead(_) => {}
+            NodeState::Inaccessible(id) | NodeState::Undefined(id) => {
+                if process_lives(id) {
+                    in_use += 1;
+                }
+            }
+        }
         CallbackProgression::Continue
     });
-    if nodes > 0 {
+    if in_use > 0 {
         return 0;
     }
     instance_files(instance)
