@@ -198,35 +198,47 @@ impl qolo_msg::TopicVisitor for Creator<'_> {
     type Error = MeshError;
     fn visit<T: Topic>(&mut self) -> Result<(), MeshError> {
         let name = service_name(T::SERVICE)?;
-        let q = T::QOS;
-        let pubsub = self
-            .mesh
-            .node
-            .service_builder(&name)
-            .publish_subscribe::<T>()
-            .history_size(q.history)
-            .subscriber_max_buffer_size(q.subscriber_max_buffer)
-            .max_publishers(q.max_publishers)
-            .max_subscribers(q.max_subscribers)
-            .max_nodes(q.max_nodes)
-            .enable_safe_overflow(true)
-            .subscriber_max_borrowed_samples(2)
+        let pubsub = pubsub_builder::<T>(&self.mesh.node, &name)
             .open_or_create()
             .map_err(|e| err(format!("creating service {}", T::SERVICE), e))?;
-        let event = self
-            .mesh
-            .node
-            .service_builder(&name)
-            .event()
-            .max_notifiers(q.max_publishers)
-            .max_listeners(q.max_subscribers)
-            .max_nodes(q.max_nodes)
+        let event = event_builder::<T>(&self.mesh.node, &name)
             .open_or_create()
             .map_err(|e| err(format!("creating event service {}", T::SERVICE), e))?;
         self.held.push(Box::new(pubsub));
         self.held.push(Box::new(event));
         Ok(())
     }
+}
+
+/// The one place where a topic's QoS (`qolo_msg::Qos`) becomes an iceoryx2 publish-subscribe
+/// service: the owner creates with it, everyone else opens with it as requirements.
+fn pubsub_builder<'a, T: Topic>(
+    node: &'a Node<ipc::Service>,
+    name: &'a ServiceName,
+) -> iceoryx2::service::builder::publish_subscribe::Builder<T, (), ipc::Service> {
+    let q = T::QOS;
+    node.service_builder(name)
+        .publish_subscribe::<T>()
+        .history_size(q.history)
+        .subscriber_max_buffer_size(q.subscriber_max_buffer)
+        .max_publishers(q.max_publishers)
+        .max_subscribers(q.max_subscribers)
+        .max_nodes(q.max_nodes)
+        .enable_safe_overflow(true)
+        .subscriber_max_borrowed_samples(2)
+}
+
+/// The same for the topic's event service (the wake-ups).
+fn event_builder<T: Topic>(
+    node: &Node<ipc::Service>,
+    name: &ServiceName,
+) -> iceoryx2::service::builder::event::Builder<ipc::Service> {
+    let q = T::QOS;
+    node.service_builder(name)
+        .event()
+        .max_notifiers(q.max_publishers)
+        .max_listeners(q.max_subscribers)
+        .max_nodes(q.max_nodes)
 }
 
 impl Mesh {
@@ -350,18 +362,8 @@ impl Mesh {
     > {
         use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as E;
         let name = service_name(T::SERVICE)?;
-        let q = T::QOS;
         self.open_port(&format!("service {}", T::SERVICE), || {
-            self.node
-                .service_builder(&name)
-                .publish_subscribe::<T>()
-                .history_size(q.history)
-                .subscriber_max_buffer_size(q.subscriber_max_buffer)
-                .max_publishers(q.max_publishers)
-                .max_subscribers(q.max_subscribers)
-                .max_nodes(q.max_nodes)
-                .enable_safe_overflow(true)
-                .subscriber_max_borrowed_samples(2)
+            pubsub_builder::<T>(&self.node, &name)
                 .open()
                 .map_err(|e| match e {
                     E::DoesNotExist
@@ -381,14 +383,8 @@ impl Mesh {
     ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, MeshError> {
         use iceoryx2::service::builder::event::EventOpenError as E;
         let name = service_name(T::SERVICE)?;
-        let q = T::QOS;
         self.open_port(&format!("event service {}", T::SERVICE), || {
-            self.node
-                .service_builder(&name)
-                .event()
-                .max_notifiers(q.max_publishers)
-                .max_listeners(q.max_subscribers)
-                .max_nodes(q.max_nodes)
+            event_builder::<T>(&self.node, &name)
                 .open()
                 .map_err(|e| match e {
                     E::DoesNotExist
