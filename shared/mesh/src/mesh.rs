@@ -339,12 +339,19 @@ impl Mesh {
                 )));
             }
             if std::time::Instant::now() >= deadline {
+                // a service that is not there means nobody owns the instance yet
+                let hint = if last.contains("DoesNotExist") {
+                    format!(
+                        "; is the instance {:?} running (`qolo up --instance {}`, or the \
+                         device's qolo.target)?",
+                        self.instance, self.instance
+                    )
+                } else {
+                    String::new()
+                };
                 return Err(MeshError(format!(
-                    "opening {what}: not open after {:.1} s ({last}); is the instance {:?} \
-                     running (`qolo up --instance {}`, or the device's qolo.target)?",
+                    "opening {what}: not open after {:.1} s ({last}){hint}",
                     self.open_timeout.as_secs_f64(),
-                    self.instance,
-                    self.instance
                 )));
             }
             // a few dead nodes' ports may be in the way: clean them and try again
