@@ -87,7 +87,7 @@ pub struct UpArgs {
     /// Directory of the processes' logs and the MCAP recording.
     #[arg(long, default_value = "logs")]
     pub log_dir: PathBuf,
-    /// Print the status line this often [s]; 0 turns it off.
+    /// Print the status line this often [s], 0 to 3600; 0 turns it off.
     #[arg(long, default_value_t = 0.25)]
     pub status_every_s: f64,
 }

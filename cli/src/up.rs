@@ -106,9 +106,9 @@ pub fn run(args: UpArgs) -> ExitCode {
             ));
         }
     }
-    if !(args.status_every_s.is_finite() && args.status_every_s >= 0.0) {
+    if !(0.0..=3600.0).contains(&args.status_every_s) {
         return fail(format!(
-            "--status-every-s must be 0 or more, got {}",
+            "--status-every-s must be within [0, 3600] seconds, got {}",
             args.status_every_s
         ));
     }

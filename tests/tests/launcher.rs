@@ -318,3 +318,38 @@ fn bad_scenario_bounds_are_refused_before_the_mesh_starts() {
     }
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// Numbers on the command line are checked like those in files: one line, exit 2, nothing
+/// started (before: `--status-every-s 1e300` panicked converting it to a duration).
+#[test]
+fn bad_command_line_numbers_are_refused() {
+    let base = std::env::temp_dir().join(instance("args"));
+    let _ = std::fs::remove_dir_all(&base);
+    for (flag, value) in [
+        ("--status-every-s", "1e300"),
+        ("--status-every-s", "nan"),
+        ("--status-every-s", "-1"),
+        ("--duration-s", "nan"),
+        ("--duration-s", "0"),
+        ("--duration-s", "-1"),
+        ("--duration-s", "inf"),
+    ] {
+        let out = Command::new(bin_dir().join("qolo"))
+            .args([
+                "up",
+                "--instance",
+                &instance("args"),
+                &format!("{flag}={value}"),
+            ])
+            .arg("--log-dir")
+            .arg(&base)
+            .current_dir(root())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}: {stderr}");
+        assert!(stderr.contains(flag), "{flag} {value}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(!base.exists(), "{flag} {value}: the mesh was started");
+    }
+}
