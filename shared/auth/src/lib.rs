@@ -36,8 +36,20 @@ pub const KEY_LEN: usize = 32;
 pub const KEY_NAME: &str = "qolo-command-key";
 
 /// The secret that makes a command authentic. Never printed.
-#[derive(Clone, PartialEq, Eq)]
-pub struct CommandKey([u8; KEY_LEN]);
+#[derive(Clone)]
+pub struct CommandKey {
+    bytes: [u8; KEY_LEN],
+    /// HMAC with the key already absorbed: each message then costs only its own blocks.
+    keyed: Hmac<Sha256>,
+}
+
+impl PartialEq for CommandKey {
+    fn eq(&self, other: &Self) -> bool {
+        self.bytes == other.bytes
+    }
+}
+
+impl Eq for CommandKey {}
 
 impl fmt::Debug for CommandKey {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -71,7 +83,9 @@ impl CommandKey {
         if bytes == [0; KEY_LEN] {
             return Err(KeyError::Zero);
         }
-        Ok(CommandKey(bytes))
+        // new_from_slice fails only for key lengths HMAC cannot take; it takes every length.
+        let keyed = Hmac::<Sha256>::new_from_slice(&bytes).map_err(|_| KeyError::Format)?;
+        Ok(CommandKey { bytes, keyed })
     }
 
     /// Parses the key file's text: 64 hexadecimal digits, surrounding white space ignored.
@@ -94,14 +108,13 @@ impl CommandKey {
 
     /// The key file's text.
     pub fn to_hex(&self) -> String {
-        self.0.iter().map(|b| format!("{b:02x}")).collect()
+        self.bytes.iter().map(|b| format!("{b:02x}")).collect()
     }
 
     /// The MAC of `msg` so far: the service name, a zero byte, then every field but the tag.
     /// None only for a message shape the contract does not have.
     fn mac<T: Sealed>(&self, msg: &T) -> Option<Hmac<Sha256>> {
-        // new_from_slice fails only for key lengths HMAC cannot take; it takes every length.
-        let mut mac = Hmac::<Sha256>::new_from_slice(&self.0).ok()?;
+        let mut mac = self.keyed.clone();
         // The service name separates domains: a brake tag is no drive tag.
         mac.update(T::SERVICE.as_bytes());
         mac.update(&[0]);

@@ -173,6 +173,23 @@ pub fn remove_instance_leftovers(instance: &str) -> usize {
         .count()
 }
 
+/// Sorts an iceoryx2 open error (publish-subscribe and event have their own enums with the
+/// same variants): what the owner's start or a dead node's cleanup clears is transient.
+macro_rules! open_failure {
+    ($e:expr, $E:ident) => {
+        match $e {
+            $E::DoesNotExist
+            | $E::InternalFailure
+            | $E::ServiceInCorruptedState
+            | $E::HangsInCreation
+            | $E::IsMarkedForDestruction
+            | $E::ExceedsMaxNumberOfNodes
+            | $E::Interrupt => OpenFailure::Transient(format!("{:?}", $e)),
+            other => OpenFailure::Fatal(format!("{other:?}")),
+        }
+    };
+}
+
 /// Why opening a port failed, and whether a later try may succeed.
 enum OpenFailure {
     /// Not there yet (the owner is starting) or being cleaned up: try again.
@@ -372,16 +389,7 @@ impl Mesh {
         self.open_port(&format!("service {}", T::SERVICE), || {
             pubsub_builder::<T>(&self.node, &name)
                 .open()
-                .map_err(|e| match e {
-                    E::DoesNotExist
-                    | E::InternalFailure
-                    | E::ServiceInCorruptedState
-                    | E::HangsInCreation
-                    | E::IsMarkedForDestruction
-                    | E::ExceedsMaxNumberOfNodes
-                    | E::Interrupt => OpenFailure::Transient(format!("{e:?}")),
-                    _ => OpenFailure::Fatal(format!("{e:?}")),
-                })
+                .map_err(|e| open_failure!(e, E))
         })
     }
 
@@ -393,16 +401,7 @@ impl Mesh {
         self.open_port(&format!("event service {}", T::SERVICE), || {
             event_builder::<T>(&self.node, &name)
                 .open()
-                .map_err(|e| match e {
-                    E::DoesNotExist
-                    | E::InternalFailure
-                    | E::ServiceInCorruptedState
-                    | E::HangsInCreation
-                    | E::IsMarkedForDestruction
-                    | E::ExceedsMaxNumberOfNodes
-                    | E::Interrupt => OpenFailure::Transient(format!("{e:?}")),
-                    _ => OpenFailure::Fatal(format!("{e:?}")),
-                })
+                .map_err(|e| open_failure!(e, E))
         })
     }
 
