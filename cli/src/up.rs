@@ -193,6 +193,8 @@ pub fn run(args: UpArgs) -> ExitCode {
         Ok(k) => k,
         Err(e) => return fail(e),
     };
+    // the key goes with us, on every way out
+    let _credentials = qolo_mesh::CredentialsGuard(credentials.clone());
     let mesh = match Mesh::join("qolo-up", &instance, &cfg.mesh) {
         Ok(m) => m,
         Err(e) => return fail(e),
@@ -620,7 +622,6 @@ pub fn run(args: UpArgs) -> ExitCode {
     drop(mesh);
     let leftover = cleanup(&instance);
     qolo_mesh::remove_instance_leftovers(&instance);
-    let _ = std::fs::remove_dir_all(&credentials);
     say!(
         "qolo up: {outcome}; all processes stopped{}",
         if leftover > 0 {

@@ -151,12 +151,12 @@ fn run(
             }
         }
         let (forged, replayed) = drive_rx.refused();
-        if forged + replayed != refused_logged.0 + refused_logged.1
+        if (forged, replayed) != refused_logged
             && now.saturating_sub(refused_logged_at) >= 1_000_000_000
         {
             tracing::warn!(
-                forged = forged - refused_logged.0,
-                replayed = replayed - refused_logged.1,
+                forged = forged.saturating_sub(refused_logged.0),
+                replayed = replayed.saturating_sub(refused_logged.1),
                 "refused drive commands not sealed by the supervisor (or played back): another \
                  process publishes on {}; none of them moved a wheel",
                 <DriveCommand as qolo_msg::Topic>::SERVICE

@@ -33,17 +33,24 @@ pub fn generate_command_key() -> Result<CommandKey, String> {
 }
 
 /// Writes `key` as the only file of credentials folder `dir`, readable by its owner alone
-/// (folder 0700, file 0400), replacing what an earlier launch left.
+/// (folder 0700, file 0400), replacing what an earlier launch left. The folder is made anew
+/// (never through a link, never one somebody else made first), so its mode is the one asked.
 pub fn write_credentials(dir: &Path, key: &CommandKey) -> Result<(), String> {
-    use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt, PermissionsExt};
+    use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
     let what = |e: std::io::Error| format!("credentials {}: {e}", dir.display());
-    let _ = std::fs::remove_dir_all(dir);
+    match std::fs::symlink_metadata(dir) {
+        // a link is removed, not followed; a folder of ours from an earlier launch too
+        Ok(m) if m.file_type().is_symlink() || m.is_file() => {
+            std::fs::remove_file(dir).map_err(what)?
+        }
+        Ok(_) => std::fs::remove_dir_all(dir).map_err(what)?,
+        Err(_) => {}
+    }
+    // not recursive: it fails if somebody made it in between
     std::fs::DirBuilder::new()
         .mode(0o700)
-        .recursive(true)
         .create(dir)
         .map_err(what)?;
-    std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700)).map_err(what)?;
     let path = dir.join(KEY_NAME);
     let mut f = std::fs::OpenOptions::new()
         .write(true)
@@ -52,4 +59,13 @@ pub fn write_credentials(dir: &Path, key: &CommandKey) -> Result<(), String> {
         .open(&path)
         .map_err(what)?;
     std::io::Write::write_all(&mut f, format!("{}\n", key.to_hex()).as_bytes()).map_err(what)
+}
+
+/// Removes the credentials folder when dropped: however a launcher leaves, the key goes.
+pub struct CredentialsGuard(pub PathBuf);
+
+impl Drop for CredentialsGuard {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }

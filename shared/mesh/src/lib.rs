@@ -19,7 +19,9 @@ pub mod stats;
 
 pub use clock::{now_ns, Tick};
 pub use config::{load_config, load_or_exit, service_main, CommonArgs};
-pub use credentials::{generate_command_key, load_command_key, write_credentials};
+pub use credentials::{
+    generate_command_key, load_command_key, write_credentials, CredentialsGuard,
+};
 pub use freshness::{Freshness, Received};
 pub use launch::{credentials_dir, die_with_parent, lock_path, InstanceLock};
 pub use mesh::{

@@ -680,12 +680,14 @@ impl<T: Topic> Sub<T> {
     pub fn drain(&mut self, mut f: impl FnMut(&T)) -> usize {
         let mut n = 0;
         while let Ok(Some(sample)) = self.subscriber.receive() {
-            let msg = sample.payload();
-            if !self.admit(msg) {
+            // a copy first: what was checked is what is used, whatever the sender's memory
+            // holds afterwards
+            let msg = *sample.payload();
+            if !self.admit(&msg) {
                 continue;
             }
             self.freshness.observe(msg.header());
-            f(msg);
+            f(&msg);
             n += 1;
         }
         n
@@ -710,12 +712,12 @@ impl<T: Topic> Sub<T> {
     /// Takes the oldest queued sample, if any, handing it to `f`; returns whether one was there.
     pub fn drain_one(&mut self, f: impl FnOnce(&T)) -> bool {
         while let Ok(Some(sample)) = self.subscriber.receive() {
-            let msg = sample.payload();
-            if !self.admit(msg) {
+            let msg = *sample.payload();
+            if !self.admit(&msg) {
                 continue;
             }
             self.freshness.observe(msg.header());
-            f(msg);
+            f(&msg);
             return true;
         }
         false

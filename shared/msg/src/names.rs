@@ -57,13 +57,22 @@ pub const HEARTBEAT_QOS: Qos = Qos {
     max_nodes: 24,
 };
 
-/// QoS of the sim bus: frames must not be lost at the rates we run, so buffers are deep.
+/// QoS of the sim bus towards the master: frames must not be lost at the rates we run, so
+/// buffers are deep; the drives and one fault injector (a CAN flood) publish.
 pub const CAN_QOS: Qos = Qos {
     history: 0,
     subscriber_max_buffer: 256,
     max_publishers: 2,
     max_subscribers: 8,
     max_nodes: 16,
+};
+
+/// QoS of the sim bus towards the drives: the master alone. (On a real bus anyone with a CAN
+/// socket can send; there the master sees such frames and latches `can_spoofed`. The sim's
+/// drives cannot tell senders apart, so the slot is what keeps a rogue off.)
+pub const CAN_MASTER_QOS: Qos = Qos {
+    max_publishers: 1,
+    ..CAN_QOS
 };
 
 macro_rules! topic {
@@ -105,10 +114,10 @@ pub struct CanToDrives(pub SimCanFrame);
 pub struct CanToMaster(pub SimCanFrame);
 
 macro_rules! can_topic {
-    ($ty:ty, $name:expr) => {
+    ($ty:ty, $name:expr, $qos:expr) => {
         impl Topic for $ty {
             const SERVICE: &'static str = $name;
-            const QOS: Qos = CAN_QOS;
+            const QOS: Qos = $qos;
             fn header(&self) -> &Header {
                 &self.0.header
             }
@@ -118,8 +127,8 @@ macro_rules! can_topic {
         }
     };
 }
-can_topic!(CanToDrives, "qolo/sim/can/to_drives");
-can_topic!(CanToMaster, "qolo/sim/can/to_master");
+can_topic!(CanToDrives, "qolo/sim/can/to_drives", CAN_MASTER_QOS);
+can_topic!(CanToMaster, "qolo/sim/can/to_master", CAN_QOS);
 
 /// Node names, as they appear in heartbeats and in `qolo up`.
 pub mod node {
