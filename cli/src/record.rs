@@ -9,10 +9,15 @@ use std::collections::BTreeMap;
 pub struct Rate {
     first: Option<(u64, u64, u64)>,
     last: Option<(u64, u64, u64)>,
+    /// The longest silence between two samples [ns].
+    pub max_gap_ns: u64,
 }
 
 impl Rate {
     fn observe(&mut self, h: &Header) {
+        if let Some((_, _, t)) = self.last {
+            self.max_gap_ns = self.max_gap_ns.max(h.stamp_ns.saturating_sub(t));
+        }
         let v = (h.epoch, h.seq, h.stamp_ns);
         match self.first {
             Some((e, _, _)) if e == h.epoch => {}

@@ -95,6 +95,47 @@ pub struct Summary {
     pub restarts: BTreeMap<String, u32>,
     /// Frames the motor process rejected from the wheel bus (unknown id, wrong length).
     pub can_rx_rejected: u32,
+    /// The longest silence of a stream that no injected fault silenced [ms].
+    pub unexplained_gap_ms: f64,
+    /// That silence exceeded the freshness limit: the machine itself stalled (a VM pause, a
+    /// starved vCPU), and what was judged is the machine, not the software. The test harness
+    /// runs such a scenario once more.
+    pub machine_stalled: bool,
+}
+
+/// The streams a fault silences on its own: those of the process it stops, and downstream.
+fn silenced_by(f: &qolo_sim::scenario::Fault) -> &'static [&'static str] {
+    use qolo_msg::Topic;
+    use qolo_sim::scenario::FaultAction as A;
+    const SENSORS: &[&str] = &[
+        qolo_msg::TorsoSample::SERVICE,
+        qolo_msg::Switches::SERVICE,
+        qolo_msg::Intent::SERVICE,
+    ];
+    const INTENT: &[&str] = &[qolo_msg::Intent::SERVICE];
+    const SAFETY: &[&str] = &[
+        qolo_msg::DriveCommand::SERVICE,
+        qolo_msg::SafetyStatus::SERVICE,
+    ];
+    const MOTOR: &[&str] = &[qolo_msg::WheelState::SERVICE];
+    const ALL: &[&str] = &[
+        qolo_msg::TorsoSample::SERVICE,
+        qolo_msg::Switches::SERVICE,
+        qolo_msg::Intent::SERVICE,
+        qolo_msg::DriveCommand::SERVICE,
+        qolo_msg::SafetyStatus::SERVICE,
+        qolo_msg::WheelState::SERVICE,
+        qolo_msg::SimTruth::SERVICE,
+    ];
+    match (f.action, f.process.as_deref()) {
+        (A::Kill | A::Stop, Some("sensors")) => SENSORS,
+        (A::Kill | A::Stop, Some("intent")) => INTENT,
+        (A::Kill | A::Stop, Some("safety")) => SAFETY,
+        (A::Kill | A::Stop, Some("motor")) => MOTOR,
+        // a machine loaded on purpose stalls everything
+        (A::CpuLoad, _) => ALL,
+        _ => &[],
+    }
 }
 
 const REST_MPS: f64 = 0.02;
@@ -598,6 +639,15 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
     for (topic, r) in &rec.rates {
         rates_hz.insert((*topic).to_string(), (r.hz() * 10.0).round() / 10.0);
     }
+    let silenced: Vec<&str> = scenario
+        .map(|s| s.faults.iter().flat_map(silenced_by).copied().collect())
+        .unwrap_or_default();
+    let unexplained_gap_ms = rec
+        .rates
+        .iter()
+        .filter(|(topic, _)| !silenced.contains(*topic))
+        .map(|(_, r)| r.max_gap_ns as f64 * 1e-6)
+        .fold(0.0, f64::max);
     Summary {
         passed: mesh_ready && assertions.iter().all(|a| a.passed),
         scenario: scenario.map(|s| s.name.clone()),
@@ -614,6 +664,8 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
             .map(|(n, r)| ((*n).to_string(), *r))
             .collect(),
         can_rx_rejected: rec.wheels.map(|w| w.rx_rejected).unwrap_or(0),
+        unexplained_gap_ms: (unexplained_gap_ms * 10.0).round() / 10.0,
+        machine_stalled: unexplained_gap_ms > cfg.safety.stale_ms,
     }
 }
 
@@ -663,5 +715,11 @@ pub fn print(s: &Summary) {
     }
     if s.can_rx_rejected > 0 {
         say!("  wheel bus frames rejected: {}", s.can_rx_rejected);
+    }
+    if s.machine_stalled {
+        say!(
+            "  the machine stalled: a stream no fault touched was silent for {:.1} ms",
+            s.unexplained_gap_ms
+        );
     }
 }

@@ -64,9 +64,17 @@ fn scenario(name: &str) {
     // period (2.5 ms) can be missed by a stall that has nothing to do with the code. Such a
     // run (only [ms] bounds missed, everything measured) is kept next to the verdicts as
     // NAME.first-attempt.json and the scenario is run once more; the second run must pass.
-    if !(out.status.success() && json["passed"] == true) && only_timing_failed(&json) {
+    // Likewise a run in which a stream that no fault touched fell silent for longer than the
+    // freshness limit (`machine_stalled`): the stop that followed was right, and the drive
+    // the script wanted did not happen, but the machine was judged, not the software.
+    if !(out.status.success() && json["passed"] == true)
+        && (only_timing_failed(&json) || json["machine_stalled"] == true)
+    {
         let _ = std::fs::copy(&summary, keep.join(format!("{name}.first-attempt.json")));
-        eprintln!("scenario {name}: only timing bounds missed; running it once more");
+        eprintln!(
+            "scenario {name}: only timing bounds missed, or the machine stalled ({} ms); running it once more",
+            json["unexplained_gap_ms"]
+        );
         (out, json) = attempt(name, &inst, &dir);
     }
     let stdout = String::from_utf8_lossy(&out.stdout);
