@@ -40,6 +40,14 @@ pub fn add_plant_faults(scenario: &Scenario, rec: &Report, log: &mut [Option<Fau
     }
 }
 
+/// The safety status in force just before `at_ns` (the newest change before it).
+fn status_before(rec: &Report, at_ns: u64) -> Option<&SafetyStatus> {
+    rec.status_changes
+        .iter()
+        .rev()
+        .find(|s| s.header.stamp_ns < at_ns)
+}
+
 /// The status names `name` (a fault, active or latched, or an inhibit reason).
 fn names(s: &SafetyStatus, name: &str) -> bool {
     qolo_safety::fault_names(s.active_faults | s.latched_faults).any(|n| n == name)
@@ -385,12 +393,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
         } => {
             let m = fault(*i).and_then(|f| {
                 // the status in force at the injection, then every change after it
-                let before = rec
-                    .status_changes
-                    .iter()
-                    .rev()
-                    .find(|s| s.header.stamp_ns < f.at_ns)
-                    .filter(|s| names(s, name));
+                let before = status_before(rec, f.at_ns).filter(|s| names(s, name));
                 if before.is_some() {
                     return Some(0.0);
                 }
@@ -426,12 +429,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
         }
         Assert::KeepsReporting { fault: i, name } => {
             let m = fault(*i).map(|f| {
-                let before = rec
-                    .status_changes
-                    .iter()
-                    .rev()
-                    .find(|s| s.header.stamp_ns < f.at_ns)
-                    .map(|s| s.header.epoch);
+                let before = status_before(rec, f.at_ns).map(|s| s.header.epoch);
                 let after: Vec<_> = rec
                     .status_changes
                     .iter()
@@ -499,12 +497,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
             let m = fault(*i).and_then(|f| {
                 // the supervisor run in charge when the fault struck, and the first status of
                 // any later run
-                let before = rec
-                    .status_changes
-                    .iter()
-                    .rev()
-                    .find(|s| s.header.stamp_ns < f.at_ns)
-                    .map(|s| s.header.epoch);
+                let before = status_before(rec, f.at_ns).map(|s| s.header.epoch);
                 let back = rec
                     .status_changes
                     .iter()

@@ -659,12 +659,7 @@ impl<T: Topic> Sub<T> {
         let mut newest: Option<T> = None;
         let mut restarted = false;
         let mut lost = 0;
-        while let Ok(Some(sample)) = self.subscriber.receive() {
-            let msg = *sample.payload();
-            if !self.admit(&msg) {
-                continue;
-            }
-            let (r, l) = self.freshness.observe(msg.header());
+        while let Some((msg, (r, l))) = self.next_admitted() {
             restarted |= r;
             lost += l;
             newest = Some(msg);
@@ -679,14 +674,7 @@ impl<T: Topic> Sub<T> {
     /// Drains the buffer, handing every sample in order to `f`; returns how many.
     pub fn drain(&mut self, mut f: impl FnMut(&T)) -> usize {
         let mut n = 0;
-        while let Ok(Some(sample)) = self.subscriber.receive() {
-            // a copy first: what was checked is what is used, whatever the sender's memory
-            // holds afterwards
-            let msg = *sample.payload();
-            if !self.admit(&msg) {
-                continue;
-            }
-            self.freshness.observe(msg.header());
+        while let Some((msg, _)) = self.next_admitted() {
             f(&msg);
             n += 1;
         }
@@ -711,16 +699,27 @@ impl<T: Topic> Sub<T> {
 
     /// Takes the oldest queued sample, if any, handing it to `f`; returns whether one was there.
     pub fn drain_one(&mut self, f: impl FnOnce(&T)) -> bool {
+        match self.next_admitted() {
+            Some((msg, _)) => {
+                f(&msg);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The next queued sample the subscriber admits, and what it says of the stream (restart,
+    /// lost samples). A copy: what was checked is what is used, whatever the sender's memory
+    /// holds afterwards.
+    fn next_admitted(&mut self) -> Option<(T, (bool, u64))> {
         while let Ok(Some(sample)) = self.subscriber.receive() {
             let msg = *sample.payload();
-            if !self.admit(&msg) {
-                continue;
+            if self.admit(&msg) {
+                let seen = self.freshness.observe(msg.header());
+                return Some((msg, seen));
             }
-            self.freshness.observe(msg.header());
-            f(&msg);
-            return true;
         }
-        false
+        None
     }
 
     /// Seq/epoch statistics of this stream.
