@@ -22,6 +22,7 @@ mod calibrate;
 mod record;
 mod up;
 mod verdict;
+mod watch;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;

@@ -2,6 +2,7 @@
 
 use crate::record::Recorder;
 use crate::verdict::{self, FaultRecord};
+use crate::watch::LoopWatch;
 use crate::UpArgs;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -37,6 +38,12 @@ const KEY_HOLDERS: [&str; 5] = [
     node::MOTOR,
     node::SIM,
 ];
+/// How often the launcher looks for segments a dead child never sized, and how old such a
+/// segment must be (a live creator sizes it at once; a stalled VM pauses for up to ~150 ms).
+const SWEEP_EVERY: Duration = Duration::from_millis(100);
+const SWEEP_MIN_AGE: Duration = Duration::from_millis(500);
+/// A launcher step that takes this long is stuck (stopping the processes takes at most 3 s).
+const STUCK_AFTER: Duration = Duration::from_secs(10);
 /// A process counts as up only while its heartbeats, from its own pid, are this fresh.
 const HEARTBEAT_FRESH: Duration = Duration::from_secs(1);
 
@@ -158,6 +165,11 @@ pub fn run(args: UpArgs) -> ExitCode {
     // Nothing of the instance is alive: start from nothing half-made. The latch file stays.
     qolo_mesh::cleanup_dead_nodes(&iox);
     qolo_mesh::remove_instance_leftovers(&instance);
+    // A child killed while creating a segment would leave its next opener waiting for ever.
+    if let Err(e) = qolo_mesh::spawn_unsized_segment_sweeper(&instance, SWEEP_EVERY, SWEEP_MIN_AGE)
+    {
+        return fail(format!("cannot start the shared-memory sweeper: {e}"));
+    }
     let latch = qolo_mesh::latch_file(&instance);
     if let Some(bits) = std::fs::read_to_string(&latch)
         .ok()
@@ -195,11 +207,15 @@ pub fn run(args: UpArgs) -> ExitCode {
     };
     // the key goes with us, on every way out
     let _credentials = qolo_mesh::CredentialsGuard(credentials.clone());
+    // From here on a step that never returns ends the launcher instead of hanging it.
+    let watch = LoopWatch::start(STUCK_AFTER, credentials.clone());
+    watch.at("joining the mesh");
     let mesh = match Mesh::join("qolo-up", &instance, &cfg.mesh) {
         Ok(m) => m,
         Err(e) => return fail(e),
     };
     // We create every service, once, and hold it until the end: no child's death removes one.
+    watch.at("creating the services");
     let services = match mesh.own_services() {
         Ok(o) => o,
         Err(e) => return fail(e),
@@ -340,8 +356,11 @@ pub fn run(args: UpArgs) -> ExitCode {
     let ready_timeout = Duration::from_secs(20);
 
     while mesh.running() {
+        watch.at("supervising");
         std::thread::sleep(Duration::from_millis(5));
+        watch.at("reading the mesh");
         rec.poll();
+        watch.at("supervising");
         // Supervise: a child that exits is reported and restarted after a pause.
         for p in procs.iter_mut() {
             if let Some(child) = p.child.as_mut() {
@@ -361,7 +380,9 @@ pub fn run(args: UpArgs) -> ExitCode {
             if p.child.is_none() && p.died_at.is_some_and(|t| t.elapsed() >= RESTART_BACKOFF) {
                 // What the dead one held (its ports, its slot of a single-publisher service)
                 // is reclaimed by us, the long-lived owner, before its successor needs it.
+                watch.at("removing what dead processes held");
                 qolo_mesh::cleanup_dead_nodes(&iox);
+                watch.at("starting a process");
                 match spawn(p.name) {
                     Ok(c) => {
                         p.child = Some(c);
@@ -534,9 +555,11 @@ pub fn run(args: UpArgs) -> ExitCode {
                 r.at_ns = now_ns();
             }
         }
+        watch.at("a fault's rogue publisher");
         for r in rogues.iter_mut() {
             r.pump(&mesh, rec.drive.last());
         }
+        watch.at("supervising");
         let now_i = Instant::now();
         for (_, pid, name) in resume.iter().filter(|(when, _, _)| now_i >= *when) {
             let _ = kill(*pid, Signal::SIGCONT);
@@ -588,6 +611,7 @@ pub fn run(args: UpArgs) -> ExitCode {
     if tty {
         say!();
     }
+    watch.at("reading the mesh at the end");
     rec.poll();
     let elapsed = started.elapsed().as_secs_f64();
     let tck = clk_tck();
@@ -615,13 +639,17 @@ pub fn run(args: UpArgs) -> ExitCode {
     if let Some((s, _)) = scenario.as_ref() {
         verdict::add_plant_faults(s, &report, &mut fault_log);
     }
+    watch.at("stopping the processes");
     stop_all(&mut procs);
+    watch.at("closing the mesh");
     drop(rogues);
     drop(rec);
     drop(services);
     drop(mesh);
+    watch.at("removing what the processes held");
     let leftover = cleanup(&instance);
     qolo_mesh::remove_instance_leftovers(&instance);
+    watch.at("judging the run");
     say!(
         "qolo up: {outcome}; all processes stopped{}",
         if leftover > 0 {
@@ -908,6 +936,8 @@ struct Flood {
     until: Option<Instant>,
     started: Instant,
     sent: u64,
+    /// Frames not sent because the launcher's loop came late.
+    skipped: u64,
 }
 
 impl Flood {
@@ -918,18 +948,31 @@ impl Flood {
             until,
             started: Instant::now(),
             sent: 0,
+            skipped: 0,
         }
     }
 
     /// Sends what is due; false once the flood is over.
     fn pump(&mut self) -> bool {
         if self.until.is_some_and(|u| Instant::now() >= u) {
-            say!("\nqolo up: flood over after {} frames", self.sent);
+            let secs = self.started.elapsed().as_secs_f64().max(1e-3);
+            say!(
+                "\nqolo up: flood over after {} frames ({:.0} frames/s; {} not sent because the launcher was late)",
+                self.sent,
+                self.sent as f64 / secs,
+                self.skipped
+            );
             return false;
         }
-        let due = (self.started.elapsed().as_secs_f64() * self.rate_hz) as u64;
-        // at most a burst's worth per call: a late call must not send a storm at once
-        let n = due.saturating_sub(self.sent).min(2_000);
+        let due = ((self.started.elapsed().as_secs_f64() * self.rate_hz) as u64)
+            .saturating_sub(self.skipped);
+        // A late call must not send its backlog at once: on a real bus the junk is spread out,
+        // and a burst larger than a quarter of the master's receive buffer would push the
+        // drives' own frames out of it, which no bus does. What is late is skipped, not owed.
+        let burst = (<CanToMaster as qolo_msg::Topic>::QOS.subscriber_max_buffer / 4) as u64;
+        let backlog = due.saturating_sub(self.sent);
+        let n = backlog.min(burst);
+        self.skipped += backlog - n;
         for k in 0..n {
             let (id, extended, len) = match (self.sent + k) % 3 {
                 0 => (0x7E5, false, 8),      // nobody's id

@@ -7,21 +7,22 @@ use common::*;
 use std::process::{Command, Stdio};
 
 fn calibrate(inst: &str, out: &std::path::Path) -> std::process::Output {
-    Command::new(bin_dir().join("qolo"))
-        .args([
-            "calibrate",
-            "--config",
-            "deploy/config/vm.toml",
-            "--yes",
-            "--hold-s",
-            "1",
-        ])
-        .args(["--instance", inst, "--out"])
-        .arg(out)
-        .current_dir(root())
-        .stdin(Stdio::null())
-        .output()
-        .unwrap()
+    output_within(
+        Command::new(bin_dir().join("qolo"))
+            .args([
+                "calibrate",
+                "--config",
+                "deploy/config/vm.toml",
+                "--yes",
+                "--hold-s",
+                "1",
+            ])
+            .args(["--instance", inst, "--out"])
+            .arg(out)
+            .current_dir(root())
+            .stdin(Stdio::null()),
+        RUN_LIMIT,
+    )
 }
 
 #[test]

@@ -2,8 +2,9 @@
 //! Helpers: find the workspace's binaries, run them, give each run its own mesh instance.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
+use std::time::{Duration, Instant};
 
 /// Meshes run one at a time: each is six processes on a two-core machine, and a second mesh
 /// beside it would only measure the machine, not the software.
@@ -44,13 +45,61 @@ pub fn instance(tag: &str) -> String {
     format!("t{}-{tag}", std::process::id())
 }
 
+/// No run of a test takes longer (the longest scenario lasts 80 s, and may run twice).
+pub const RUN_LIMIT: Duration = Duration::from_secs(300);
+
 /// Runs a binary of the workspace.
 pub fn run(bin: &str, args: &[&str]) -> Output {
     let mut cmd = Command::new(bin_dir().join(bin));
     cmd.args(args).current_dir(root()).env_remove("QOLO_CONFIG");
     // a test that dies takes its mesh with it
     qolo_mesh::die_with_parent(&mut cmd);
-    cmd.output().expect("start binary")
+    output_within(&mut cmd, RUN_LIMIT)
+}
+
+/// `Command::output`, but a run that outlives `limit` is killed and fails its test with what
+/// it printed so far: a hung process must fail CI, not stall it.
+pub fn output_within(cmd: &mut Command, limit: Duration) -> Output {
+    use std::io::Read;
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start binary");
+    let reader = |mut pipe: Box<dyn Read + Send>| {
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            let _ = pipe.read_to_end(&mut buf);
+            buf
+        })
+    };
+    let out = reader(Box::new(child.stdout.take().expect("piped stdout")));
+    let err = reader(Box::new(child.stderr.take().expect("piped stderr")));
+    let deadline = Instant::now() + limit;
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("wait for binary") {
+            break status;
+        }
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            let stdout = out.join().unwrap_or_default();
+            let stderr = err.join().unwrap_or_default();
+            panic!(
+                "{:?} did not end within {} s; killed. It printed:\n{}\n{}",
+                cmd,
+                limit.as_secs(),
+                String::from_utf8_lossy(&stdout),
+                String::from_utf8_lossy(&stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    Output {
+        status,
+        stdout: out.join().unwrap_or_default(),
+        stderr: err.join().unwrap_or_default(),
+    }
 }
 
 /// Files this instance left in /dev/shm.

@@ -112,19 +112,20 @@ fn a_second_launcher_names_the_first_and_touches_nothing() {
         "{lines:?}"
     );
     let second_dir = dir.join("second");
-    let out = Command::new(bin_dir().join("qolo"))
-        .args([
-            "up",
-            "--config",
-            "deploy/config/vm.toml",
-            "--duration-s",
-            "3",
-        ])
-        .args(["--instance", &inst, "--log-dir"])
-        .arg(&second_dir)
-        .current_dir(root())
-        .output()
-        .unwrap();
+    let out = output_within(
+        Command::new(bin_dir().join("qolo"))
+            .args([
+                "up",
+                "--config",
+                "deploy/config/vm.toml",
+                "--duration-s",
+                "3",
+            ])
+            .args(["--instance", &inst, "--log-dir"])
+            .arg(&second_dir)
+            .current_dir(root()),
+        RUN_LIMIT,
+    );
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
@@ -216,27 +217,29 @@ fn bad_instance_names_are_refused_before_anything_is_created() {
         long.as_str(),
         "ünï",
     ] {
-        let out = Command::new(bin_dir().join("qolo"))
-            .args([
-                "up",
-                "--duration-s",
-                "1",
-                &format!("--instance={bad}"),
-                "--log-dir",
-            ])
-            .arg(&logs)
-            .current_dir(root())
-            .output()
-            .unwrap();
+        let out = output_within(
+            Command::new(bin_dir().join("qolo"))
+                .args([
+                    "up",
+                    "--duration-s",
+                    "1",
+                    &format!("--instance={bad}"),
+                    "--log-dir",
+                ])
+                .arg(&logs)
+                .current_dir(root()),
+            RUN_LIMIT,
+        );
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{bad:?}: {stderr}");
         assert!(stderr.contains("instance"), "{bad:?}: {stderr}");
         for program in ["qolo-safety", "qolo-motor", "qolo-sim", "qolo-logger"] {
-            let out = Command::new(bin_dir().join(program))
-                .arg(format!("--instance={bad}"))
-                .current_dir(root())
-                .output()
-                .unwrap();
+            let out = output_within(
+                Command::new(bin_dir().join(program))
+                    .arg(format!("--instance={bad}"))
+                    .current_dir(root()),
+                RUN_LIMIT,
+            );
             let stderr = String::from_utf8_lossy(&out.stderr);
             assert_eq!(out.status.code(), Some(2), "{program} {bad:?}: {stderr}");
             assert!(
@@ -302,14 +305,15 @@ fn bad_scenario_bounds_are_refused_before_the_mesh_starts() {
         let file = base.join(format!("bad{k}.toml"));
         std::fs::write(&file, format!("{head}[[assert]]\n{assert}\n")).unwrap();
         let logs = base.join(format!("logs{k}"));
-        let out = Command::new(bin_dir().join("qolo"))
-            .args(["up", "--instance", &instance("bounds"), "--scenario"])
-            .arg(&file)
-            .arg("--log-dir")
-            .arg(&logs)
-            .current_dir(root())
-            .output()
-            .unwrap();
+        let out = output_within(
+            Command::new(bin_dir().join("qolo"))
+                .args(["up", "--instance", &instance("bounds"), "--scenario"])
+                .arg(&file)
+                .arg("--log-dir")
+                .arg(&logs)
+                .current_dir(root()),
+            RUN_LIMIT,
+        );
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{assert}: {stderr}");
         assert!(stderr.contains(field), "{assert}: {stderr}");
@@ -334,18 +338,19 @@ fn bad_command_line_numbers_are_refused() {
         ("--duration-s", "-1"),
         ("--duration-s", "inf"),
     ] {
-        let out = Command::new(bin_dir().join("qolo"))
-            .args([
-                "up",
-                "--instance",
-                &instance("args"),
-                &format!("{flag}={value}"),
-            ])
-            .arg("--log-dir")
-            .arg(&base)
-            .current_dir(root())
-            .output()
-            .unwrap();
+        let out = output_within(
+            Command::new(bin_dir().join("qolo"))
+                .args([
+                    "up",
+                    "--instance",
+                    &instance("args"),
+                    &format!("{flag}={value}"),
+                ])
+                .arg("--log-dir")
+                .arg(&base)
+                .current_dir(root()),
+            RUN_LIMIT,
+        );
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{flag} {value}: {stderr}");
         assert!(stderr.contains(flag), "{flag} {value}: {stderr}");

@@ -23,7 +23,10 @@ pub use credentials::{
     generate_command_key, load_command_key, write_credentials, CredentialsGuard,
 };
 pub use freshness::{Freshness, Received};
-pub use launch::{credentials_dir, die_with_parent, lock_path, InstanceLock};
+pub use launch::{
+    credentials_dir, die_with_parent, lock_path, remove_unsized_segments,
+    spawn_unsized_segment_sweeper, InstanceLock,
+};
 pub use mesh::{
     cleanup_dead_nodes, instance_config, latch_file, live_nodes, remove_instance_leftovers,
     validate_instance, Mesh, MeshError, Pub, ServiceOwner, Sub,
