@@ -20,6 +20,8 @@
     )
 )]
 
+pub mod brake;
+
 use qolo_config::SafetyConfig;
 pub use qolo_msg::{fault, inhibit};
 use qolo_msg::{

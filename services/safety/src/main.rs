@@ -2,9 +2,11 @@
 //! one it wakes when the last intent goes stale, so a silent upstream is caught within a period.
 
 use clap::Parser;
+use linux_embedded_hal::gpio_cdev;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub};
 use qolo_msg::{node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState};
+use qolo_safety::brake::{KeepAlive, ReleaseLine};
 use qolo_safety::{fault_names, inhibit_names, Inputs, Supervisor};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -20,10 +22,12 @@ struct Cli {
 enum BrakeLine {
     /// The plant's brake line over `qolo/sim/brake`.
     Sim(Pub<SimBrake>),
+    /// The board's release line: a keep-alive square wave (`qolo_safety::brake`).
+    Gpio(CdevRelease, KeepAlive),
 }
 
 impl BrakeLine {
-    fn set(&mut self, release: bool, now: u64) -> Result<(), qolo_mesh::MeshError> {
+    fn set(&mut self, release: bool, now: u64) -> Result<(), String> {
         match self {
             BrakeLine::Sim(p) => p
                 .publish_quiet(
@@ -33,8 +37,45 @@ impl BrakeLine {
                     },
                     now,
                 )
-                .map(|_| ()),
+                .map(|_| ())
+                .map_err(|e| e.to_string()),
+            BrakeLine::Gpio(line, keep) => keep.drive(line, release),
         }
+    }
+}
+
+/// The release output on the GPIO character device, requested low (brakes engaged). When the
+/// process ends, however it ends, the kernel frees the line and the edges stop.
+struct CdevRelease(gpio_cdev::LineHandle);
+
+impl CdevRelease {
+    fn open(cfg: &qolo_config::BrakeLineConfig) -> Result<CdevRelease, String> {
+        let what = format!(
+            "safety.brake_line: {} line {}",
+            cfg.gpiochip, cfg.release_line
+        );
+        let mut chip = gpio_cdev::Chip::new(&cfg.gpiochip).map_err(|e| {
+            format!(
+                "{what}: {e}: is the board's GPIO driver loaded, and may the qolo group use it?"
+            )
+        })?;
+        let handle = chip
+            .get_line(cfg.release_line)
+            .and_then(|l| l.request(gpio_cdev::LineRequestFlags::OUTPUT, 0, "qolo-brake-release"))
+            .map_err(|e| {
+                format!(
+                    "{what}: {e}: check the offset with gpioinfo and that nothing else holds it"
+                )
+            })?;
+        Ok(CdevRelease(handle))
+    }
+}
+
+impl ReleaseLine for CdevRelease {
+    fn set_level(&mut self, high: bool) -> Result<(), String> {
+        self.0
+            .set_value(u8::from(high))
+            .map_err(|e| format!("setting the release line: {e}"))
     }
 }
 
@@ -50,9 +91,10 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mesh = Mesh::join(node::SAFETY, instance, &cfg.mesh)?;
     let mut brake = match cfg.safety.brake {
         Backend::Sim => BrakeLine::Sim(mesh.sealed_publisher::<SimBrake>(&key)?),
-        Backend::Hardware => {
-            return Err("safety.brake = \"hardware\": the GPIO brake output is not in this build yet; use \"sim\"".into())
-        }
+        Backend::Hardware => BrakeLine::Gpio(
+            CdevRelease::open(&cfg.safety.brake_line)?,
+            KeepAlive::default(),
+        ),
     };
     // Our commands are sealed with the key: another publisher on the drive command (a rogue,
     // a leftover) moves nothing, and cannot keep us out while a slot is free.
@@ -132,7 +174,14 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         };
         let stamp = now_ns();
         drive.publish(cmd, stamp)?;
-        brake.set(out.brake_release, stamp)?;
+        if let Err(e) = brake.set(out.brake_release, stamp) {
+            // Never assume the brakes are released: stop the drives and go (the keep-alive
+            // stops with us, and the brakes engage on the board's own timer).
+            let _ = drive.publish(DriveCommand::default(), now_ns());
+            return Err(
+                format!("brake release line: {e}; drives disabled, supervisor stopping").into(),
+            );
+        }
         status.publish_quiet(
             SafetyStatus {
                 header: Header::default(),

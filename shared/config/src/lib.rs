@@ -408,6 +408,32 @@ pub struct SafetyConfig {
     pub user_absent_s: f64,
     /// Brake-release output: `sim` (the plant's brake line) or `hardware` (GPIO).
     pub brake: Backend,
+    /// The brake-release line on the board, for `brake = "hardware"`.
+    pub brake_line: BrakeLineConfig,
+}
+
+/// `[safety.brake_line]`: the release line is a keep-alive square wave into a retriggerable
+/// monostable that enables the brake coil (deploy/README.md, "The brake line").
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BrakeLineConfig {
+    /// GPIO character device.
+    pub gpiochip: String,
+    /// Line offset of the release output.
+    pub release_line: u32,
+    /// The monostable's pulse width on the board [ms]: the brakes engage this long after the
+    /// last rising edge. The loop makes one every two periods, so it must be longer than that.
+    pub pulse_ms: f64,
+}
+
+impl Default for BrakeLineConfig {
+    fn default() -> Self {
+        BrakeLineConfig {
+            gpiochip: "/dev/gpiochip4".into(),
+            release_line: 26,
+            pulse_ms: 6.0,
+        }
+    }
 }
 
 impl Default for SafetyConfig {
@@ -432,6 +458,7 @@ impl Default for SafetyConfig {
             contact_pressure: 50.0,
             user_absent_s: 1.0,
             brake: Backend::Sim,
+            brake_line: BrakeLineConfig::default(),
         }
     }
 }
@@ -888,6 +915,27 @@ impl Config {
             );
         }
 
+        let b = &f.brake_line;
+        c.range("safety.brake_line.pulse_ms", b.pulse_ms, 1.0, 50.0);
+        if b.pulse_ms.is_finite() && period_ms.is_finite() && b.pulse_ms <= 2.0 * period_ms {
+            c.fail(
+                "safety.brake_line.pulse_ms",
+                format!(
+                    "= {} must be longer than two control periods ({:.2} ms at mesh.rate_hz = {}): \
+                     the release line makes a rising edge every two periods",
+                    b.pulse_ms,
+                    2.0 * period_ms,
+                    m.rate_hz
+                ),
+            );
+        }
+        if b.gpiochip.is_empty() {
+            c.fail(
+                "safety.brake_line.gpiochip",
+                "must name a GPIO character device".into(),
+            );
+        }
+
         let o = &self.motor;
         if o.interface.is_empty() || o.interface.len() > 15 {
             c.fail(
@@ -1054,6 +1102,22 @@ mod tests {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/config/qolo.toml");
         let text = std::fs::read_to_string(path).unwrap();
         assert_eq!(Config::from_toml_str(&text).unwrap(), Config::default());
+    }
+
+    #[test]
+    fn a_brake_pulse_the_loop_cannot_keep_up_is_refused() {
+        // 400 Hz: a rising edge every 5 ms, so a 5 ms pulse would let the brakes chatter
+        let e = err("[safety.brake_line]\npulse_ms = 5.0\n");
+        assert_eq!(e.key, "safety.brake_line.pulse_ms");
+        assert!(e.rule.contains("two control periods"), "{e}");
+        let e = err("[safety.brake_line]\npulse_ms = nan\n");
+        assert_eq!(e.key, "safety.brake_line.pulse_ms");
+        assert!(Config::from_toml_str("[safety.brake_line]\npulse_ms = 5.1\n").is_ok());
+        let e = err("[mesh]\nrate_hz = 200.0\n");
+        assert_eq!(
+            e.key, "safety.brake_line.pulse_ms",
+            "6 ms is too short at 200 Hz"
+        );
     }
 
     #[test]
