@@ -237,6 +237,10 @@ pub fn run(args: UpArgs) -> ExitCode {
             .try_clone()
             .map_err(|e| format!("{}: {e}", log.display()))?;
         let mut cmd = Command::new(bins.join(format!("qolo-{name}")));
+        // Our children answer to us, not to a service manager that may have started us.
+        for k in ["NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID"] {
+            cmd.env_remove(k);
+        }
         cmd.env("QOLO_INSTANCE", &instance)
             .stdin(Stdio::null())
             .stdout(out)

@@ -128,6 +128,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         torso.wait(Duration::from_millis(50));
         let now = now_ns();
         if let Some(rx) = torso.latest() {
+            stats.started(now, cfg.mesh.period_ns());
             let t = rx.msg;
             if rx.restarted {
                 tracing::warn!("sensors restarted");

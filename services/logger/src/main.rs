@@ -186,6 +186,7 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
                 }
             }
         }
+        stats.deadline_misses = tick.misses();
         stats.cycle(now_ns().saturating_sub(now));
         heartbeat.maybe_send(now_ns(), if writer.is_some() { 1 } else { 2 }, &mut stats);
     }

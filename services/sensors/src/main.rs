@@ -91,6 +91,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                     let sw = acq.switches(&l, now);
                     switches_tx.publish_quiet(sw, now)?;
                 }
+                stats.started(now, cfg.mesh.period_ns());
                 stats.cycle(now_ns().saturating_sub(now));
             }
             None => {
@@ -138,6 +139,7 @@ fn run_hardware(
     tracing::info!("sensors running (ADS1256 x{} over spidev)", s.adc.chips());
     while mesh.running() {
         let now = now_ns();
+        stats.started(now, cfg.mesh.period_ns());
         let swept = match adc.as_mut() {
             Some(a) => a.sweep(),
             None => Err("ADC not started".into()),

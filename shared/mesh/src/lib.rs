@@ -15,6 +15,7 @@ pub mod credentials;
 pub mod freshness;
 pub mod launch;
 pub mod mesh;
+pub mod notify;
 pub mod stats;
 
 pub use clock::{now_ns, Tick};
@@ -31,6 +32,7 @@ pub use mesh::{
     cleanup_dead_nodes, instance_config, latch_file, live_nodes, remove_instance_leftovers,
     validate_instance, Mesh, MeshError, Pub, ServiceOwner, Sub,
 };
+pub use notify::ServiceManager;
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};
 
 /// Sets up tracing to stderr, filtered by `QOLO_LOG` (default `info`), each line tagged with the

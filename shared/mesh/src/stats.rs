@@ -1,6 +1,7 @@
 //! Loop statistics, latency histogram and the heartbeat.
 
 use crate::mesh::{Mesh, MeshError, Pub};
+use crate::notify::ServiceManager;
 use qolo_msg::{fixed_str, Header, Heartbeat};
 
 /// Log-linear latency histogram with fixed storage (no allocation in the loop): 1 us buckets
@@ -86,11 +87,21 @@ pub struct LoopStats {
     window_sum_ns: u64,
     window_n: u64,
     window_max_ns: u64,
+    last_start_ns: u64,
     /// Latency from the torso sample to this process's output.
     pub latency: LatencyHistogram,
 }
 
 impl LoopStats {
+    /// Counts the cycle that starts at `start_ns` as late if more than two periods passed
+    /// since the previous one (for loops woken by their input rather than by a `Tick`).
+    pub fn started(&mut self, start_ns: u64, period_ns: u64) {
+        if self.last_start_ns != 0 && start_ns > self.last_start_ns.saturating_add(2 * period_ns) {
+            self.deadline_misses += 1;
+        }
+        self.last_start_ns = start_ns;
+    }
+
     /// Records the work time of one cycle [ns].
     pub fn cycle(&mut self, work_ns: u64) {
         self.cycles += 1;
@@ -106,16 +117,29 @@ pub struct HeartbeatTx {
     node: [u8; qolo_msg::NODE_NAME_LEN],
     period_ns: u64,
     next_ns: u64,
+    /// READY and the watchdog kicks ride on the heartbeat: both come from the loop itself.
+    manager: ServiceManager,
 }
 
 impl HeartbeatTx {
     /// A heartbeat publisher for this node.
     pub fn new(mesh: &Mesh, rate_hz: f64) -> Result<HeartbeatTx, MeshError> {
+        let period_ns = (1e9 / rate_hz) as u64;
+        let manager = ServiceManager::from_env();
+        if let Some(w) = manager.watchdog_ns().filter(|w| *w < 3 * period_ns) {
+            tracing::warn!(
+                "WatchdogSec= ({} ms) is under three heartbeat periods ({} ms): one late \
+                 heartbeat window and systemd restarts us",
+                w / 1_000_000,
+                3 * period_ns / 1_000_000
+            );
+        }
         Ok(HeartbeatTx {
             publisher: mesh.publisher::<Heartbeat>()?,
             node: fixed_str(mesh.name()),
-            period_ns: (1e9 / rate_hz) as u64,
+            period_ns,
             next_ns: 0,
+            manager,
         })
     }
 
@@ -140,6 +164,7 @@ impl HeartbeatTx {
             latency_max_ns: stats.latency.max_ns(),
             latency_count: stats.latency.count(),
         };
+        self.manager.window(stats.window_n, stats.deadline_misses);
         stats.window_sum_ns = 0;
         stats.window_n = 0;
         stats.window_max_ns = 0;
