@@ -19,6 +19,7 @@ macro_rules! say_inline {
 }
 
 mod calibrate;
+mod owner;
 mod record;
 mod up;
 mod verdict;
@@ -59,6 +60,10 @@ enum Cmd {
     /// and region bounds, and writes them to calibration.file. Anything wrong leaves the old
     /// file in place and says which posture to repeat.
     Calibrate(calibrate::CalibrateArgs),
+    /// Own the instance on the device (qolo-mesh.service): make the command key once per
+    /// boot, create and hold every service, and tell systemd it is ready. The control
+    /// processes run as their own units around it.
+    Mesh(owner::MeshArgs),
     /// List the shipped scenarios.
     Scenarios,
     /// Validate a config file and say what is wrong, without starting anything.
@@ -138,6 +143,10 @@ fn main() -> ExitCode {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     match cli.cmd {
         Cmd::Up(args) => up::run(args),
+        Cmd::Mesh(args) => {
+            qolo_mesh::init_tracing("mesh");
+            owner::run(args)
+        }
         Cmd::Calibrate(args) => calibrate::run(args),
         Cmd::Clean {
             common,

@@ -262,6 +262,9 @@ pub fn run(args: UpArgs) -> ExitCode {
         if let Some(ft) = &faketime {
             ft.apply(&mut cmd);
         }
+        if args.common.realtime && name != node::SIM {
+            cmd.arg("--realtime");
+        }
         if name == node::SIM {
             if let Some(s) = &args.scenario {
                 cmd.arg("--scenario").arg(s);

@@ -48,6 +48,9 @@ fn main() -> ExitCode {
         None => {
             let cfg = load_or_exit(&cli.common, "qolo-intent");
             qolo_mesh::init_tracing(node::INTENT);
+            if cli.common.realtime {
+                qolo_mesh::config::realtime(node::INTENT, &cfg);
+            }
             match run(&cfg, &cli.common.instance) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {

@@ -28,6 +28,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let cfg = load_or_exit(&cli.common, "qolo-logger");
     qolo_mesh::init_tracing(node::LOGGER);
+    if cli.common.realtime {
+        qolo_mesh::config::realtime(node::LOGGER, &cfg);
+    }
     match run(&cfg, &cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

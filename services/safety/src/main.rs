@@ -21,7 +21,7 @@ struct Cli {
 /// The brake-release output line.
 enum BrakeLine {
     /// The plant's brake line over `qolo/sim/brake`.
-    Sim(Pub<SimBrake>),
+    Sim(Box<Pub<SimBrake>>),
     /// The board's release line: a keep-alive square wave (`qolo_safety::brake`).
     Gpio(CdevRelease, KeepAlive),
 }
@@ -90,7 +90,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SAFETY, instance, &cfg.mesh)?;
     let mut brake = match cfg.safety.brake {
-        Backend::Sim => BrakeLine::Sim(mesh.sealed_publisher::<SimBrake>(&key)?),
+        Backend::Sim => BrakeLine::Sim(Box::new(mesh.sealed_publisher::<SimBrake>(&key)?)),
         Backend::Hardware => BrakeLine::Gpio(
             CdevRelease::open(&cfg.safety.brake_line)?,
             KeepAlive::default(),

@@ -51,6 +51,54 @@ pub struct Config {
     pub sim: SimConfig,
     /// MCAP logger.
     pub logger: LoggerConfig,
+    /// Scheduling of the control chain, for processes started with `--realtime`.
+    pub realtime: RealtimeConfig,
+}
+
+/// `[realtime]`: what a process started with `--realtime` (the device's units) asks of the
+/// kernel. One that is refused says so once and runs on at normal priority.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// Lock all memory (mlockall): no page fault in the loops.
+    pub lock_memory: bool,
+    /// CPUs of the control chain (sensors, intent, safety, motor); empty: any CPU.
+    pub cpus: Vec<usize>,
+    /// SCHED_FIFO priority of sensors (1..99; the chain rises downstream, so a sample on
+    /// its way out is never preempted by the acquisition of the next one).
+    pub sensors_priority: i32,
+    /// SCHED_FIFO priority of intent.
+    pub intent_priority: i32,
+    /// SCHED_FIFO priority of safety.
+    pub safety_priority: i32,
+    /// SCHED_FIFO priority of motor (the wheel bus keeps the tightest deadline).
+    pub motor_priority: i32,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        RealtimeConfig {
+            lock_memory: true,
+            cpus: vec![2, 3],
+            sensors_priority: 70,
+            intent_priority: 71,
+            safety_priority: 72,
+            motor_priority: 73,
+        }
+    }
+}
+
+impl RealtimeConfig {
+    /// The SCHED_FIFO priority of process `node`, if it is part of the control chain.
+    pub fn priority_of(&self, node: &str) -> Option<i32> {
+        match node {
+            "sensors" => Some(self.sensors_priority),
+            "intent" => Some(self.intent_priority),
+            "safety" => Some(self.safety_priority),
+            "motor" => Some(self.motor_priority),
+            _ => None,
+        }
+    }
 }
 
 /// `[mesh]`
@@ -703,6 +751,20 @@ impl Config {
         c.range("mesh.rate_hz", m.rate_hz, 50.0, 1000.0);
         c.range("mesh.heartbeat_hz", m.heartbeat_hz, 1.0, 50.0);
         c.range("mesh.open_timeout_s", m.open_timeout_s, 0.1, 60.0);
+        let r = &self.realtime;
+        for (key, p) in [
+            ("realtime.sensors_priority", r.sensors_priority),
+            ("realtime.intent_priority", r.intent_priority),
+            ("realtime.safety_priority", r.safety_priority),
+            ("realtime.motor_priority", r.motor_priority),
+        ] {
+            if !(1..=99).contains(&p) {
+                c.fail(key, format!("must be a SCHED_FIFO priority within [1, 99], got {p}"));
+            }
+        }
+        if let Some(cpu) = r.cpus.iter().find(|c| **c >= 1024) {
+            c.fail("realtime.cpus", format!("CPU numbers are below 1024, got {cpu}"));
+        }
 
         let s = &self.sensors;
         c.range("sensors.debounce_ms", s.debounce_ms, 0.0, 100.0);

@@ -13,6 +13,10 @@ pub struct CommonArgs {
     /// or '-').
     #[arg(long, env = "QOLO_INSTANCE", default_value = "qolo", value_parser = parse_instance)]
     pub instance: String,
+    /// Real-time scheduling from [realtime]: locked memory, the chain's CPUs, SCHED_FIFO (the
+    /// device's units pass it). What the kernel refuses is said once; the process runs on.
+    #[arg(long, env = "QOLO_REALTIME")]
+    pub realtime: bool,
 }
 
 /// The instance name is checked when the command line is read, before anything is created.
@@ -75,6 +79,9 @@ pub fn service_main(
 ) -> std::process::ExitCode {
     let cfg = load_or_exit(args, program);
     crate::init_tracing(node);
+    if args.realtime {
+        realtime(node, &cfg);
+    }
     match run(&cfg, &args.instance) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -82,4 +89,16 @@ pub fn service_main(
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// Applies `[realtime]` to this process, saying once what was refused and what was granted.
+pub fn realtime(node: &str, cfg: &Config) {
+    for line in crate::realtime::apply(node, &cfg.realtime) {
+        tracing::warn!("realtime: {line}");
+    }
+    let (policy, priority) = crate::realtime::current();
+    tracing::info!(
+        "scheduling: {} priority {priority}",
+        if policy == libc::SCHED_FIFO { "SCHED_FIFO" } else { "normal" }
+    );
 }

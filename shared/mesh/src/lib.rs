@@ -4,8 +4,9 @@
 //! table in `qolo-msg`, and runs its loop until [`Mesh::running`] turns false (SIGINT/SIGTERM).
 //! Consumers sleep in [`Sub::wait`] until the producer notifies, so nothing polls; producers pace
 //! themselves with [`Tick`], which sleeps to absolute monotonic deadlines.
-// Two unsafe calls in the whole runtime: borrowing the listener's fd for ppoll (mesh.rs), and
-// the pre-exec hook that ties a child to its launcher (launch.rs).
+// The unsafe calls of the runtime: borrowing the listener's fd for ppoll (mesh.rs), the
+// pre-exec hook that ties a child to its launcher (launch.rs), and the scheduler calls that
+// libc alone offers (realtime.rs).
 #![deny(unsafe_code)]
 #![deny(missing_docs)]
 
@@ -16,6 +17,7 @@ pub mod freshness;
 pub mod launch;
 pub mod mesh;
 pub mod notify;
+pub mod realtime;
 pub mod stats;
 
 pub use clock::{now_ns, Tick};
@@ -35,17 +37,34 @@ pub use mesh::{
 pub use notify::ServiceManager;
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};
 
-/// Sets up tracing to stderr, filtered by `QOLO_LOG` (default `info`), each line tagged with the
-/// node name so that the merged output of `qolo up` stays readable.
+/// Sets up tracing, filtered by `QOLO_LOG` (default `info`). Under systemd (stderr connected
+/// to the journal: `$JOURNAL_STREAM`) records go to the journal with their fields, under the
+/// process's name (`SYSLOG_IDENTIFIER`, beside the unit systemd adds). Otherwise lines go to
+/// stderr, tagged with the node name so that the merged output of `qolo up` stays readable,
+/// and coloured only on a terminal: a log file gets no escape codes.
 pub fn init_tracing(node: &str) {
+    use std::io::IsTerminal;
+    use tracing_subscriber::prelude::*;
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_env("QOLO_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .compact()
-        .try_init();
+    let journal = std::env::var_os("JOURNAL_STREAM")
+        .is_some()
+        .then(|| tracing_journald::layer().ok())
+        .flatten()
+        .map(|l| l.with_syslog_identifier(format!("qolo-{node}")));
+    let registry = tracing_subscriber::registry().with(filter);
+    let _ = match journal {
+        Some(j) => registry.with(j).try_init(),
+        None => registry
+            .with(
+                tracing_subscriber::fmt::layer()
+                    .with_writer(std::io::stderr)
+                    .with_target(false)
+                    .with_ansi(std::io::stderr().is_terminal())
+                    .compact(),
+            )
+            .try_init(),
+    };
     // iceoryx2's own logger speaks at warn about using its default config; keep it to errors.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     tracing::debug!(node, "tracing ready");
