@@ -251,8 +251,38 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
 }
 
 /// Writes the latched faults atomically (a crash mid-write must leave the old value).
+/// Readable and writable by the services' user and group only (0660).
 fn save_latched(path: &std::path::Path, bits: u32) -> std::io::Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, format!("{bits}\n"))?;
+    let _ = std::fs::remove_file(&tmp);
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o660)
+        .open(&tmp)?;
+    f.write_all(format!("{bits}\n").as_bytes())?;
+    f.sync_all()?;
     std::fs::rename(&tmp, path)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn latched_faults_are_kept_for_the_group_only_and_replaced_whole() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("qolo-latch-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("latched");
+        // a leftover temporary file of a crash mid-write does not stop the next save
+        std::fs::write(path.with_extension("tmp"), "garbage").unwrap();
+        super::save_latched(&path, 64).unwrap();
+        super::save_latched(&path, 65).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "65\n");
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode & 0o007, 0, "{mode:o}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

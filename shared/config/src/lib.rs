@@ -759,11 +759,17 @@ impl Config {
             ("realtime.motor_priority", r.motor_priority),
         ] {
             if !(1..=99).contains(&p) {
-                c.fail(key, format!("must be a SCHED_FIFO priority within [1, 99], got {p}"));
+                c.fail(
+                    key,
+                    format!("must be a SCHED_FIFO priority within [1, 99], got {p}"),
+                );
             }
         }
         if let Some(cpu) = r.cpus.iter().find(|c| **c >= 1024) {
-            c.fail("realtime.cpus", format!("CPU numbers are below 1024, got {cpu}"));
+            c.fail(
+                "realtime.cpus",
+                format!("CPU numbers are below 1024, got {cpu}"),
+            );
         }
 
         let s = &self.sensors;

@@ -99,6 +99,10 @@ pub fn realtime(node: &str, cfg: &Config) {
     let (policy, priority) = crate::realtime::current();
     tracing::info!(
         "scheduling: {} priority {priority}",
-        if policy == libc::SCHED_FIFO { "SCHED_FIFO" } else { "normal" }
+        if policy == libc::SCHED_FIFO {
+            "SCHED_FIFO"
+        } else {
+            "normal"
+        }
     );
 }

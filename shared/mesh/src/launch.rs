@@ -28,11 +28,13 @@ impl InstanceLock {
         crate::mesh::validate_instance(instance)?;
         let path = lock_path(instance);
         let what = |e: &dyn std::fmt::Display| format!("lock {}: {e}", path.display());
+        use std::os::unix::fs::OpenOptionsExt;
         let file = File::options()
             .read(true)
             .write(true)
             .create(true)
             .truncate(false)
+            .mode(0o660)
             .open(&path)
             .map_err(|e| what(&e))?;
         let mut file =

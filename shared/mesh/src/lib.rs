@@ -32,7 +32,7 @@ pub use launch::{
 };
 pub use mesh::{
     cleanup_dead_nodes, instance_config, latch_file, live_nodes, remove_instance_leftovers,
-    validate_instance, Mesh, MeshError, Pub, ServiceOwner, Sub,
+    restrict_instance_files, validate_instance, Mesh, MeshError, Pub, ServiceOwner, Sub,
 };
 pub use notify::ServiceManager;
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};

@@ -136,6 +136,26 @@ fn instance_files(instance: &str) -> Vec<std::path::PathBuf> {
     out
 }
 
+/// Takes every permission for others off the instance's iceoryx2 files: iceoryx2 0.10 makes
+/// its shared management segment 0666 whatever the umask. The services' processes run as one
+/// user and group (`qolo` on the device), which keep what they had. Returns the files changed.
+pub fn restrict_instance_files(instance: &str) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    instance_files(instance)
+        .iter()
+        .filter(|p| {
+            let Ok(meta) = std::fs::symlink_metadata(p) else {
+                return false;
+            };
+            let mode = meta.permissions().mode() & 0o7777;
+            meta.is_file()
+                && mode & 0o007 != 0
+                && std::fs::set_permissions(p, std::fs::Permissions::from_mode(mode & !0o007))
+                    .is_ok()
+        })
+        .count()
+}
+
 /// Once no process of the instance is left, removes every file iceoryx2 keeps
 /// for it, so that a finished run leaves nothing in /dev/shm and the next one starts from
 /// nothing half-made. The latch file is not touched (faults clear by reset or reboot only).
@@ -307,6 +327,7 @@ impl Mesh {
             held: Vec::new(),
         };
         qolo_msg::visit_all(&mut c)?;
+        restrict_instance_files(&self.instance);
         Ok(ServiceOwner { _pubsub: c.held })
     }
 

@@ -43,6 +43,10 @@ impl ServiceManager {
     ) -> ServiceManager {
         let socket = notify_socket.filter(|s| !s.is_empty()).and_then(|path| {
             let sock = UnixDatagram::unbound().ok()?;
+            // Never wait for the service manager: a busy one whose queue is full would
+            // otherwise stall the control loop in `send` (seen in the device test). A kick
+            // that cannot go now is dropped; the next window sends another.
+            sock.set_nonblocking(true).ok()?;
             let connected = match path.strip_prefix('@') {
                 // an abstract socket: '@' stands for the leading NUL
                 Some(name) => {
@@ -151,6 +155,21 @@ mod tests {
         assert_eq!(sm.window(0, 10), None);
         // back on time: kicks again
         assert_eq!(sm.window(40, 9), Some("WATCHDOG=1"));
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn a_service_manager_that_does_not_read_never_blocks_the_loop() {
+        let (_l, path, dir) = listener();
+        let mut sm = ServiceManager::from_vars(Some(&path), Some("1000000"), None, 1);
+        let t = std::time::Instant::now();
+        // far more than a datagram queue holds, none read
+        let sent = (0..10_000).filter(|_| sm.window(40, 0).is_some()).count();
+        assert!(
+            sent < 10_000,
+            "the queue never filled: the test proves nothing"
+        );
+        assert!(t.elapsed() < Duration::from_secs(5));
         let _ = std::fs::remove_dir_all(dir);
     }
 

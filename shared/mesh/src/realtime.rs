@@ -100,6 +100,9 @@ mod tests {
         };
         let child = std::thread::spawn(move || apply("sensors", &cfg));
         let lines = child.join().unwrap();
-        assert!(lines.iter().any(|l| l.contains("CPU affinity [1023]")), "{lines:?}");
+        assert!(
+            lines.iter().any(|l| l.contains("CPU affinity [1023]")),
+            "{lines:?}"
+        );
     }
 }
