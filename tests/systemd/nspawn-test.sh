@@ -1,0 +1,165 @@
+#!/usr/bin/env bash
+# The units of deploy/systemd under a real systemd: boots a minimal Debian tree with systemd as
+# PID 1 in systemd-nspawn (the build machines run no systemd), installs the project in it with
+# deploy/install.sh (the sim backends, vm.toml), starts qolo.target and checks, in the guest:
+# every unit active after READY, no watchdog restarts while healthy, `kill -9` of the motor
+# and `kill -STOP` of the supervisor restarted by systemd (the second by its watchdog), the
+# mesh back, the base never commanded meanwhile, a clean stop, install.sh idempotent and
+# --uninstall. What the guest printed is in target/systemd/out/.
+#
+#   tests/systemd/nspawn-test.sh        (needs the workspace binaries built: debug)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+ROOT_DIR=$PWD
+BIN=${QOLO_BIN_DIR:-$ROOT_DIR/target/debug}
+WORK=$ROOT_DIR/target/systemd
+TREE=$WORK/root
+OUT=$WORK/out
+MIRROR=${MIRROR:-http://deb.debian.org/debian}
+for b in qolo qolo-sim qolo-sensors qolo-intent qolo-safety qolo-motor qolo-logger; do
+  [[ -x $BIN/$b ]] || { echo "nspawn-test: $BIN/$b missing: cargo build --workspace --bins first" >&2; exit 2; }
+done
+need=()
+command -v debootstrap >/dev/null || need+=(debootstrap)
+command -v systemd-nspawn >/dev/null || need+=(systemd-container)
+if ((${#need[@]})); then
+  echo "nspawn-test: installing ${need[*]}"
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
+fi
+t0=$SECONDS
+# The tree is made once and reused (target/ is not in git; CI makes it anew).
+if [[ ! -f $TREE/.tree-done ]]; then
+  rm -rf "$TREE" && mkdir -p "$WORK"
+  echo "nspawn-test: debootstrap bookworm (about a minute)"
+  debootstrap --variant=minbase --include=systemd,systemd-sysv,dbus,procps \
+    bookworm "$TREE" "$MIRROR" > "$WORK/debootstrap.log" 2>&1 \
+    || { tail -20 "$WORK/debootstrap.log" >&2; exit 1; }
+  echo qolo-test > "$TREE/etc/hostname"
+  # a volatile journal: each boot's starts empty
+  mkdir -p "$TREE/etc/systemd/journald.conf.d"
+  printf '[Journal]\nStorage=volatile\n' > "$TREE/etc/systemd/journald.conf.d/volatile.conf"
+  touch "$TREE/.tree-done"
+  echo "nspawn-test: tree made in $((SECONDS - t0)) s"
+fi
+rm -rf "$OUT" && mkdir -p "$OUT" "$TREE/out" "$TREE/work"
+# Undo what an earlier run installed in the tree, so that this run installs afresh.
+rm -rf "$TREE"/etc/systemd/system/qolo* "$TREE"/usr/local/bin/qolo* "$TREE"/etc/qolo "$TREE"/var/lib/qolo
+rm -f "$TREE"/etc/systemd/system/multi-user.target.wants/qolo.target
+rm -f "$TREE"/etc/systemd/system/multi-user.target.wants/guest-checks.service
+
+cat > "$TREE/usr/local/sbin/guest-checks" <<GUEST
+#!/bin/bash
+# Runs in the guest, as a unit of its own, once the system is up.
+exec > /out/result.log 2>&1
+SRC=$ROOT_DIR
+BIN=$BIN
+GUEST
+cat >> "$TREE/usr/local/sbin/guest-checks" <<'GUEST'
+set -u
+ok() { echo "CHECK ok    $*"; }
+bad() { echo "CHECK FAIL  $*"; FAILED=1; }
+FAILED=0
+CHAIN="qolo-mesh qolo-sim qolo-logger qolo-sensors qolo-intent qolo-safety qolo-motor"
+pid() { systemctl show -p MainPID --value "$1.service"; }
+restarts() { systemctl show -p NRestarts --value "$1.service"; }
+all_active() { for u in $CHAIN; do systemctl is-active -q "$u.service" || return 1; done; }
+wait_active() { for _ in $(seq 1 "$1"); do all_active && return 0; sleep 0.5; done; return 1; }
+systemctl --version | head -1
+systemctl is-system-running --wait
+# 1. install, as deploy/README.md says, with the sim and the VM's timing budget
+cd "$SRC"
+deploy/install.sh --bin-dir "$BIN" --config deploy/config/vm.toml --sim --start && ok "install.sh" || bad "install.sh exit $?"
+getent passwd qolo >/dev/null && ok "user qolo exists" || bad "no user qolo"
+for u in qolo.target $CHAIN; do
+  f=/etc/systemd/system/$u; [[ $u == *.target ]] || f=$f.service
+  systemd-analyze verify "$f" > /out/verify-$u.txt 2>&1 && ok "systemd-analyze verify $u" \
+    || { bad "systemd-analyze verify $u"; cat /out/verify-$u.txt; }
+done
+# 2. up: every unit active (Type=notify: active only after its READY)
+wait_active 60 && ok "qolo.target: every unit active" || bad "not all active: $(systemctl is-active $CHAIN | tr '\n' ' ')"
+systemctl status 'qolo*' --no-pager -l > /out/status-up.txt 2>&1
+for u in $CHAIN; do
+  [[ $(systemctl show -p StatusErrno --value $u.service) == 0 ]] || bad "$u StatusErrno"
+  [[ $(systemctl show -p WatchdogUSec --value $u.service) == 1s ]] || bad "$u watchdog $(systemctl show -p WatchdogUSec --value $u.service)"
+  [[ $(systemctl show -p User --value $u.service) == qolo ]] || bad "$u not run as qolo"
+done
+# healthy loops kick their watchdogs: 5 s (five watchdog periods) without a restart
+sleep 5
+for u in $CHAIN; do [[ $(restarts $u) == 0 ]] || bad "$u restarted $(restarts $u) times while healthy"; done
+all_active && ok "5 s healthy: no restarts, every watchdog fed" || bad "a unit fell over while healthy"
+# what the supervisor commanded meanwhile: nobody leaned, so the base stays disarmed
+# 3. kill -9 of the motor: systemd restarts it, nothing else goes down
+p=$(pid qolo-motor); kill -9 "$p"; sleep 3
+[[ $(pid qolo-motor) != "$p" && $(restarts qolo-motor) == 1 ]] && ok "motor killed (pid $p): restarted as pid $(pid qolo-motor)" || bad "motor not restarted: pid $(pid qolo-motor), restarts $(restarts qolo-motor)"
+for u in qolo-mesh qolo-sim qolo-sensors qolo-intent qolo-safety; do
+  [[ $(restarts $u) == 0 ]] || bad "$u restarted when the motor died"
+done
+# 4. kill -STOP of the supervisor: its loop stops kicking, the watchdog fires, it comes back
+p=$(pid qolo-safety); kill -STOP "$p"; sleep 4
+journalctl -b -u qolo-safety.service --no-pager | grep -q "Watchdog timeout" && ok "supervisor stopped (pid $p): watchdog timeout" || bad "no watchdog timeout for the stopped supervisor"
+[[ $(pid qolo-safety) != "$p" ]] && ok "supervisor restarted as pid $(pid qolo-safety)" || bad "supervisor not restarted"
+# 5. the mesh recovers: all active, and stays so
+wait_active 20 && sleep 3 && all_active && ok "mesh recovered: every unit active" || bad "mesh did not recover: $(systemctl is-active $CHAIN | tr '\n' ' ')"
+systemctl status 'qolo*' --no-pager -l > /out/status-after.txt 2>&1
+# 6. the base never moved: every drive command the logger recorded came from a disarmed
+#    supervisor (the sim's user sits relaxed), seen in the supervisor's own journal
+journalctl -b -u qolo-safety.service -o verbose --no-pager | grep -E '^ *(F_)?STATE=' | sort | uniq -c > /out/states.txt
+grep -qE '(F_)?STATE=Inhibited' /out/states.txt || bad "no supervisor state in the journal: $(cat /out/states.txt)"
+grep -qE 'STATE=(Arming|Armed|Stopping)' /out/states.txt && bad "the supervisor armed: $(cat /out/states.txt)" || ok "the supervisor stayed inhibited: $(tr -s ' \n' ' ' < /out/states.txt)"
+# the realtime requests and what the kernel said to them, once per process
+journalctl -b -u 'qolo*' --no-pager | grep -E "realtime:|scheduling:" > /out/realtime.txt || true
+# logs: journald, per unit, no escape codes
+journalctl -b -u 'qolo*' --no-pager -o short-monotonic > /out/journal.txt
+grep -q $'\x1b\[' /out/journal.txt && bad "escape codes in the journal" || ok "journal without escape codes"
+journalctl -b -u qolo-safety.service -o verbose --no-pager | grep -q "SYSLOG_IDENTIFIER=qolo-safety" && ok "journal records carry SYSLOG_IDENTIFIER=qolo-safety" || bad "no SYSLOG_IDENTIFIER"
+# modes: what the services made is for the qolo user and group alone
+find /dev/shm /tmp/iceoryx2 -name 'iox2_qolo_*' -perm /o=rwx > /out/open-to-others.txt
+[[ ! -s /out/open-to-others.txt ]] && ok "no iceoryx2 file open to others" || bad "open to others: $(head -3 /out/open-to-others.txt)"
+stat -c '%a %U:%G %n' /run/qolo/credentials /run/qolo/credentials/qolo-command-key /dev/shm/qolo_qolo* 2>&1 | tee /out/modes.txt
+# 7. a clean stop of the whole target
+systemctl stop qolo.target; sleep 1
+for u in $CHAIN; do systemctl is-active -q $u.service && bad "$u still active after stop"; done
+ok "qolo.target stopped"
+# 8. install.sh again changes nothing that runs; --uninstall removes it
+deploy/install.sh --bin-dir "$BIN" --sim > /out/install-again.txt 2>&1 && ok "install.sh is idempotent" || bad "second install.sh failed"
+deploy/install.sh --uninstall > /out/uninstall.txt 2>&1 && [[ ! -e /etc/systemd/system/qolo.target ]] && ok "install.sh --uninstall" || bad "--uninstall"
+echo "FAILED=$FAILED"
+echo TEST-DONE
+sync
+systemctl poweroff
+GUEST
+chmod +x "$TREE/usr/local/sbin/guest-checks"
+# not named qolo-*: the services' drop-in (PartOf=qolo.target) must not apply to it
+cat > "$TREE/etc/systemd/system/guest-checks.service" <<'EOF'
+[Unit]
+Description=the qolo systemd checks
+After=multi-user.target
+[Service]
+Type=simple
+ExecStart=/usr/local/sbin/guest-checks
+[Install]
+WantedBy=multi-user.target
+EOF
+ln -sf /etc/systemd/system/guest-checks.service "$TREE/etc/systemd/system/multi-user.target.wants/guest-checks.service"
+
+tb=$SECONDS
+# --register=no/--keep-unit: no machined or D-Bus on the host (its PID 1 is not systemd).
+timeout 300 systemd-nspawn -q -b -D "$TREE" --register=no --keep-unit --console=pipe \
+  --bind="$OUT":/out --bind-ro="$ROOT_DIR" < /dev/null > "$WORK/console.log" 2>&1 \
+  || echo "nspawn-test: nspawn exit $?"
+# left behind when the host's /run is no tmpfs
+rm -rf /run/systemd/nspawn/propagate/"$(basename "$TREE")"
+echo "nspawn-test: boot, checks and poweroff took $((SECONDS - tb)) s"
+if ! grep -q '^TEST-DONE' "$OUT/result.log" 2>/dev/null; then
+  echo "nspawn-test: the guest did not finish" >&2
+  tail -n 40 "$WORK/console.log" "$OUT/result.log" >&2 || true
+  exit 1
+fi
+grep '^CHECK' "$OUT/result.log"
+if grep -q '^FAILED=0' "$OUT/result.log"; then
+  echo "nspawn-test: all checks passed"
+else
+  echo "nspawn-test: FAILED (the guest's output is in $OUT)" >&2
+  cat "$OUT/result.log" >&2
+  exit 1
+fi
