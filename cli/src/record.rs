@@ -65,6 +65,8 @@ pub struct Recorder {
     pub watchdog_onsets: Vec<u64>,
     /// Newest heartbeat per node.
     pub heartbeats: BTreeMap<String, Heartbeat>,
+    /// Every heartbeat's allocation count, with the scenario time it was received at.
+    pub allocations: Vec<AllocationSample>,
     /// Per node: the pid of its newest heartbeat and when we received it.
     pub heartbeat_seen: BTreeMap<String, (u32, std::time::Instant)>,
     /// Distance from the measured wheel speeds, as the device itself knows it [m].
@@ -98,6 +100,7 @@ impl Recorder {
             commanded: Vec::new(),
             watchdog_onsets: Vec::new(),
             heartbeats: BTreeMap::new(),
+            allocations: Vec::new(),
             heartbeat_seen: BTreeMap::new(),
             odometry_m: 0.0,
             refused_max: 0,
@@ -195,7 +198,18 @@ impl Recorder {
         });
         let hbs = &mut self.heartbeats;
         let seen = &mut self.heartbeat_seen;
+        let allocs = &mut self.allocations;
+        let t_s = self.truth.last().map(|t| t.t_s);
         self.heartbeat_rx.drain(|m| {
+            if let Some(t_s) = t_s {
+                allocs.push(AllocationSample {
+                    node: m.node_name().to_string(),
+                    t_s,
+                    pid: m.pid,
+                    allocations: m.allocations,
+                    transport: m.transport_allocations,
+                });
+            }
             hbs.insert(m.node_name().to_string(), *m);
             seen.insert(
                 m.node_name().to_string(),
@@ -220,6 +234,7 @@ impl Recorder {
             commanded: std::mem::take(&mut self.commanded),
             watchdog_onsets: std::mem::take(&mut self.watchdog_onsets),
             heartbeats: std::mem::take(&mut self.heartbeats),
+            allocations: std::mem::take(&mut self.allocations),
             rates: std::mem::take(&mut self.rates),
         }
     }
@@ -243,6 +258,23 @@ pub struct Report {
     pub watchdog_onsets: Vec<u64>,
     /// Newest heartbeat per node.
     pub heartbeats: BTreeMap<String, Heartbeat>,
+    /// Every heartbeat's allocation count, with the scenario time it was received at.
+    pub allocations: Vec<AllocationSample>,
     /// Rates per topic.
     pub rates: BTreeMap<&'static str, Rate>,
+}
+
+/// One heartbeat's allocation count.
+#[derive(Debug, Clone)]
+pub struct AllocationSample {
+    /// Node name.
+    pub node: String,
+    /// Scenario time when it was received [s].
+    pub t_s: f64,
+    /// The sender's pid (a restart starts counting anew).
+    pub pid: u32,
+    /// Allocations of the sender since its start, outside iceoryx2.
+    pub allocations: u64,
+    /// Allocations inside iceoryx2 since its start.
+    pub transport: u64,
 }

@@ -531,6 +531,54 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 m <= *max_mps,
             )
         }
+        Assert::NoAllocationsBetween {
+            from_s,
+            to_s,
+            processes,
+        } => {
+            // per process: allocations between its first and last heartbeat in the window,
+            // from one pid; none when a process sent fewer than two, or restarted
+            let per: Vec<Option<(u64, u64)>> = processes
+                .iter()
+                .map(|p| {
+                    let inside: Vec<_> = rec
+                        .allocations
+                        .iter()
+                        .filter(|a| &a.node == p && a.t_s >= *from_s && a.t_s <= *to_s)
+                        .collect();
+                    let (first, last) = (inside.first()?, inside.last()?);
+                    (inside.len() >= 2 && inside.iter().all(|a| a.pid == first.pid)).then(|| {
+                        (
+                            last.allocations.saturating_sub(first.allocations),
+                            last.transport.saturating_sub(first.transport),
+                        )
+                    })
+                })
+                .collect();
+            let m = per
+                .iter()
+                .try_fold(0u64, |acc, d| d.map(|(d, _)| acc.max(d)))
+                .map(|d| d as f64);
+            // what iceoryx2 made meanwhile, for the record (one per loaned sample in 0.10)
+            let each: Vec<String> = processes
+                .iter()
+                .zip(&per)
+                .map(|(p, d)| match d {
+                    Some((d, t)) => format!("{p} {d} (iceoryx2 {t})"),
+                    None => format!("{p} -"),
+                })
+                .collect();
+            out(
+                format!(
+                    "no_allocations_between {from_s}..{to_s} s [{}]",
+                    each.join(", ")
+                ),
+                m,
+                "0".into(),
+                "allocations",
+                m == Some(0.0),
+            )
+        }
         Assert::StaysAtRestAfterFault { fault: i, for_s } => {
             let m = fault(*i).and_then(|f| {
                 // from when the last 2 cm/s of the stop have run out (20 ms at a_stop)

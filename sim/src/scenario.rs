@@ -434,6 +434,16 @@ pub enum Assert {
         /// Limit [m/s].
         max_mps: f64,
     },
+    /// Between scenario times `from_s` and `to_s`, none of `processes` allocates heap memory:
+    /// the allocation count in its heartbeats stays the same (and they come from one run).
+    NoAllocationsBetween {
+        /// From [s].
+        from_s: f64,
+        /// To [s].
+        to_s: f64,
+        /// Node names (sensors, intent, safety, motor: the processes that count).
+        processes: Vec<String>,
+    },
 }
 
 fn default_rest_mps() -> f64 {
@@ -729,6 +739,22 @@ impl Scenario {
                     finite_in(&format!("assert[{i}].from_s"), *from_s, 0.0, self.duration_s)?;
                     finite_in(&format!("assert[{i}].to_s"), *to_s, *from_s, self.duration_s)?;
                     finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 5.0)?;
+                }
+                Assert::NoAllocationsBetween { from_s, to_s, processes } => {
+                    finite_in(&format!("assert[{i}].from_s"), *from_s, 0.0, self.duration_s)?;
+                    finite_in(&format!("assert[{i}].to_s"), *to_s, *from_s, self.duration_s)?;
+                    if processes.is_empty() {
+                        return Err(format!("assert[{i}].processes is empty"));
+                    }
+                    if let Some(p) = processes
+                        .iter()
+                        .find(|p| !qolo_msg::node::CONTROL.contains(&p.as_str()))
+                    {
+                        return Err(format!(
+                            "assert[{i}].processes: {p:?} does not count its allocations (only {})",
+                            qolo_msg::node::CONTROL.join(", ")
+                        ));
+                    }
                 }
                 Assert::DeceleratesAfterStale { fault, stream, .. }
                 | Assert::AtRestAfterStale { fault, stream, .. } => {

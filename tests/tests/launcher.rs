@@ -293,6 +293,14 @@ fn bad_scenario_bounds_are_refused_before_the_mesh_starts() {
             "assert[0].for_s",
         ),
         (
+            "kind = 'no_allocations_between'\nfrom_s = 1\nto_s = 2\nprocesses = ['logger']",
+            "assert[0].processes",
+        ),
+        (
+            "kind = 'no_allocations_between'\nfrom_s = 3\nto_s = 2\nprocesses = ['safety']",
+            "assert[0].to_s",
+        ),
+        (
             "kind = 'at_rest_after_stale'\nstream = 'intent'\nmargin_ms = -1",
             "assert[0].margin_ms",
         ),

@@ -205,6 +205,7 @@ scenarios! {
     sensor_stuck_while_driving => "sensor-stuck-while-driving",
     stand_drive_sit => "stand-drive-sit",
     standing_switch_lost_while_driving => "standing-switch-lost-while-driving",
+    steady_drive_allocates_nothing => "steady-drive-allocates-nothing",
     start_order_reversed => "start-order-reversed",
     stop_intent_while_driving => "stop-intent-while-driving",
     stop_logger_while_driving => "stop-logger-while-driving",

@@ -1,6 +1,9 @@
 //! `qolo-intent`: maps every torso sample to a velocity intent. `qolo-intent eval` maps lines
 //! of channel voltages from stdin, for checking and tuning without the mesh.
 
+// Heartbeats carry the allocation count: the steady loop must make none.
+qolo_mesh::count_allocations!();
+
 use clap::{Parser, Subcommand};
 use qolo_config::{CalibrationConfig, IntentConfig, Profile, CHANNELS};
 use qolo_intent::Mapper;

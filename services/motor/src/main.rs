@@ -1,6 +1,9 @@
 //! `qolo-motor`: wheel loop on the CAN bus. Wakes on every drive command; without one it keeps
 //! the bus cycle going at the control period and its own watchdog ramps the wheels to zero.
 
+// Heartbeats carry the allocation count: the steady loop must make none.
+qolo_mesh::count_allocations!();
+
 use clap::Parser;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub, Sub};

@@ -1,6 +1,9 @@
 //! `qolo-safety`: the only process allowed to command motion. Wakes on every intent; without
 //! one it wakes when the last intent goes stale, so a silent upstream is caught within a period.
 
+// Heartbeats carry the allocation count: the steady loop must make none.
+qolo_mesh::count_allocations!();
+
 use clap::Parser;
 use linux_embedded_hal::gpio_cdev;
 use qolo_config::Backend;

@@ -195,7 +195,9 @@ impl EmuChip {
                     }
                 }
                 cmd::RDATA => {
-                    self.out = self.data.to_be_bytes()[1..].to_vec();
+                    // reused, not reallocated: the sim backend's loop allocates nothing
+                    self.out.clear();
+                    self.out.extend_from_slice(&self.data.to_be_bytes()[1..]);
                     self.out_valid_ns = now_ns + u64::from(T6_NS) - 500;
                     self.fresh = false;
                 }
@@ -232,9 +234,11 @@ impl EmuChip {
                         left: b + 1,
                     };
                 } else {
-                    self.out = (first..=first.saturating_add(b))
-                        .map(|r| self.register(r))
-                        .collect();
+                    self.out.clear();
+                    for r in first..=first.saturating_add(b) {
+                        let v = self.register(r);
+                        self.out.push(v);
+                    }
                     self.out_valid_ns = now_ns + u64::from(T6_NS) - 500;
                     self.parse = Parse::Command;
                 }
@@ -380,6 +384,8 @@ impl SpiDevice for EmuSpi {
         let byte_ns = b.byte_ns();
         let mut now = b.now_ns;
         let chip = b.chips.get_mut(self.chip).ok_or(EmuError)?;
+        // kept only for tests that record the wire: empty, it allocates nothing
+        let record = chip.record_wire;
         let mut written = Vec::new();
         for op in ops.iter_mut() {
             match op {
@@ -387,7 +393,9 @@ impl SpiDevice for EmuSpi {
                     for &x in bytes.iter() {
                         now += byte_ns;
                         chip.byte_in(x, now, byte_ns);
-                        written.push(x);
+                        if record {
+                            written.push(x);
+                        }
                     }
                 }
                 Operation::Read(buf) => {
@@ -405,7 +413,9 @@ impl SpiDevice for EmuSpi {
                         now += byte_ns;
                         let w = write.get(i).copied().unwrap_or(0);
                         chip.byte_in(w, now, byte_ns);
-                        written.push(w);
+                        if record {
+                            written.push(w);
+                        }
                     }
                 }
                 Operation::TransferInPlace(buf) => {
@@ -414,7 +424,9 @@ impl SpiDevice for EmuSpi {
                         *x = chip.byte_out(now);
                         now += byte_ns;
                         chip.byte_in(w, now, byte_ns);
-                        written.push(w);
+                        if record {
+                            written.push(w);
+                        }
                     }
                 }
                 Operation::DelayNs(ns) => now += u64::from(*ns),
@@ -423,7 +435,7 @@ impl SpiDevice for EmuSpi {
         // Chip select high resets the serial interface.
         chip.parse = Parse::Command;
         chip.out.clear();
-        if chip.record_wire {
+        if record {
             chip.wire.push(written);
         }
         b.now_ns = now;

@@ -1,6 +1,9 @@
 //! `qolo-sensors`: reads the torso band and the digital inputs at the control rate. With the
 //! sim backend, each sample is what the simulated ADC and GPIO would deliver.
 
+// Heartbeats carry the allocation count: the steady loop must make none.
+qolo_mesh::count_allocations!();
+
 use clap::Parser;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh};

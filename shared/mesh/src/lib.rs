@@ -6,10 +6,11 @@
 //! themselves with [`Tick`], which sleeps to absolute monotonic deadlines.
 // The unsafe calls of the runtime: borrowing the listener's fd for ppoll (mesh.rs), the
 // pre-exec hook that ties a child to its launcher (launch.rs), and the scheduler calls that
-// libc alone offers (realtime.rs).
+// libc alone offers (realtime.rs), and the counting allocator (alloc.rs).
 #![deny(unsafe_code)]
 #![deny(missing_docs)]
 
+pub mod alloc;
 pub mod clock;
 pub mod config;
 pub mod credentials;

@@ -638,8 +638,7 @@ impl<T: Topic> Pub<T> {
     }
 
     fn send(&mut self, msg: T) -> Result<T, MeshError> {
-        self.publisher
-            .send_copy(msg)
+        crate::alloc::transport(|| self.publisher.send_copy(msg))
             .map_err(|e| err(format!("sending on {}", T::SERVICE), e))?;
         Ok(msg)
     }
@@ -733,7 +732,7 @@ impl<T: Topic> Sub<T> {
     /// lost samples). A copy: what was checked is what is used, whatever the sender's memory
     /// holds afterwards.
     fn next_admitted(&mut self) -> Option<(T, (bool, u64))> {
-        while let Ok(Some(sample)) = self.subscriber.receive() {
+        while let Ok(Some(sample)) = crate::alloc::transport(|| self.subscriber.receive()) {
             let msg = *sample.payload();
             if self.admit(&msg) {
                 let seen = self.freshness.observe(msg.header());

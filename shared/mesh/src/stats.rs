@@ -163,6 +163,8 @@ impl HeartbeatTx {
             latency_p99_ns: stats.latency.quantile(0.99),
             latency_max_ns: stats.latency.max_ns(),
             latency_count: stats.latency.count(),
+            allocations: crate::alloc::allocations(),
+            transport_allocations: crate::alloc::transport_allocations(),
         };
         self.manager.window(stats.window_n, stats.deadline_misses);
         stats.window_sum_ns = 0;

@@ -455,6 +455,11 @@ pub struct Heartbeat {
     pub latency_max_ns: u64,
     /// Cycles whose latency was measured.
     pub latency_count: u64,
+    /// Heap allocations by this process since start (0 where they are not counted): the
+    /// control loops make none in steady state.
+    pub allocations: u64,
+    /// Heap allocations inside iceoryx2 since start (one per loaned sample in 0.10).
+    pub transport_allocations: u64,
 }
 
 impl Heartbeat {
