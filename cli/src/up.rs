@@ -656,7 +656,7 @@ pub fn run(args: UpArgs) -> ExitCode {
     watch.at("removing what the processes held");
     let leftover = cleanup(&instance);
     qolo_mesh::remove_instance_leftovers(&instance);
-    watch.at("judging the run");
+    watch.disarm();
     say!(
         "qolo up: {outcome}; all processes stopped{}",
         if leftover > 0 {

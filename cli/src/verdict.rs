@@ -547,12 +547,16 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                         .filter(|a| &a.node == p && a.t_s >= *from_s && a.t_s <= *to_s)
                         .collect();
                     let (first, last) = (inside.first()?, inside.last()?);
-                    (inside.len() >= 2 && inside.iter().all(|a| a.pid == first.pid)).then(|| {
-                        (
-                            last.allocations.saturating_sub(first.allocations),
-                            last.transport.saturating_sub(first.transport),
-                        )
-                    })
+                    // a process that counts has allocated at its start: 0 means it does not
+                    let counts = first.allocations > 0;
+                    (counts && inside.len() >= 2 && inside.iter().all(|a| a.pid == first.pid)).then(
+                        || {
+                            (
+                                last.allocations.saturating_sub(first.allocations),
+                                last.transport.saturating_sub(first.transport),
+                            )
+                        },
+                    )
                 })
                 .collect();
             let m = per

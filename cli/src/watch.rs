@@ -23,6 +23,7 @@ struct Shared {
     progress_ns: AtomicU64,
     /// The step the loop was in then.
     step: Mutex<&'static str>,
+    disarmed: std::sync::atomic::AtomicBool,
 }
 
 impl LoopWatch {
@@ -32,6 +33,7 @@ impl LoopWatch {
             base: Instant::now(),
             progress_ns: AtomicU64::new(0),
             step: Mutex::new("starting"),
+            disarmed: std::sync::atomic::AtomicBool::new(false),
         });
         let s = Arc::clone(&shared);
         let spawned = std::thread::Builder::new()
@@ -40,7 +42,7 @@ impl LoopWatch {
                 std::thread::sleep(Duration::from_millis(250));
                 let last = Duration::from_nanos(s.progress_ns.load(Ordering::Relaxed));
                 let idle = s.base.elapsed().saturating_sub(last);
-                if idle > limit {
+                if idle > limit && !s.disarmed.load(Ordering::Relaxed) {
                     let step = s.step.lock().map(|g| *g).unwrap_or("unknown");
                     eprintln!(
                         "qolo up: the supervision loop made no progress for {:.1} s (stuck in: \
@@ -55,6 +57,12 @@ impl LoopWatch {
             eprintln!("qolo up: cannot start the launcher's watchdog: {e}");
         }
         LoopWatch { shared }
+    }
+
+    /// Stops watching: what is left (printing the verdict, writing the summary) may take its
+    /// time, and a slow disk must not turn a judged run into a stuck one.
+    pub fn disarm(&self) {
+        self.shared.disarmed.store(true, Ordering::Relaxed);
     }
 
     /// The loop made progress and is now in `step`.

@@ -83,6 +83,14 @@ for u in $CHAIN; do
   [[ $(systemctl show -p WatchdogUSec --value $u.service) == 1s ]] || bad "$u watchdog $(systemctl show -p WatchdogUSec --value $u.service)"
   [[ $(systemctl show -p User --value $u.service) == qolo ]] || bad "$u not run as qolo"
 done
+[[ $(systemctl show -p PrivateNetwork --value qolo-motor.service) == no ]] && ok "the motor keeps the host's network (CAN)" || bad "the motor has a private network"
+[[ $(systemctl show -p PrivateNetwork --value qolo-safety.service) == yes ]] && ok "the supervisor has a private network" || bad "the supervisor shares the host's network"
+# the command key: the owner's folder is hidden from the other units, which get it from systemd
+if nsenter -t "$(pid qolo-logger)" -m cat /run/qolo/credentials/qolo-command-key >/dev/null 2>&1; then
+  bad "the logger can read the command key"
+else ok "the logger cannot read the command key"; fi
+nsenter -t "$(pid qolo-safety)" -m sh -c 'test -r /run/credentials/qolo-safety.service/qolo-command-key && ! cat /run/qolo/credentials/qolo-command-key' >/dev/null 2>&1 \
+  && ok "the supervisor has its key from systemd, not the owner's folder" || bad "the supervisor's key"
 # healthy loops kick their watchdogs: 5 s (five watchdog periods) without a restart
 sleep 5
 for u in $CHAIN; do [[ $(restarts $u) == 0 ]] || bad "$u restarted $(restarts $u) times while healthy"; done
@@ -121,7 +129,8 @@ systemctl stop qolo.target; sleep 1
 for u in $CHAIN; do systemctl is-active -q $u.service && bad "$u still active after stop"; done
 ok "qolo.target stopped"
 # 8. install.sh again changes nothing that runs; --uninstall removes it
-deploy/install.sh --bin-dir "$BIN" --sim > /out/install-again.txt 2>&1 && ok "install.sh is idempotent" || bad "second install.sh failed"
+deploy/install.sh --bin-dir "$BIN" > /out/install-again.txt 2>&1 && ok "install.sh is idempotent" || bad "second install.sh failed"
+[[ $(systemctl is-enabled qolo-sim.service) == enabled ]] && ok "a re-install without --sim keeps the plant enabled" || bad "the re-install disabled the plant"
 deploy/install.sh --uninstall > /out/uninstall.txt 2>&1 && [[ ! -e /etc/systemd/system/qolo.target ]] && ok "install.sh --uninstall" || bad "--uninstall"
 echo "FAILED=$FAILED"
 echo TEST-DONE

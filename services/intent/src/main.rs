@@ -52,7 +52,10 @@ fn main() -> ExitCode {
             let cfg = load_or_exit(&cli.common, "qolo-intent");
             qolo_mesh::init_tracing(node::INTENT);
             if cli.common.realtime {
-                qolo_mesh::config::realtime(node::INTENT, &cfg);
+                if let Err(e) = qolo_mesh::config::realtime(node::INTENT, &cfg) {
+                    tracing::error!("{e}");
+                    return ExitCode::FAILURE;
+                }
             }
             match run(&cfg, &cli.common.instance) {
                 Ok(()) => ExitCode::SUCCESS,
@@ -134,8 +137,11 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         torso.wait(Duration::from_millis(50));
         let now = now_ns();
         if let Some(rx) = torso.latest() {
-            stats.started(now, cfg.mesh.period_ns());
             let t = rx.msg;
+            // our own lateness, not our input's: how long the sample waited for us
+            if now.saturating_sub(t.header.stamp_ns) > 2 * cfg.mesh.period_ns() {
+                stats.deadline_misses += 1;
+            }
             if rx.restarted {
                 tracing::warn!("sensors restarted");
             }

@@ -29,7 +29,10 @@ fn main() -> ExitCode {
     let cfg = load_or_exit(&cli.common, "qolo-logger");
     qolo_mesh::init_tracing(node::LOGGER);
     if cli.common.realtime {
-        qolo_mesh::config::realtime(node::LOGGER, &cfg);
+        if let Err(e) = qolo_mesh::config::realtime(node::LOGGER, &cfg) {
+            tracing::error!("{e}");
+            return ExitCode::FAILURE;
+        }
     }
     match run(&cfg, &cli) {
         Ok(()) => ExitCode::SUCCESS,

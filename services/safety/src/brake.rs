@@ -1,14 +1,16 @@
-//! The brake-release line as the board wants it: a square wave, not a level.
+//! The brake-release line as the board wants it: a train of edges, not a level.
 //!
 //! The brakes are spring-applied; only a powered coil holds them released. On the board the
 //! coil's driver is enabled by a retriggerable monostable (half a 74HC123: the GPIO line on
 //! input B, A tied low, CLR high, the pulse width `t_w` set by its RC) that every rising edge
-//! starts anew. While the supervisor's loop runs and wants the brakes released it toggles the
-//! line each cycle, so a rising edge comes every two periods and the pulse never ends. Every
-//! other line makes no edges: held high, held low, or let go (the process died and the kernel
-//! freed the line; a pull-down holds it low). `t_w` after the last edge the springs engage.
-//! A dead, hung, stopped or stalled supervisor thus engages the brakes with no software
-//! involved, and a supervisor that wants them engaged just holds the line low.
+//! starts anew. While the supervisor's loop runs and wants the brakes released, each cycle
+//! pulls the line low and lets it up again: a rising edge per cycle, so the pulse never ends
+//! while cycles come closer than `t_w` (6 ms: a wake every 2.5 ms, or every 3.75 ms while the
+//! supervisor waits on a stale intent). Every other line makes no edges: held high, held low,
+//! or let go (the process died and the kernel freed the line; a pull-down holds it low).
+//! `t_w` after the last edge the springs engage. A dead, hung, stopped or stalled supervisor
+//! thus engages the brakes with no software involved, and a supervisor that wants them
+//! engaged just holds the line low.
 
 /// Where the level goes: the GPIO line on the device, a recorder in tests.
 pub trait ReleaseLine {
@@ -16,30 +18,20 @@ pub trait ReleaseLine {
     fn set_level(&mut self, high: bool) -> Result<(), String>;
 }
 
-/// The per-cycle level of the release line.
-#[derive(Debug, Default, Clone)]
-pub struct KeepAlive {
-    high: bool,
-}
-
-impl KeepAlive {
-    /// The level for this cycle: toggled while `release` is wanted, low otherwise.
-    pub fn next(&mut self, release: bool) -> bool {
-        self.high = release && !self.high;
-        self.high
+/// Drives `line` for one cycle: low then high (a rising edge) while `release` is wanted, low
+/// otherwise. An error leaves the line where it was: at worst constant, which the monostable
+/// turns into engaged brakes.
+pub fn drive(line: &mut impl ReleaseLine, release: bool) -> Result<(), String> {
+    line.set_level(false)?;
+    if release {
+        line.set_level(true)?;
     }
-
-    /// Drives `line` for this cycle. An error leaves the line where it was: at worst
-    /// constant, which the monostable turns into engaged brakes.
-    pub fn drive(&mut self, line: &mut impl ReleaseLine, release: bool) -> Result<(), String> {
-        let level = self.next(release);
-        line.set_level(level)
-    }
+    Ok(())
 }
 
 /// The retriggerable monostable as its datasheet describes it (74HC123, B input): a rising
-/// edge at `t` holds the output high until `t + t_w`, a later edge extends it. Used by the
-/// plant model and by the tests as the judge of what the coil sees.
+/// edge at `t` holds the output high until `t + t_w`, a later edge extends it. The tests'
+/// judge of what the coil sees.
 #[derive(Debug, Clone)]
 pub struct Monostable {
     t_w_ns: u64,
@@ -115,7 +107,6 @@ mod tests {
     }
 
     fn run(cycles: &[(u64, bool)]) -> Recorder {
-        let mut keep = KeepAlive::default();
         let mut line = Recorder {
             now_ns: 0,
             levels: Vec::new(),
@@ -123,7 +114,7 @@ mod tests {
         };
         for (at, release) in cycles {
             line.now_ns = *at;
-            keep.drive(&mut line, *release).unwrap();
+            drive(&mut line, *release).unwrap();
         }
         line
     }
@@ -188,14 +179,53 @@ mod tests {
     }
 
     #[test]
+    fn waking_on_a_stale_intent_every_period_and_a_half_keeps_the_brakes_released() {
+        // a controlled stop: the supervisor wakes every 1.5 periods and holds the release
+        let cycles: Vec<_> = (0..200).map(|k| (k * 3 * P / 2, true)).collect();
+        let line = run(&cycles);
+        let seen = released_at(&line.levels, 199 * 3 * P / 2);
+        assert!(
+            seen.iter().all(|(t, r)| *r || *t < P),
+            "a gap in the release"
+        );
+    }
+
+    #[test]
+    fn two_missed_cycles_engage_the_brakes_one_does_not() {
+        // cycles every period, with one gap of two periods (one cycle missed) and one of
+        // three (two missed)
+        let mut t = 0;
+        let mut cycles = Vec::new();
+        for k in 0..60u64 {
+            t += match k {
+                20 => 2 * P,
+                40 => 3 * P,
+                _ => P,
+            };
+            cycles.push((t, true));
+        }
+        let line = run(&cycles);
+        let seen = released_at(&line.levels, t);
+        let gap1 = cycles[19].0..cycles[20].0;
+        let gap2 = cycles[39].0..cycles[40].0;
+        assert!(seen
+            .iter()
+            .filter(|(t, _)| gap1.contains(t))
+            .all(|(_, r)| *r));
+        assert!(seen
+            .iter()
+            .filter(|(t, _)| gap2.contains(t))
+            .any(|(_, r)| !r));
+    }
+
+    #[test]
     fn a_line_error_is_reported_and_leaves_no_edge() {
-        let mut keep = KeepAlive::default();
         let mut line = Recorder {
             now_ns: 0,
             levels: Vec::new(),
             fail: true,
         };
-        assert!(keep.drive(&mut line, true).is_err());
+        assert!(drive(&mut line, true).is_err());
         assert!(line.levels.is_empty());
     }
 

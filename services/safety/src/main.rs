@@ -9,7 +9,7 @@ use linux_embedded_hal::gpio_cdev;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub};
 use qolo_msg::{node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState};
-use qolo_safety::brake::{KeepAlive, ReleaseLine};
+use qolo_safety::brake::ReleaseLine;
 use qolo_safety::{fault_names, inhibit_names, Inputs, Supervisor};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -25,8 +25,8 @@ struct Cli {
 enum BrakeLine {
     /// The plant's brake line over `qolo/sim/brake`.
     Sim(Box<Pub<SimBrake>>),
-    /// The board's release line: a keep-alive square wave (`qolo_safety::brake`).
-    Gpio(CdevRelease, KeepAlive),
+    /// The board's release line: a rising edge per cycle while released (`qolo_safety::brake`).
+    Gpio(CdevRelease),
 }
 
 impl BrakeLine {
@@ -42,7 +42,7 @@ impl BrakeLine {
                 )
                 .map(|_| ())
                 .map_err(|e| e.to_string()),
-            BrakeLine::Gpio(line, keep) => keep.drive(line, release),
+            BrakeLine::Gpio(line) => qolo_safety::brake::drive(line, release),
         }
     }
 }
@@ -94,10 +94,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mesh = Mesh::join(node::SAFETY, instance, &cfg.mesh)?;
     let mut brake = match cfg.safety.brake {
         Backend::Sim => BrakeLine::Sim(Box::new(mesh.sealed_publisher::<SimBrake>(&key)?)),
-        Backend::Hardware => BrakeLine::Gpio(
-            CdevRelease::open(&cfg.safety.brake_line)?,
-            KeepAlive::default(),
-        ),
+        Backend::Hardware => BrakeLine::Gpio(CdevRelease::open(&cfg.safety.brake_line)?),
     };
     // Our commands are sealed with the key: another publisher on the drive command (a rogue,
     // a leftover) moves nothing, and cannot keep us out while a slot is free.

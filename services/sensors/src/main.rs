@@ -94,7 +94,6 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                     let sw = acq.switches(&l, now);
                     switches_tx.publish_quiet(sw, now)?;
                 }
-                stats.started(now, cfg.mesh.period_ns());
                 stats.cycle(now_ns().saturating_sub(now));
             }
             None => {

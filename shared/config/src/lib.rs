@@ -56,10 +56,13 @@ pub struct Config {
 }
 
 /// `[realtime]`: what a process started with `--realtime` (the device's units) asks of the
-/// kernel. One that is refused says so once and runs on at normal priority.
+/// kernel. One that is refused says so once, then exits if `required`, else runs on.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RealtimeConfig {
+    /// A process that is refused any of it exits instead of running on (the device: the
+    /// brake keep-alive's margin assumes the chain runs real-time). False for laptops and VMs.
+    pub required: bool,
     /// Lock all memory (mlockall): no page fault in the loops.
     pub lock_memory: bool,
     /// CPUs of the control chain (sensors, intent, safety, motor); empty: any CPU.
@@ -78,6 +81,7 @@ pub struct RealtimeConfig {
 impl Default for RealtimeConfig {
     fn default() -> Self {
         RealtimeConfig {
+            required: true,
             lock_memory: true,
             cpus: vec![2, 3],
             sensors_priority: 70,
@@ -478,7 +482,8 @@ impl Default for BrakeLineConfig {
     fn default() -> Self {
         BrakeLineConfig {
             gpiochip: "/dev/gpiochip4".into(),
-            release_line: 26,
+            // BCM 16: free on the header (the AD/DA boards use 17, 18, 22, 23, 26, 27)
+            release_line: 16,
             pulse_ms: 6.0,
         }
     }
@@ -1003,6 +1008,40 @@ impl Config {
                 "must name a GPIO character device".into(),
             );
         }
+        // Every line of a chip has one user: a line claimed twice stops the second process at
+        // start (EBUSY), and wired twice it would let one signal drive another (an ADC's
+        // data-ready pulses retriggering the brake timer, say).
+        let a = &self.sensors.adc;
+        let g = &self.sensors.gpio;
+        let mut lines: Vec<(&str, &str, u32)> = Vec::new();
+        for l in &a.cs_lines {
+            lines.push((a.gpiochip.as_str(), "sensors.adc.cs_lines", *l));
+        }
+        for l in &a.drdy_lines {
+            lines.push((a.gpiochip.as_str(), "sensors.adc.drdy_lines", *l));
+        }
+        lines.push((a.gpiochip.as_str(), "sensors.adc.reset_line", a.reset_line));
+        for l in &g.lines {
+            lines.push((g.gpiochip.as_str(), "sensors.gpio.lines", *l));
+        }
+        lines.push((
+            b.gpiochip.as_str(),
+            "safety.brake_line.release_line",
+            b.release_line,
+        ));
+        for (k, (chip, key, line)) in lines.iter().enumerate() {
+            if let Some((_, first, _)) = lines
+                .iter()
+                .take(k)
+                .find(|(c2, _, l2)| c2 == chip && l2 == line)
+            {
+                c.fail(
+                    key,
+                    format!("line {line} of {chip} is already {first}'s: every line has one use"),
+                );
+                break;
+            }
+        }
 
         let o = &self.motor;
         if o.interface.is_empty() || o.interface.len() > 15 {
@@ -1170,6 +1209,21 @@ mod tests {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/config/qolo.toml");
         let text = std::fs::read_to_string(path).unwrap();
         assert_eq!(Config::from_toml_str(&text).unwrap(), Config::default());
+    }
+
+    #[test]
+    fn a_gpio_line_has_one_use() {
+        // the brake release on the second ADC's data-ready line
+        let e = err("[safety.brake_line]\nrelease_line = 26\n");
+        assert_eq!(e.key, "safety.brake_line.release_line");
+        assert!(e.rule.contains("sensors.adc.drdy_lines"), "{e}");
+        let e = err("[sensors.gpio]\nlines = [5, 6, 13, 19, 20, 18]\n");
+        assert_eq!(e.key, "sensors.gpio.lines");
+        // another chip: no clash
+        assert!(Config::from_toml_str(
+            "[safety.brake_line]\ngpiochip = \"/dev/gpiochip0\"\nrelease_line = 26\n"
+        )
+        .is_ok());
     }
 
     #[test]

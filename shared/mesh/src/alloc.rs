@@ -27,10 +27,16 @@ fn count() {
 /// Runs `f` (a call into iceoryx2) with its allocations counted apart: iceoryx2 0.10 makes one
 /// per loaned sample (the `Rc` of its `ChunkMutSharedState`), which is not ours to remove.
 pub fn transport<R>(f: impl FnOnce() -> R) -> R {
-    IN_TRANSPORT.with(|t| t.set(true));
-    let r = f();
-    IN_TRANSPORT.with(|t| t.set(false));
-    r
+    /// Puts the flag back as it was, however `f` ends (a panic included).
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            let was = self.0;
+            IN_TRANSPORT.with(|t| t.set(was));
+        }
+    }
+    let _restore = Restore(IN_TRANSPORT.with(|t| t.replace(true)));
+    f()
 }
 
 /// Allocations made inside iceoryx2 since start.

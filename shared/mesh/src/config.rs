@@ -80,7 +80,10 @@ pub fn service_main(
     let cfg = load_or_exit(args, program);
     crate::init_tracing(node);
     if args.realtime {
-        realtime(node, &cfg);
+        if let Err(e) = realtime(node, &cfg) {
+            tracing::error!("{e}");
+            return std::process::ExitCode::FAILURE;
+        }
     }
     match run(&cfg, &args.instance) {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -91,18 +94,26 @@ pub fn service_main(
     }
 }
 
-/// Applies `[realtime]` to this process, saying once what was refused and what was granted.
-pub fn realtime(node: &str, cfg: &Config) {
-    for line in crate::realtime::apply(node, &cfg.realtime) {
+/// Applies `[realtime]` to this process, saying once what was refused and what was granted;
+/// an error if something was refused and `realtime.required`.
+pub fn realtime(node: &str, cfg: &Config) -> Result<(), String> {
+    let refused = crate::realtime::apply(node, &cfg.realtime);
+    for line in &refused {
         tracing::warn!("realtime: {line}");
     }
     let (policy, priority) = crate::realtime::current();
-    tracing::info!(
-        "scheduling: {} priority {priority}",
-        if policy == libc::SCHED_FIFO {
-            "SCHED_FIFO"
-        } else {
-            "normal"
-        }
-    );
+    let policy = if policy == libc::SCHED_FIFO {
+        "SCHED_FIFO"
+    } else {
+        "normal"
+    };
+    tracing::info!("scheduling: {policy} priority {priority}");
+    if cfg.realtime.required && !refused.is_empty() {
+        return Err(format!(
+            "realtime.required: {} of what [realtime] asks was refused (see above); \
+             stopping rather than running the control chain without it",
+            refused.len()
+        ));
+    }
+    Ok(())
 }

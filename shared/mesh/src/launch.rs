@@ -91,47 +91,59 @@ pub fn die_with_parent(cmd: &mut Command) {
     }
 }
 
-/// Removes the instance's shared-memory segments of size zero that are older than `min_age`,
-/// and returns their names.
+/// Removes the instance's shared-memory segments that stay of size zero.
 ///
 /// iceoryx2 0.10 opens a segment of size zero by waiting for it to be sized, with no time
 /// limit (`iceoryx2-cal` `dynamic_storage/posix_shared_memory.rs`: `MappingSizeIsZero` loops
 /// on). A process killed between creating a segment and sizing it leaves exactly that, and the
 /// next process to open it (a subscriber connecting to the dead publisher, the launcher
 /// among them) hangs for good: seen in CI after a restart storm of the supervisor. A live
-/// creator sizes its segment in the same breath, so one still empty after `min_age` is a
-/// dead creator's; once it is gone, the waiting open fails with "does not exist" and the
-/// opener goes on (the dead node's cleanup removes the rest of what it held).
-pub fn remove_unsized_segments(instance: &str, min_age: std::time::Duration) -> Vec<String> {
-    let prefix = format!("iox2_{instance}_");
-    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
-        return Vec::new();
-    };
-    let mut removed = Vec::new();
-    for e in entries.filter_map(|e| e.ok()) {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if !name.starts_with(&prefix) {
-            continue;
-        }
-        let Ok(meta) = e.metadata() else { continue };
-        let age = meta
-            .modified()
-            .ok()
-            .and_then(|m| m.elapsed().ok())
-            .unwrap_or_default();
-        if meta.is_file()
-            && meta.len() == 0
-            && age >= min_age
-            && std::fs::remove_file(e.path()).is_ok()
-        {
-            removed.push(name);
-        }
-    }
-    removed
+/// creator sizes its segment in the same breath, so one seen empty for `min_age` is a dead
+/// creator's; once it is gone, the waiting open fails with "does not exist" and the opener
+/// goes on (the dead node's cleanup removes the rest of what it held). Ages are kept on the
+/// monotonic clock from when a sweep first saw the segment empty: a wall-clock step (NTP at
+/// boot) cannot make a fresh segment look old.
+#[derive(Debug, Default)]
+pub struct UnsizedSweeper {
+    seen: std::collections::HashMap<String, std::time::Instant>,
 }
 
-/// Runs [`remove_unsized_segments`] every `every` on a thread of its own (the thread that
-/// would hang in the open is the one that cannot do it), reporting each removal on stderr.
+impl UnsizedSweeper {
+    /// One sweep: returns the names removed.
+    pub fn sweep(&mut self, instance: &str, min_age: std::time::Duration) -> Vec<String> {
+        let prefix = format!("iox2_{instance}_");
+        let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+            return Vec::new();
+        };
+        let now = std::time::Instant::now();
+        let mut empty = std::collections::HashMap::new();
+        let mut removed = Vec::new();
+        for e in entries.filter_map(|e| e.ok()) {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if !name.starts_with(&prefix) {
+                continue;
+            }
+            let Ok(meta) = e.metadata() else { continue };
+            if !meta.is_file() || meta.len() != 0 {
+                continue;
+            }
+            let first = self.seen.get(&name).copied().unwrap_or(now);
+            if now.duration_since(first) >= min_age {
+                if std::fs::remove_file(e.path()).is_ok() {
+                    removed.push(name);
+                }
+            } else {
+                empty.insert(name, first);
+            }
+        }
+        // forget what was sized or removed meanwhile
+        self.seen = empty;
+        removed
+    }
+}
+
+/// Runs an [`UnsizedSweeper`] every `every` on a thread of its own (the thread that would
+/// hang in the open is the one that cannot do it), reporting each removal on stderr.
 pub fn spawn_unsized_segment_sweeper(
     instance: &str,
     every: std::time::Duration,
@@ -140,13 +152,16 @@ pub fn spawn_unsized_segment_sweeper(
     let instance = instance.to_string();
     std::thread::Builder::new()
         .name("qolo-shm-sweep".into())
-        .spawn(move || loop {
-            std::thread::sleep(every);
-            for name in remove_unsized_segments(&instance, min_age) {
-                eprintln!(
-                    "\nqolo: removed /dev/shm/{name}: a process died while creating it, and \
-                     whoever opened it next would have waited for ever"
-                );
+        .spawn(move || {
+            let mut sweeper = UnsizedSweeper::default();
+            loop {
+                std::thread::sleep(every);
+                for name in sweeper.sweep(&instance, min_age) {
+                    eprintln!(
+                        "\nqolo: removed /dev/shm/{name}: a process died while creating it, and \
+                         whoever opened it next would have waited for ever"
+                    );
+                }
             }
         })
         .map(|_| ())

@@ -92,8 +92,9 @@ impl ServiceManager {
         self.misses_before = misses;
         let sock = self.socket.as_ref()?;
         if !self.ready_sent {
-            self.ready_sent = true;
-            return sock.send(b"READY=1").ok().map(|_| "READY=1");
+            // a READY the manager's full queue refused is sent again next window
+            self.ready_sent = sock.send(b"READY=1").is_ok();
+            return self.ready_sent.then_some("READY=1");
         }
         // A window without work is no fault of ours (an upstream process is down, and the
         // loop woke on its timeouts): only late work counts. A hung loop calls nothing.
@@ -104,7 +105,7 @@ impl ServiceManager {
         sock.send(b"WATCHDOG=1").ok().map(|_| "WATCHDOG=1")
     }
 
-    /// Says we are stopping (systemd then does not count the exit as a crash in progress).
+    /// Says we are stopping (`systemctl status` shows the unit deactivating).
     pub fn stopping(&self) {
         if let Some(s) = &self.socket {
             let _ = s.send(b"STOPPING=1");

@@ -4,7 +4,8 @@
 
 use qolo_config::RealtimeConfig;
 
-/// Applies `cfg` to this process (node `node`) and returns one line per refusal.
+/// Applies `cfg` to the calling thread, and so to the process when called before any other
+/// thread is started (threads inherit it), as the services do; one line per refusal.
 pub fn apply(node: &str, cfg: &RealtimeConfig) -> Vec<String> {
     let mut refused = Vec::new();
     if cfg.lock_memory {
@@ -47,7 +48,7 @@ pub fn apply(node: &str, cfg: &RealtimeConfig) -> Vec<String> {
     refused
 }
 
-/// Makes the calling process SCHED_FIFO at `priority` (its threads made later inherit it).
+/// Makes the calling thread SCHED_FIFO at `priority` (threads it starts later inherit it).
 #[allow(unsafe_code)]
 fn set_fifo(priority: i32) -> Result<(), std::io::Error> {
     let param = libc::sched_param {

@@ -1,5 +1,5 @@
 //! iceoryx2 0.10 waits for ever on a shared-memory segment its creator never sized (a process
-//! killed between creating and sizing it); `remove_unsized_segments` ends the wait. Run against
+//! killed between creating and sizing it); `UnsizedSweeper` ends the wait. Run against
 //! iceoryx2's own storage layer, not a model of it.
 
 use iceoryx2_bb_container::semantic_string::SemanticString;
@@ -49,9 +49,13 @@ fn an_unsized_segment_hangs_its_opener_until_the_sweeper_removes_it() {
         rx.recv_timeout(Duration::from_millis(1500)).is_err(),
         "iceoryx2 no longer waits on an unsized segment: the sweeper may be unneeded"
     );
-    // too young to be a dead creator's: kept
-    assert!(qolo_mesh::remove_unsized_segments(&instance, Duration::from_secs(60)).is_empty());
-    let removed = qolo_mesh::remove_unsized_segments(&instance, Duration::from_millis(500));
+    // first seen now: too young to be a dead creator's, kept; seen empty 500 ms later: removed
+    let mut sweeper = qolo_mesh::UnsizedSweeper::default();
+    assert!(sweeper
+        .sweep(&instance, Duration::from_millis(500))
+        .is_empty());
+    std::thread::sleep(Duration::from_millis(600));
+    let removed = sweeper.sweep(&instance, Duration::from_millis(500));
     assert_eq!(removed, vec![file.to_string()]);
     // the opener goes on, told the segment does not exist
     let r = rx
