@@ -4,7 +4,7 @@
 //! service and keeps it, so no death of a control process removes one, and removes segments
 //! a dead process never sized. The control processes come and go under systemd around it.
 
-use qolo_mesh::{load_config, now_ns, HeartbeatTx, InstanceLock, LoopStats, Mesh};
+use qolo_mesh::{load_config, now_ns, HeartbeatTx, LoopStats, Mesh};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -32,11 +32,7 @@ pub fn run(args: MeshArgs) -> ExitCode {
         Err(e) => return fail(e),
     };
     let instance = args.common.instance.clone();
-    let _lock = match InstanceLock::acquire(&instance) {
-        Ok(l) => l,
-        Err(e) => return fail(e),
-    };
-    let iox = match qolo_mesh::instance_config(&instance) {
+    let (_lock, iox) = match qolo_mesh::claim_instance(&instance) {
         Ok(c) => c,
         Err(e) => return fail(e),
     };
@@ -57,11 +53,7 @@ pub fn run(args: MeshArgs) -> ExitCode {
             Err(e) => return fail(e),
         }
     }
-    if let Err(e) = qolo_mesh::spawn_unsized_segment_sweeper(
-        &instance,
-        Duration::from_millis(100),
-        Duration::from_millis(500),
-    ) {
+    if let Err(e) = qolo_mesh::spawn_unsized_segment_sweeper(&instance) {
         return fail(format!("cannot start the shared-memory sweeper: {e}"));
     }
     let mesh = match Mesh::join("qolo-mesh", &instance, &cfg.mesh) {

@@ -6,7 +6,7 @@ use crate::watch::LoopWatch;
 use crate::UpArgs;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use qolo_mesh::{load_config, now_ns, InstanceLock, Mesh};
+use qolo_mesh::{load_config, now_ns, Mesh};
 use qolo_msg::{
     node, CanToMaster, DriveCommand, DriveMode, Header, Intent, Posture, SafetyState, SimBrake,
     SimCanFrame, Switches, TorsoSample, WheelState, AUTH_TAG_LEN,
@@ -38,10 +38,6 @@ const KEY_HOLDERS: [&str; 5] = [
     node::MOTOR,
     node::SIM,
 ];
-/// How often the launcher looks for segments a dead child never sized, and how old such a
-/// segment must be (a live creator sizes it at once; a stalled VM pauses for up to ~150 ms).
-const SWEEP_EVERY: Duration = Duration::from_millis(100);
-const SWEEP_MIN_AGE: Duration = Duration::from_millis(500);
 /// A launcher step that takes this long is stuck (stopping the processes takes at most 3 s).
 const STUCK_AFTER: Duration = Duration::from_secs(10);
 /// A process counts as up only while its heartbeats, from its own pid, are this fresh.
@@ -134,11 +130,7 @@ pub fn run(args: UpArgs) -> ExitCode {
     }
     let instance = args.common.instance.clone();
     // One launcher per instance: a second one names the holder and touches nothing.
-    let _lock = match InstanceLock::acquire(&instance) {
-        Ok(l) => l,
-        Err(e) => return fail(e),
-    };
-    let iox = match qolo_mesh::instance_config(&instance) {
+    let (_lock, iox) = match qolo_mesh::claim_instance(&instance) {
         Ok(c) => c,
         Err(e) => return fail(e),
     };
@@ -166,8 +158,7 @@ pub fn run(args: UpArgs) -> ExitCode {
     qolo_mesh::cleanup_dead_nodes(&iox);
     qolo_mesh::remove_instance_leftovers(&instance);
     // A child killed while creating a segment would leave its next opener waiting for ever.
-    if let Err(e) = qolo_mesh::spawn_unsized_segment_sweeper(&instance, SWEEP_EVERY, SWEEP_MIN_AGE)
-    {
+    if let Err(e) = qolo_mesh::spawn_unsized_segment_sweeper(&instance) {
         return fail(format!("cannot start the shared-memory sweeper: {e}"));
     }
     let latch = qolo_mesh::latch_file(&instance);

@@ -142,13 +142,16 @@ impl UnsizedSweeper {
     }
 }
 
-/// Runs an [`UnsizedSweeper`] every `every` on a thread of its own (the thread that would
-/// hang in the open is the one that cannot do it), reporting each removal on stderr.
-pub fn spawn_unsized_segment_sweeper(
-    instance: &str,
-    every: std::time::Duration,
-    min_age: std::time::Duration,
-) -> std::io::Result<()> {
+/// How often the owner looks for segments a dead process never sized.
+pub const SWEEP_EVERY: std::time::Duration = std::time::Duration::from_millis(100);
+/// How long a segment must stay empty to be a dead creator's (a live one sizes it at once;
+/// a stalled VM pauses for up to ~150 ms).
+pub const SWEEP_MIN_AGE: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// Runs an [`UnsizedSweeper`] every [`SWEEP_EVERY`] on a thread of its own (the thread that
+/// would hang in the open is the one that cannot do it), reporting each removal on stderr.
+pub fn spawn_unsized_segment_sweeper(instance: &str) -> std::io::Result<()> {
+    let (every, min_age) = (SWEEP_EVERY, SWEEP_MIN_AGE);
     let instance = instance.to_string();
     std::thread::Builder::new()
         .name("qolo-shm-sweep".into())
@@ -165,4 +168,12 @@ pub fn spawn_unsized_segment_sweeper(
             }
         })
         .map(|_| ())
+}
+
+/// What every owner of an instance (`qolo up`, `qolo mesh`) does first: take the instance's
+/// lock (or say who holds it) and read its iceoryx2 config.
+pub fn claim_instance(instance: &str) -> Result<(InstanceLock, iceoryx2::config::Config), String> {
+    let lock = InstanceLock::acquire(instance)?;
+    let config = crate::mesh::instance_config(instance).map_err(|e| e.to_string())?;
+    Ok((lock, config))
 }

@@ -28,8 +28,8 @@ pub use credentials::{
 };
 pub use freshness::{Freshness, Received};
 pub use launch::{
-    credentials_dir, die_with_parent, lock_path, spawn_unsized_segment_sweeper, InstanceLock,
-    UnsizedSweeper,
+    claim_instance, credentials_dir, die_with_parent, lock_path, spawn_unsized_segment_sweeper,
+    InstanceLock, UnsizedSweeper,
 };
 pub use mesh::{
     cleanup_dead_nodes, instance_config, latch_file, live_nodes, remove_instance_leftovers,
