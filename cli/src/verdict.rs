@@ -684,8 +684,18 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
     for (topic, r) in &rec.rates {
         rates_hz.insert((*topic).to_string(), (r.hz() * 10.0).round() / 10.0);
     }
+    // Only a fault that was injected explains a silence: one whose moment never came (the
+    // drive it waits for did not happen, because the machine stalled) explains nothing.
     let silenced: Vec<&str> = scenario
-        .map(|s| s.faults.iter().flat_map(silenced_by).copied().collect())
+        .map(|s| {
+            s.faults
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| faults.get(*i).is_some_and(|r| r.is_some()))
+                .flat_map(|(_, f)| silenced_by(f))
+                .copied()
+                .collect()
+        })
         .unwrap_or_default();
     let unexplained_gap_ms = rec
         .rates

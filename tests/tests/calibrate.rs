@@ -76,4 +76,5 @@ fn calibration_without_leaning_is_refused_and_the_old_file_stays() {
     assert!(stderr.contains("nothing written"), "{stderr}");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "old\n");
     let _ = std::fs::remove_dir_all(&dir);
+    forget_instance(&inst);
 }

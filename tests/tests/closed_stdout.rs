@@ -47,4 +47,5 @@ fn qolo_up_survives_a_closed_stdout_and_stops_its_children() {
         .collect();
     assert!(alive.is_empty(), "still running: {alive:?}");
     let _ = std::fs::remove_dir_all(&dir);
+    forget_instance(&inst);
 }

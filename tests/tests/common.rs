@@ -114,3 +114,10 @@ pub fn shm_leftovers(instance: &str) -> Vec<String> {
         })
         .unwrap_or_default()
 }
+
+/// What a reboot would clear of an instance once its test is done: its launcher lock and its
+/// latched faults (both stay in /dev/shm by design, until the machine restarts).
+pub fn forget_instance(instance: &str) {
+    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{instance}.lock"));
+    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{instance}_latched_faults"));
+}

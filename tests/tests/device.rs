@@ -250,7 +250,6 @@ fn the_mesh_as_systemd_runs_it_ready_watchdog_restart_and_modes() {
     drop(units);
     drop(owner);
     let _ = std::fs::remove_dir_all(&dir);
-    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{inst}_latched_faults"));
-    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{inst}.lock"));
+    forget_instance(&inst);
     qolo_mesh::remove_instance_leftovers(&inst);
 }

@@ -124,9 +124,7 @@ fn scenario(name: &str) {
         assert_wall_clock_jumped(&dir.join(&inst).join("safety.log"));
     }
     let _ = std::fs::remove_dir_all(&dir);
-    // what a reboot would clear: the run's latched faults and its launcher lock
-    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{inst}_latched_faults"));
-    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{inst}.lock"));
+    forget_instance(&inst);
 }
 
 /// The shim really stepped the processes' wall clock: their log timestamps jump by more
