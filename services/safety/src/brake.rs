@@ -29,44 +29,44 @@ pub fn drive(line: &mut impl ReleaseLine, release: bool) -> Result<(), String> {
     Ok(())
 }
 
-/// The retriggerable monostable as its datasheet describes it (74HC123, B input): a rising
-/// edge at `t` holds the output high until `t + t_w`, a later edge extends it. The tests'
-/// judge of what the coil sees.
-#[derive(Debug, Clone)]
-pub struct Monostable {
-    t_w_ns: u64,
-    level: bool,
-    until_ns: Option<u64>,
-}
-
-impl Monostable {
-    /// A monostable of pulse width `t_w_ns`, its input low, its output low (engaged).
-    pub fn new(t_w_ns: u64) -> Monostable {
-        Monostable {
-            t_w_ns,
-            level: false,
-            until_ns: None,
-        }
-    }
-
-    /// The input goes to `high` at `at_ns`.
-    pub fn input(&mut self, high: bool, at_ns: u64) {
-        if high && !self.level {
-            self.until_ns = Some(at_ns.saturating_add(self.t_w_ns));
-        }
-        self.level = high;
-    }
-
-    /// True while the output holds the brakes released.
-    pub fn released(&self, now_ns: u64) -> bool {
-        self.until_ns.is_some_and(|u| now_ns < u)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// The retriggerable monostable as its datasheet describes it (74HC123, B input): a rising
+    /// edge at `t` holds the output high until `t + t_w`, a later edge extends it. The tests'
+    /// judge of what the coil sees.
+    #[derive(Debug, Clone)]
+    struct Monostable {
+        t_w_ns: u64,
+        level: bool,
+        until_ns: Option<u64>,
+    }
+
+    impl Monostable {
+        /// A monostable of pulse width `t_w_ns`, its input low, its output low (engaged).
+        fn new(t_w_ns: u64) -> Monostable {
+            Monostable {
+                t_w_ns,
+                level: false,
+                until_ns: None,
+            }
+        }
+
+        /// The input goes to `high` at `at_ns`.
+        fn input(&mut self, high: bool, at_ns: u64) {
+            if high && !self.level {
+                self.until_ns = Some(at_ns.saturating_add(self.t_w_ns));
+            }
+            self.level = high;
+        }
+
+        /// True while the output holds the brakes released.
+        fn released(&self, now_ns: u64) -> bool {
+            self.until_ns.is_some_and(|u| now_ns < u)
+        }
+    }
 
     /// The test double: every level with the time it was set.
     struct Recorder {

@@ -7,7 +7,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 static TRANSPORT: AtomicU64 = AtomicU64::new(0);
-static INSTALLED: AtomicU64 = AtomicU64::new(0);
 
 std::thread_local! {
     /// Set while this thread is inside iceoryx2's send or receive (const: no lazy set-up,
@@ -16,7 +15,6 @@ std::thread_local! {
 }
 
 fn count() {
-    INSTALLED.store(1, Ordering::Relaxed);
     if IN_TRANSPORT.with(|t| t.get()) {
         TRANSPORT.fetch_add(1, Ordering::Relaxed);
     } else {
@@ -75,11 +73,6 @@ unsafe impl GlobalAlloc for CountingAlloc {
 /// Allocations so far outside iceoryx2, or 0 if this process does not count them.
 pub fn allocations() -> u64 {
     ALLOCATIONS.load(Ordering::Relaxed)
-}
-
-/// True if this process installed the counting allocator (and allocated at least once).
-pub fn counting() -> bool {
-    INSTALLED.load(Ordering::Relaxed) == 1
 }
 
 /// Installs the counting allocator in the binary that invokes it (once, at top level).

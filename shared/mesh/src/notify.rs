@@ -104,13 +104,6 @@ impl ServiceManager {
         }
         sock.send(b"WATCHDOG=1").ok().map(|_| "WATCHDOG=1")
     }
-
-    /// Says we are stopping (`systemctl status` shows the unit deactivating).
-    pub fn stopping(&self) {
-        if let Some(s) = &self.socket {
-            let _ = s.send(b"STOPPING=1");
-        }
-    }
 }
 
 #[cfg(test)]
@@ -193,6 +186,5 @@ mod tests {
         assert_eq!(sm.window(40, 0), None);
         let mut sm = ServiceManager::from_vars(Some("/nonexistent/notify"), None, None, 1);
         assert_eq!(sm.window(40, 0), None);
-        sm.stopping();
     }
 }
