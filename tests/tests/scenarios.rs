@@ -75,6 +75,9 @@ fn scenario(name: &str) {
             "scenario {name}: only timing bounds missed, or the machine stalled ({} ms); running it once more",
             json["unexplained_gap_ms"]
         );
+        // the second run is on a fresh machine: a fault the first run latched (as this
+        // scenario's own fault may) would otherwise keep the supervisor inhibited
+        forget_instance(&inst);
         (out, json) = attempt(name, &inst, &dir);
     }
     let stdout = String::from_utf8_lossy(&out.stdout);
