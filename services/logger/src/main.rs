@@ -55,11 +55,22 @@ type McapWriter = Writer<BufWriter<File>>;
 /// Everything the logger does with one topic, whatever its type.
 trait Record {
     /// Drains the topic into the file; returns samples written, or the write error.
-    fn record(&mut self, w: &mut Option<McapWriter>, buf: &mut Vec<u8>) -> Result<usize, String>;
+    /// `offset_ns` puts the messages' monotonic stamps on the wall clock.
+    fn record(
+        &mut self,
+        w: &mut Option<McapWriter>,
+        buf: &mut Vec<u8>,
+        offset_ns: i64,
+    ) -> Result<usize, String>;
 }
 
 impl<T: Topic> Record for Channel<T> {
-    fn record(&mut self, w: &mut Option<McapWriter>, buf: &mut Vec<u8>) -> Result<usize, String> {
+    fn record(
+        &mut self,
+        w: &mut Option<McapWriter>,
+        buf: &mut Vec<u8>,
+        offset_ns: i64,
+    ) -> Result<usize, String> {
         let mut n = 0;
         let mut err = None;
         let (id, seq) = (self.id, &mut self.seq);
@@ -75,11 +86,11 @@ impl<T: Topic> Record for Channel<T> {
                 return;
             }
             *seq = seq.wrapping_add(1);
-            let stamp = msg.header().stamp_ns;
+            let stamp = msg.header().stamp_ns.saturating_add_signed(offset_ns);
             let header = MessageHeader {
                 channel_id: id,
                 sequence: *seq,
-                log_time: now_ns(),
+                log_time: stamp,
                 publish_time: stamp,
             };
             if let Err(e) = writer.write_to_known_channel(&header, buf) {
@@ -147,11 +158,22 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
     let path = unused_path(&path);
     let file = File::create_new(&path).map_err(|e| format!("log file {}: {e}", path.display()))?;
     tracing::info!("recording to {}", path.display());
+    // zstd on the logger's own thread (no compression workers beside the control chain), in
+    // chunks of 256 KiB: about a quarter of a second of the mesh, the most a crash can lose.
     let mut w = WriteOptions::new()
-        .compression(None)
-        .chunk_size(Some(64 * 1024))
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_threads(0)
+        .chunk_size(Some(256 * 1024))
         .profile("qolo")
         .create(BufWriter::new(file))?;
+    // Message times are the senders' own stamps (CLOCK_MONOTONIC), put on the wall clock by
+    // one offset taken now and kept in the file: a viewer dates the run right, and a later
+    // step of the wall clock bends nothing.
+    let offset_ns = wall_offset_ns();
+    w.write_metadata(&mcap::records::Metadata {
+        name: "qolo".into(),
+        metadata: run_metadata(cfg, cli, offset_ns),
+    })?;
     let mut channels: Vec<Box<dyn Record>> = vec![
         channel::<TorsoSample>(&mesh, &mut w)?,
         channel::<Switches>(&mesh, &mut w)?,
@@ -184,7 +206,7 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
             }
         }
         for c in channels.iter_mut() {
-            match c.record(&mut writer, &mut buf) {
+            match c.record(&mut writer, &mut buf, offset_ns) {
                 Ok(n) => recorded += n as u64,
                 Err(e) => {
                     tracing::error!("{e}: recording stopped, control unaffected");
@@ -201,6 +223,51 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
     }
     tracing::info!(recorded, file = %path.display(), "logger stopped");
     Ok(())
+}
+
+/// Wall clock minus CLOCK_MONOTONIC now [ns].
+fn wall_offset_ns() -> i64 {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
+        .unwrap_or(0);
+    wall.saturating_sub(i64::try_from(now_ns()).unwrap_or(i64::MAX))
+}
+
+/// What a reader needs to know of the run: the clock offset, the build, the host, the
+/// instance, and the config as the file said it.
+fn run_metadata(cfg: &qolo_config::Config, cli: &Cli, offset_ns: i64) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    m.insert("wall_clock_offset_ns".into(), offset_ns.to_string());
+    m.insert(
+        "clock".into(),
+        "log_time = sender's CLOCK_MONOTONIC stamp + wall_clock_offset_ns".into(),
+    );
+    m.insert("build_version".into(), env!("CARGO_PKG_VERSION").into());
+    m.insert(
+        "host".into(),
+        std::fs::read_to_string("/etc/hostname")
+            .map(|h| h.trim().to_string())
+            .unwrap_or_default(),
+    );
+    m.insert("instance".into(), cli.common.instance.clone());
+    let file = cli.common.config.clone().or_else(|| {
+        let p = PathBuf::from(qolo_mesh::config::SYSTEM_CONFIG);
+        p.exists().then_some(p)
+    });
+    m.insert(
+        "config_file".into(),
+        file.as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_else(|| "(built-in defaults)".into()),
+    );
+    m.insert(
+        "config".into(),
+        file.and_then(|p| std::fs::read_to_string(p).ok())
+            .unwrap_or_default(),
+    );
+    m.insert("rate_hz".into(), cfg.mesh.rate_hz.to_string());
+    m
 }
 
 /// `path` if nothing is there yet, else `stem.1.ext`, `stem.2.ext`, ... whichever is free.
