@@ -121,3 +121,21 @@ pub fn forget_instance(instance: &str) {
     let _ = std::fs::remove_file(format!("/dev/shm/qolo_{instance}.lock"));
     let _ = std::fs::remove_file(format!("/dev/shm/qolo_{instance}_latched_faults"));
 }
+
+/// What the official Python `mcap` stream reader reads of a recording, front to back (as of
+/// a file a killed logger left): messages, first and last log_time, how the file ended.
+pub fn mcap_stream(file: &Path) -> serde_json::Value {
+    let out = output_within(
+        Command::new("python3")
+            .arg(root().join("tests/oracle/mcap_stream.py"))
+            .arg(file),
+        RUN_LIMIT,
+    );
+    assert!(
+        out.status.success(),
+        "the official reader failed on {} (python3 -m pip install mcap zstandard): {}",
+        file.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("reader output")
+}

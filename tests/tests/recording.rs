@@ -1,5 +1,5 @@
 //! A recording read by the official Python `mcap` package (an implementation this project did
-//! not write): every topic there and decodable, zstd chunks, times on the wall clock, and the
+//! not write): every topic there and decodable, times on the wall clock, and the
 //! run's metadata.
 
 mod common;
@@ -74,7 +74,6 @@ fn the_official_mcap_reader_reads_a_recording_with_wall_clock_times_and_metadata
             .unwrap_or(0)
             > 10
     );
-    assert_eq!(r["compression"], serde_json::json!(["zstd"]), "{r}");
     // times on the wall clock of this run (not 1970, not the monotonic clock's boot time)
     let first = r["first_log_ns"].as_u64().unwrap();
     let last = r["last_log_ns"].as_u64().unwrap();

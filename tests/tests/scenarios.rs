@@ -118,6 +118,22 @@ fn scenario(name: &str) {
         }
     }
     assert!(!files.is_empty());
+    // A logger that was killed left a file without summary or footer: the official stream
+    // reader reads it up to its last whole chunk, and what was lost between that and the
+    // restarted logger's first message is under a second beyond the 500 ms restart pause.
+    for pair in files.windows(2) {
+        let (killed, next) = (mcap_stream(&pair[0]), mcap_stream(&pair[1]));
+        assert!(killed["messages"].as_u64().unwrap_or(0) > 1000, "{killed}");
+        let gap_ns = next["first_log_ns"]
+            .as_u64()
+            .unwrap_or(0)
+            .saturating_sub(killed["last_log_ns"].as_u64().unwrap_or(u64::MAX));
+        assert!(
+            gap_ns < 1_500_000_000,
+            "{} ms between the killed logger's last message and the next one's first: {killed} {next}",
+            gap_ns / 1_000_000
+        );
+    }
     // keep the verdict for the record (the note's table of measured times comes from these)
     let _ = std::fs::copy(&summary, keep.join(format!("{name}.json")));
     if name.starts_with("clock-step") {

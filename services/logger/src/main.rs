@@ -158,12 +158,13 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
     let path = unused_path(&path);
     let file = File::create_new(&path).map_err(|e| format!("log file {}: {e}", path.display()))?;
     tracing::info!("recording to {}", path.display());
-    // zstd on the logger's own thread (no compression workers beside the control chain), in
-    // chunks of 256 KiB: about a quarter of a second of the mesh, the most a crash can lose.
+    // Chunks of 64 KiB: about 60 ms of the mesh, the most a crash can lose. Not compressed
+    // yet: zstd here cost the logger 5 % of a core and raised the chain's p99 latency by
+    // 0.6 ms on the 2-core CI machine (issue 13 has it, with the logger's priority below
+    // the chain's).
     let mut w = WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .compression_threads(0)
-        .chunk_size(Some(256 * 1024))
+        .compression(None)
+        .chunk_size(Some(64 * 1024))
         .profile("qolo")
         .create(BufWriter::new(file))?;
     // Message times are the senders' own stamps (CLOCK_MONOTONIC), put on the wall clock by
