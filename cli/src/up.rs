@@ -266,6 +266,9 @@ pub fn run(args: UpArgs) -> ExitCode {
         }
         if name == node::LOGGER {
             cmd.arg("--out").arg(run_dir.join("run.mcap"));
+            if let Some(s) = &args.scenario {
+                cmd.arg("--scenario").arg(s);
+            }
         }
         cmd.spawn()
             .map_err(|e| format!("starting qolo-{name}: {e}"))

@@ -123,19 +123,34 @@ pub fn forget_instance(instance: &str) {
 }
 
 /// What the official Python `mcap` stream reader reads of a recording, front to back (as of
-/// a file a killed logger left): messages, first and last log_time, how the file ended.
+/// a file a killed logger left), each message checked against its channel's schema by the
+/// `jsonschema` package: see `tests/oracle/mcap_check.py` for the fields.
 pub fn mcap_stream(file: &Path) -> serde_json::Value {
     let out = output_within(
         Command::new("python3")
-            .arg(root().join("tests/oracle/mcap_stream.py"))
+            .arg(root().join("tests/oracle/mcap_check.py"))
             .arg(file),
         RUN_LIMIT,
     );
     assert!(
         out.status.success(),
-        "the official reader failed on {} (python3 -m pip install mcap zstandard): {}",
+        "the official reader failed on {} (python3 -m pip install mcap zstandard jsonschema): {}",
         file.display(),
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).expect("reader output")
+}
+
+/// Pid of the running `qolo-<node>` of `instance`, found by its command name and the
+/// instance its launcher gave it.
+pub fn pid_of(node: &str, instance: &str) -> Option<u32> {
+    let want = format!("QOLO_INSTANCE={instance}");
+    std::fs::read_dir("/proc").ok()?.find_map(|e| {
+        let pid: u32 = e.ok()?.file_name().to_str()?.parse().ok()?;
+        let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).ok()?;
+        let env = std::fs::read(format!("/proc/{pid}/environ")).ok()?;
+        (comm.trim() == format!("qolo-{node}")
+            && env.split(|&b| b == 0).any(|v| v == want.as_bytes()))
+        .then_some(pid)
+    })
 }

@@ -1,21 +1,98 @@
-//! A recording read by the official Python `mcap` package (an implementation this project did
-//! not write): every topic there and decodable, times on the wall clock, and the
-//! run's metadata.
+//! A recording read by the official Python `mcap` package and checked by the `jsonschema`
+//! package (implementations this project did not write): 60 s of a run, with the logger
+//! killed (`kill -9`) two thirds of the way through.
 
 mod common;
 use common::*;
-use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// Topics at the control rate.
+const CONTROL: [&str; 7] = [
+    "/qolo/sensors/torso",
+    "/qolo/sensors/switches",
+    "/qolo/intent/velocity",
+    "/qolo/safety/drive",
+    "/qolo/safety/status",
+    "/qolo/motor/wheels",
+    "/qolo/sim/truth",
+];
+const RATE_HZ: f64 = 400.0;
+/// Six nodes at 10 Hz.
+const HEARTBEATS_HZ: f64 = 60.0;
+
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}
+
+/// Every channel is there with a schema that describes every field, every message valid
+/// against it, none lost, and each topic at its rate over the file's own time span.
+fn check_file(r: &serde_json::Value, what: &str) {
+    let span_s =
+        (r["last_log_ns"].as_u64().unwrap() - r["first_log_ns"].as_u64().unwrap()) as f64 / 1e9;
+    let topics = CONTROL
+        .iter()
+        .map(|t| (*t, RATE_HZ))
+        .chain([("/qolo/health/heartbeat", HEARTBEATS_HZ)]);
+    for (topic, hz) in topics {
+        let c = &r["channels"][topic];
+        let n = c["messages"].as_u64().unwrap_or(0);
+        assert!(
+            c["schema_fields"].as_u64().unwrap_or(0) >= 5,
+            "{what} {topic}: {c}"
+        );
+        assert_eq!(
+            c["schema_undescribed"],
+            serde_json::json!([]),
+            "{what} {topic}"
+        );
+        assert_eq!(c["decoded"].as_u64(), Some(n), "{what} {topic}");
+        assert_eq!(c["invalid"], 0, "{what} {topic}: {c}");
+        assert_eq!(c["lost"], 0, "{what} {topic}: {c}");
+        let rate = n as f64 / span_s;
+        assert!(
+            (rate / hz - 1.0).abs() < 0.05,
+            "{what} {topic}: {n} messages in {span_s:.1} s = {rate:.1} Hz, not {hz} Hz"
+        );
+    }
+    // the logger saw no gap either, and wrote none
+    assert!(
+        r["channels"]["/qolo/logger/loss"]["messages"]
+            .as_u64()
+            .unwrap_or(0)
+            == 0,
+        "{what}: {r}"
+    );
+}
 
 #[test]
-fn the_official_mcap_reader_reads_a_recording_with_wall_clock_times_and_metadata() {
+fn a_minute_recorded_read_by_the_official_reader_with_a_killed_logger_in_it() {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
     let inst = instance("record");
     let dir = std::env::temp_dir().join(&inst);
     let _ = std::fs::remove_dir_all(&dir);
-    let before_ns = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos() as u64;
+    let before_ns = wall_ns();
+    let killer = {
+        let inst = inst.clone();
+        std::thread::spawn(move || {
+            // two thirds in, once the mesh is up: the logger dies without a word
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(60) {
+                std::thread::sleep(Duration::from_millis(200));
+                if t0.elapsed() > Duration::from_secs(40) {
+                    if let Some(pid) = pid_of("logger", &inst) {
+                        let _ = std::process::Command::new("kill")
+                            .args(["-9", &pid.to_string()])
+                            .status();
+                        return Some(pid);
+                    }
+                }
+            }
+            None
+        })
+    };
     let out = run(
         "qolo",
         &[
@@ -25,7 +102,7 @@ fn the_official_mcap_reader_reads_a_recording_with_wall_clock_times_and_metadata
             "--instance",
             &inst,
             "--duration-s",
-            "4",
+            "60",
             "--status-every-s",
             "0",
             "--log-dir",
@@ -37,65 +114,66 @@ fn the_official_mcap_reader_reads_a_recording_with_wall_clock_times_and_metadata
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let after_ns = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos() as u64;
-    let file = dir.join(&inst).join("run.mcap");
-    let py = output_within(
-        Command::new("python3")
-            .arg(root().join("tests/oracle/mcap_check.py"))
-            .arg(&file),
-        RUN_LIMIT,
-    );
     assert!(
-        py.status.success(),
-        "the official reader failed (pip install mcap zstandard): {}",
-        String::from_utf8_lossy(&py.stderr)
+        killer.join().unwrap().is_some(),
+        "the logger was never found to kill"
     );
-    let r: serde_json::Value = serde_json::from_slice(&py.stdout).unwrap();
-    // every topic the logger records, each with samples at about the control rate, all JSON
-    for topic in [
-        "/qolo/sensors/torso",
-        "/qolo/sensors/switches",
-        "/qolo/intent/velocity",
-        "/qolo/safety/drive",
-        "/qolo/safety/status",
-        "/qolo/motor/wheels",
-        "/qolo/sim/truth",
-    ] {
-        let n = r["channels"][topic]["messages"].as_u64().unwrap_or(0);
-        assert!(n > 400, "{topic}: {n} messages in 4 s: {r}");
-        assert_eq!(r["channels"][topic]["decoded"].as_u64(), Some(n), "{topic}");
-    }
+    let after_ns = wall_ns();
+    let killed = mcap_stream(&dir.join(&inst).join("run.mcap"));
+    let next = mcap_stream(&dir.join(&inst).join("run.1.mcap"));
+    // the killed logger's file: no footer, read up to its last whole chunk
     assert!(
-        r["channels"]["/qolo/health/heartbeat"]["messages"]
-            .as_u64()
-            .unwrap_or(0)
-            > 10
+        killed["ended"].as_str().unwrap().starts_with("cut") || killed["ended"] == "no footer",
+        "{killed}"
     );
+    assert_eq!(next["ended"], "footer", "{next}");
+    check_file(&killed, "killed logger's file");
+    check_file(&next, "restarted logger's file");
     // times on the wall clock of this run (not 1970, not the monotonic clock's boot time)
-    let first = r["first_log_ns"].as_u64().unwrap();
-    let last = r["last_log_ns"].as_u64().unwrap();
+    for r in [&killed, &next] {
+        let (first, last) = (
+            r["first_log_ns"].as_u64().unwrap(),
+            r["last_log_ns"].as_u64().unwrap(),
+        );
+        assert!(
+            first >= before_ns && last <= after_ns,
+            "{first}..{last} not in {before_ns}..{after_ns}"
+        );
+    }
+    // the two files cover the minute: the killed file about 40 s, and what fell between the
+    // two loggers is the restart pause (500 ms) and the start-up, under 1.5 s
+    let span = |r: &serde_json::Value| {
+        (r["last_log_ns"].as_u64().unwrap() - r["first_log_ns"].as_u64().unwrap()) as f64 / 1e9
+    };
+    let gap_s = (next["first_log_ns"].as_u64().unwrap() - killed["last_log_ns"].as_u64().unwrap())
+        as f64
+        / 1e9;
     assert!(
-        first >= before_ns && last <= after_ns,
-        "{first}..{last} not in {before_ns}..{after_ns}"
+        span(&killed) > 38.0 && span(&killed) + span(&next) > 57.0,
+        "{} s + {} s",
+        span(&killed),
+        span(&next)
     );
-    let meta = &r["metadata"]["qolo"];
-    assert!(
-        meta["wall_clock_offset_ns"]
-            .as_str()
-            .is_some_and(|s| s.parse::<i64>().is_ok()),
-        "{r}"
-    );
-    assert_eq!(meta["build_version"], env!("CARGO_PKG_VERSION"));
-    assert_eq!(meta["instance"], inst.as_str());
-    assert!(
-        meta["config"]
-            .as_str()
-            .is_some_and(|c| c.contains("[safety]")),
-        "{r}"
-    );
+    assert!(gap_s < 1.5, "{gap_s} s between the two files");
+    // the run's metadata, in both files
+    for r in [&killed, &next] {
+        let meta = &r["metadata"]["qolo"];
+        assert!(
+            meta["wall_clock_offset_ns"]
+                .as_str()
+                .is_some_and(|s| s.parse::<i64>().is_ok()),
+            "{r}"
+        );
+        assert_eq!(meta["build_version"], env!("CARGO_PKG_VERSION"));
+        assert_eq!(meta["instance"], inst.as_str());
+        assert!(
+            meta["config"]
+                .as_str()
+                .is_some_and(|c| c.contains("[safety]")),
+            "{r}"
+        );
+    }
+    println!("killed file: {killed}\nrestarted file: {next}\ngap {gap_s:.3} s");
     let _ = std::fs::remove_dir_all(&dir);
     forget_instance(&inst);
 }

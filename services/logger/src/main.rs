@@ -7,7 +7,10 @@ use clap::Parser;
 use mcap::records::MessageHeader;
 use mcap::{WriteOptions, Writer};
 use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Sub, Tick};
+use qolo_msg::json::{self, Recorded};
 use qolo_msg::*;
+use schemars::JsonSchema;
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -22,6 +25,9 @@ struct Cli {
     /// Output file (default: <logger.dir>/qolo-<instance>-<pid>.mcap).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// The scenario the sim plays, kept in the file's metadata.
+    #[arg(long)]
+    scenario: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -48,68 +54,154 @@ struct Channel<T: Topic> {
     sub: Sub<T>,
     id: u16,
     seq: u32,
+    /// Newest `seq` seen per publisher (`epoch`): a jump is a loss. Few publishers per topic.
+    last_seq: Vec<(u64, u64)>,
 }
 
 type McapWriter = Writer<BufWriter<File>>;
 
+/// Samples that never reached the file, written into it where they went missing.
+#[derive(Serialize, JsonSchema)]
+struct Loss {
+    /// Topic whose samples are missing.
+    topic: &'static str,
+    /// Samples missing in this gap (the jump in the publisher's `seq`).
+    lost: u64,
+    /// Samples of this topic lost since the logger started.
+    lost_total: u64,
+    /// `seq` of the first sample after the gap.
+    seq: u64,
+}
+
+/// What one drain of a topic did.
+#[derive(Default)]
+struct Drained {
+    samples: usize,
+    lost: u64,
+}
+
 /// Everything the logger does with one topic, whatever its type.
 trait Record {
-    /// Drains the topic into the file; returns samples written, or the write error.
+    /// Drains the topic into the file; returns what it drained, or the write error.
     /// `offset_ns` puts the messages' monotonic stamps on the wall clock.
     fn record(
         &mut self,
         w: &mut Option<McapWriter>,
         buf: &mut Vec<u8>,
         offset_ns: i64,
-    ) -> Result<usize, String>;
+        loss: &mut LossChannel,
+    ) -> Result<Drained, String>;
 }
 
-impl<T: Topic> Record for Channel<T> {
+/// The channel that records losses.
+struct LossChannel {
+    id: u16,
+    seq: u32,
+}
+
+impl<T: Recorded> Channel<T> {
+    /// Lost samples before `h`, counted per publisher.
+    fn gap(&mut self, h: &Header) -> u64 {
+        let found = self.last_seq.iter_mut().find(|(e, _)| *e == h.epoch);
+        match found {
+            Some((_, last)) => {
+                let lost = h.seq.saturating_sub(last.saturating_add(1));
+                *last = h.seq;
+                lost
+            }
+            None => {
+                if self.last_seq.len() >= 32 {
+                    self.last_seq.remove(0);
+                }
+                self.last_seq.push((h.epoch, h.seq));
+                0
+            }
+        }
+    }
+}
+
+impl<T: Recorded> Record for Channel<T> {
     fn record(
         &mut self,
         w: &mut Option<McapWriter>,
         buf: &mut Vec<u8>,
         offset_ns: i64,
-    ) -> Result<usize, String> {
-        let mut n = 0;
+        loss: &mut LossChannel,
+    ) -> Result<Drained, String> {
+        let mut out = Drained::default();
         let mut err = None;
-        let (id, seq) = (self.id, &mut self.seq);
-        self.sub.drain(|msg| {
-            n += 1;
-            let Some(writer) = w.as_mut() else { return };
+        let mut msgs = Vec::new();
+        self.sub.drain(|msg| msgs.push(*msg));
+        for msg in msgs {
+            out.samples += 1;
+            let lost = self.gap(msg.header());
+            out.lost += lost;
+            let Some(writer) = w.as_mut() else { continue };
             if err.is_some() {
-                return;
+                continue;
+            }
+            let stamp = msg.header().stamp_ns.saturating_add_signed(offset_ns);
+            if lost > 0 {
+                buf.clear();
+                let record = Loss {
+                    topic: T::SERVICE,
+                    lost,
+                    lost_total: out.lost,
+                    seq: msg.header().seq,
+                };
+                loss.seq = loss.seq.wrapping_add(1);
+                let header = MessageHeader {
+                    channel_id: loss.id,
+                    sequence: loss.seq,
+                    log_time: stamp,
+                    publish_time: stamp,
+                };
+                if let Err(e) = serde_json::to_writer(&mut *buf, &record)
+                    .map_err(|e| e.to_string())
+                    .and_then(|()| {
+                        writer
+                            .write_to_known_channel(&header, buf)
+                            .map_err(|e| e.to_string())
+                    })
+                {
+                    err = Some(format!("writing a loss of {}: {e}", T::SERVICE));
+                    continue;
+                }
             }
             buf.clear();
-            if let Err(e) = serde_json::to_writer(&mut *buf, msg) {
+            if let Err(e) = serde_json::to_writer(&mut *buf, &json::encode(&msg)) {
                 err = Some(format!("encoding {}: {e}", T::SERVICE));
-                return;
+                continue;
             }
-            *seq = seq.wrapping_add(1);
-            let stamp = msg.header().stamp_ns.saturating_add_signed(offset_ns);
+            self.seq = self.seq.wrapping_add(1);
             let header = MessageHeader {
-                channel_id: id,
-                sequence: *seq,
+                channel_id: self.id,
+                sequence: self.seq,
                 log_time: stamp,
                 publish_time: stamp,
             };
             if let Err(e) = writer.write_to_known_channel(&header, buf) {
                 err = Some(format!("writing {}: {e}", T::SERVICE));
             }
-        });
+        }
         match err {
             Some(e) => Err(e),
-            None => Ok(n),
+            None => Ok(out),
         }
     }
 }
 
-fn channel<T: Topic>(
+/// The schema's name: the message type, as the contract names it.
+fn schema_name<T: Recorded>() -> String {
+    format!("qolo.{}", T::schema_name())
+}
+
+fn channel<T: Recorded>(
     mesh: &Mesh,
     w: &mut McapWriter,
 ) -> Result<Box<dyn Record>, Box<dyn std::error::Error>> {
-    let name = T::SERVICE.rsplit('/').next().unwrap_or(T::SERVICE);
-    let schema = w.add_schema(name, "jsonschema", br#"{"type":"object"}"#)?;
+    let schema = serde_json::to_vec(&json::schema::<T>())?;
+    let schema = w.add_schema(&schema_name::<T>(), "jsonschema", &schema)?;
     let id = w.add_channel(
         schema,
         &format!("/{}", T::SERVICE),
@@ -120,12 +212,8 @@ fn channel<T: Topic>(
         sub: mesh.subscriber::<T>(64, false)?,
         id,
         seq: 0,
+        last_seq: Vec::new(),
     }))
-}
-
-fn free_mb(dir: &Path) -> Option<u64> {
-    let s = nix::sys::statvfs::statvfs(dir).ok()?;
-    Some((s.blocks_available() as u64).saturating_mul(s.fragment_size() as u64) / 1_000_000)
 }
 
 fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
@@ -185,6 +273,12 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
         channel::<Heartbeat>(&mesh, &mut w)?,
         channel::<SimTruth>(&mesh, &mut w)?,
     ];
+    let loss_schema = serde_json::to_vec(&schemars::schema_for!(Loss))?;
+    let loss_schema = w.add_schema("qolo.Loss", "jsonschema", &loss_schema)?;
+    let mut loss = LossChannel {
+        id: w.add_channel(loss_schema, "/qolo/logger/loss", "json", &BTreeMap::new())?,
+        seq: 0,
+    };
     let mut writer = Some(w);
     let mut buf = Vec::with_capacity(4096);
     let mut next_disk_check = 0;
@@ -195,7 +289,7 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
         let now = now_ns();
         if now >= next_disk_check && writer.is_some() {
             next_disk_check = now + 1_000_000_000;
-            if free_mb(&dir).is_some_and(|mb| mb < cfg.logger.min_free_mb) {
+            if qolo_mesh::free_mb(&dir).is_some_and(|mb| mb < cfg.logger.min_free_mb) {
                 tracing::error!(
                     "less than logger.min_free_mb = {} MB free in {}: recording stopped, control unaffected",
                     cfg.logger.min_free_mb,
@@ -207,8 +301,19 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
             }
         }
         for c in channels.iter_mut() {
-            match c.record(&mut writer, &mut buf, offset_ns) {
-                Ok(n) => recorded += n as u64,
+            match c.record(&mut writer, &mut buf, offset_ns, &mut loss) {
+                Ok(d) => {
+                    recorded += d.samples as u64;
+                    if d.lost > 0 {
+                        if stats.lost_samples == 0 {
+                            tracing::warn!(
+                                "samples lost before they reached the file (the logger fell \
+                                 behind): each gap is in the file on /qolo/logger/loss"
+                            );
+                        }
+                        stats.lost_samples += d.lost;
+                    }
+                }
                 Err(e) => {
                     tracing::error!("{e}: recording stopped, control unaffected");
                     writer = None;
@@ -268,6 +373,9 @@ fn run_metadata(cfg: &qolo_config::Config, cli: &Cli, offset_ns: i64) -> BTreeMa
             .unwrap_or_default(),
     );
     m.insert("rate_hz".into(), cfg.mesh.rate_hz.to_string());
+    if let Some(s) = &cli.scenario {
+        m.insert("scenario".into(), s.clone());
+    }
     m
 }
 

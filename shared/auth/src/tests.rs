@@ -276,12 +276,15 @@ fn every_field_of_every_sealed_message_is_covered() {
     each_change_breaks(DriveCommand::default(), &c);
 
     let mut c = header_changes::<SafetyStatus>();
-    c.extend::<[Change<SafetyStatus>; 5]>([
+    c.extend::<[Change<SafetyStatus>; 8]>([
         ("state", |m| m.state = 2),
         ("posture", |m| m.posture = 3),
         ("inhibit", |m| m.inhibit ^= 1 << 31),
         ("active_faults", |m| m.active_faults ^= 1),
         ("latched_faults", |m| m.latched_faults ^= 1 << 20),
+        ("cycle_ns", |m| m.cycle_ns ^= 1),
+        ("input_seq[0]", |m| m.input_seq[0] ^= 1),
+        ("input_seq[2]", |m| m.input_seq[2] ^= 1 << 63),
     ]);
     each_change_breaks(SafetyStatus::default(), &c);
 

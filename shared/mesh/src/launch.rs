@@ -65,6 +65,18 @@ impl InstanceLock {
     }
 }
 
+/// The pid of the `qolo` launcher that holds `instance`, if one runs. Read from the lock file
+/// without touching the lock (a monitor must never make a starting launcher fail).
+pub fn launcher_of(instance: &str) -> Option<u32> {
+    let pid: u32 = std::fs::read_to_string(lock_path(instance))
+        .ok()?
+        .trim()
+        .parse()
+        .ok()?;
+    let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).ok()?;
+    (comm.trim() == "qolo").then_some(pid)
+}
+
 /// Makes the child started by `cmd` die when this process dies, even by SIGKILL: the kernel
 /// sends it SIGKILL when its parent goes (PR_SET_PDEATHSIG). A launcher that vanishes then
 /// takes its children with it instead of leaving them running unsupervised; for the device

@@ -28,12 +28,13 @@ pub use credentials::{
 };
 pub use freshness::{Freshness, Received};
 pub use launch::{
-    claim_instance, credentials_dir, die_with_parent, lock_path, spawn_unsized_segment_sweeper,
-    InstanceLock, UnsizedSweeper,
+    claim_instance, credentials_dir, die_with_parent, launcher_of, lock_path,
+    spawn_unsized_segment_sweeper, InstanceLock, UnsizedSweeper,
 };
 pub use mesh::{
-    cleanup_dead_nodes, instance_config, latch_file, live_nodes, remove_instance_leftovers,
-    restrict_instance_files, validate_instance, Mesh, MeshError, Pub, ServiceOwner, Sub,
+    cleanup_dead_nodes, dead_nodes, free_mb, instance_config, latch_file, live_nodes,
+    remove_instance_leftovers, restrict_instance_files, validate_instance, Mesh, MeshError, Pub,
+    ServiceOwner, Sub, SLOTS_KEPT_FOR_CONTROL,
 };
 pub use notify::ServiceManager;
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};

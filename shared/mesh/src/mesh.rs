@@ -58,6 +58,28 @@ pub fn validate_instance(instance: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// Subscriber slots of every topic that monitors leave free (see [`Mesh::monitor_subscriber`]).
+pub const SLOTS_KEPT_FOR_CONTROL: usize = 4;
+
+/// Space left for an unprivileged writer in the file system of `path` [MB].
+#[allow(clippy::unnecessary_cast)] // the statvfs field types differ between targets
+pub fn free_mb(path: &std::path::Path) -> Option<u64> {
+    let s = nix::sys::statvfs::statvfs(path).ok()?;
+    Some((s.blocks_available() as u64).saturating_mul(s.fragment_size() as u64) / 1_000_000)
+}
+
+/// Nodes of an instance that died without cleaning up (their resources are still there).
+pub fn dead_nodes(config: &Config) -> usize {
+    let mut dead = 0;
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(_) = state {
+            dead += 1;
+        }
+        CallbackProgression::Continue
+    });
+    dead
+}
+
 /// The iceoryx2 prefix of an instance: meshes with different instances never see each other.
 pub fn instance_config(instance: &str) -> Result<Config, MeshError> {
     validate_instance(instance).map_err(MeshError)?;
@@ -518,6 +540,24 @@ impl Mesh {
         let mut s = self.subscriber::<T>(buffer, wake)?;
         s.gate = Some((Gate::new(key.clone()), |g, m| g.admit(m).is_ok()));
         Ok(s)
+    }
+
+    /// A subscriber for a monitor (`qolo health`, `echo`, `hz`): refused unless it leaves
+    /// [`SLOTS_KEPT_FOR_CONTROL`] of the topic's subscriber slots free, so that watching the
+    /// mesh can never keep a restarting control process from its inputs.
+    pub fn monitor_subscriber<T: Topic>(&self, buffer: usize) -> Result<Sub<T>, MeshError> {
+        let service = self.pubsub::<T>()?;
+        let used = service.dynamic_config().number_of_subscribers();
+        if used + 1 + SLOTS_KEPT_FOR_CONTROL > T::QOS.max_subscribers {
+            return Err(MeshError(format!(
+                "{}: {used} of its {} subscriber slots are taken, and a monitor leaves {} free \
+                 for the control path: close another monitor (qolo health, echo, hz)",
+                T::SERVICE,
+                T::QOS.max_subscribers,
+                SLOTS_KEPT_FOR_CONTROL
+            )));
+        }
+        self.subscriber::<T>(buffer, false)
     }
 
     /// A subscriber of `T` keeping up to `buffer` samples. With `wake` it also gets a listener,

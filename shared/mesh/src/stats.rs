@@ -90,6 +90,8 @@ pub struct LoopStats {
     last_start_ns: u64,
     /// Latency from the torso sample to this process's output.
     pub latency: LatencyHistogram,
+    /// Samples this process's subscribers missed since start (gaps in `seq`).
+    pub lost_samples: u64,
 }
 
 impl LoopStats {
@@ -165,6 +167,7 @@ impl HeartbeatTx {
             latency_count: stats.latency.count(),
             allocations: crate::alloc::allocations(),
             transport_allocations: crate::alloc::transport_allocations(),
+            lost_samples: stats.lost_samples,
         };
         self.manager.window(stats.window_n, stats.deadline_misses);
         stats.window_sum_ns = 0;

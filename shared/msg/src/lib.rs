@@ -7,9 +7,10 @@
 #![deny(missing_docs)]
 
 use iceoryx2::prelude::ZeroCopySend;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 mod bits;
+pub mod json;
 mod names;
 pub use bits::{fault, inhibit, names_of};
 pub use names::*;
@@ -22,7 +23,18 @@ pub const CHANNELS: usize = 10;
 pub const AUTH_TAG_LEN: usize = 16;
 
 /// Common header of every message.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::Header")]
 pub struct Header {
@@ -37,7 +49,17 @@ pub struct Header {
 }
 
 /// Calibrated torso band sample, published by `sensors` at the control rate.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::TorsoSample")]
 pub struct TorsoSample {
@@ -78,6 +100,18 @@ pub enum ChannelFault {
     Stuck = 5,
 }
 
+impl ChannelFault {
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 6] = [
+        "none",
+        "open_circuit",
+        "rail",
+        "frozen",
+        "non_finite",
+        "stuck",
+    ];
+}
+
 /// ADC status codes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
@@ -90,8 +124,24 @@ pub enum AdcStatus {
     BusError = 2,
 }
 
+impl AdcStatus {
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 3] = ["ok", "timeout", "bus_error"];
+}
+
 /// Debounced digital inputs, published by `sensors` at the control rate.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::Switches")]
 pub struct Switches {
@@ -133,6 +183,18 @@ pub enum SwitchBit {
     BrakeEngaged = 5,
 }
 
+impl SwitchBit {
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 6] = [
+        "lever_locked",
+        "standing",
+        "sitting",
+        "reset",
+        "emergency",
+        "brake_engaged",
+    ];
+}
+
 /// Bar region of an intent, as decided by the intention mapper.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[repr(u8)]
@@ -151,6 +213,19 @@ pub enum Region {
     SpinRight = 5,
     /// Both ends pressed, centre released.
     Backward = 6,
+}
+
+impl Region {
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 7] = [
+        "neutral",
+        "forward",
+        "curve_left",
+        "curve_right",
+        "spin_left",
+        "spin_right",
+        "backward",
+    ];
 }
 
 impl Region {
@@ -174,7 +249,17 @@ pub const INTENT_AMBIGUOUS: u8 = 1 << 0;
 pub const INTENT_INPUT_INVALID: u8 = 1 << 1;
 
 /// Velocity intent from the torso, published by `intent` for every torso sample.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::Intent")]
 pub struct Intent {
@@ -211,6 +296,11 @@ pub enum DriveMode {
 }
 
 impl DriveMode {
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 4] = ["disabled", "drive", "controlled_stop", "quick_stop"];
+}
+
+impl DriveMode {
     /// Decodes a wire value; unknown values read as disabled.
     pub fn from_u8(v: u8) -> DriveMode {
         match v {
@@ -223,7 +313,17 @@ impl DriveMode {
 }
 
 /// The gated drive command: the only message allowed to cause motion.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::DriveCommand")]
 pub struct DriveCommand {
@@ -257,6 +357,11 @@ pub enum SafetyState {
 }
 
 impl SafetyState {
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 4] = ["inhibited", "arming", "armed", "stopping"];
+}
+
+impl SafetyState {
     /// Decodes a wire value.
     pub fn from_u8(v: u8) -> Option<SafetyState> {
         match v {
@@ -286,6 +391,17 @@ pub enum Posture {
 }
 
 impl Posture {
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 5] = [
+        "unknown",
+        "seated",
+        "standing_up",
+        "standing",
+        "sitting_down",
+    ];
+}
+
+impl Posture {
     /// Decodes a wire value; unknown values read as unknown.
     pub fn from_u8(v: u8) -> Posture {
         match v {
@@ -298,18 +414,26 @@ impl Posture {
     }
     /// The name used in traces and scenario files.
     pub fn name(self) -> &'static str {
-        match self {
-            Posture::Unknown => "unknown",
-            Posture::Seated => "seated",
-            Posture::StandingUp => "standing_up",
-            Posture::Standing => "standing",
-            Posture::SittingDown => "sitting_down",
-        }
+        Posture::NAMES
+            .get(self as usize)
+            .copied()
+            .unwrap_or("unknown")
     }
 }
 
 /// Supervisor status, published with every drive command.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::SafetyStatus")]
 pub struct SafetyStatus {
@@ -325,12 +449,27 @@ pub struct SafetyStatus {
     pub active_faults: u32,
     /// Bits of [`fault`] latched until the reset input is pressed with neutral intent.
     pub latched_faults: u32,
+    /// The time the cycle was judged at (CLOCK_MONOTONIC [ns]; the header's stamp is taken
+    /// after it). With `input_seq`, what a replay needs to judge the cycle again exactly.
+    pub cycle_ns: u64,
+    /// `seq` of the switches, intent and wheel samples the cycle judged (0: none yet).
+    pub input_seq: [u64; 3],
     /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
 /// Per wheel feedback.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::Wheel")]
 pub struct Wheel {
@@ -369,6 +508,11 @@ pub enum DriveState {
 }
 
 impl DriveState {
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 5] = ["unknown", "disabled", "enabled", "quick_stop", "fault"];
+}
+
+impl DriveState {
     /// Decodes a wire value.
     pub fn from_u8(v: u8) -> DriveState {
         match v {
@@ -387,7 +531,17 @@ pub const LEFT: usize = 0;
 pub const RIGHT: usize = 1;
 
 /// Wheel and bus state, published by `motor` every cycle.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::WheelState")]
 pub struct WheelState {
@@ -425,7 +579,18 @@ pub struct WheelState {
 pub const NODE_NAME_LEN: usize = 16;
 
 /// Liveness and loop statistics of one process, at 10 Hz.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::Heartbeat")]
 pub struct Heartbeat {
@@ -460,6 +625,9 @@ pub struct Heartbeat {
     pub allocations: u64,
     /// Heap allocations inside iceoryx2 since start (one per loaned sample in 0.10).
     pub transport_allocations: u64,
+    /// Samples this process's subscribers never saw since start (gaps in `seq`; the logger
+    /// counts them, others report 0).
+    pub lost_samples: u64,
 }
 
 impl Heartbeat {
@@ -486,7 +654,17 @@ pub fn fixed_str<const N: usize>(text: &str) -> [u8; N] {
 // ---- The sim's side of the hardware boundary (`qolo/sim/...`). Only sim backends read these.
 
 /// What the ADC inputs see: channel voltages from the plant.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::sim::AdcInputs")]
 pub struct SimAdc {
@@ -497,7 +675,18 @@ pub struct SimAdc {
 }
 
 /// What the GPIO inputs see: digital lines from the plant, electrical truth before debounce.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::sim::GpioLines")]
 pub struct SimGpio {
@@ -518,7 +707,18 @@ pub struct SimGpio {
 }
 
 /// The brake-release output line as driven by the supervisor.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::sim::BrakeLine")]
 pub struct SimBrake {
@@ -531,7 +731,18 @@ pub struct SimBrake {
 }
 
 /// One classic CAN frame on the sim bus.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::sim::CanFrame")]
 pub struct SimCanFrame {
@@ -548,7 +759,17 @@ pub struct SimCanFrame {
 }
 
 /// Ground truth of the plant, one per plant step.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::sim::Truth")]
 pub struct SimTruth {

@@ -31,12 +31,14 @@ pub trait Topic: ZeroCopySend + Copy + Default + core::fmt::Debug + Serialize + 
 }
 
 /// QoS of control data: newest wins, never blocks a publisher, one publisher (a second
-/// supervisor, sensors or motor process is refused at once).
+/// supervisor, sensors or motor process is refused at once). Twelve subscribers: at most four
+/// of the mesh's own on a topic (consumers, logger, launcher), four for monitors, and four
+/// that monitors always leave free for the control path's restarts.
 pub const CONTROL_QOS: Qos = Qos {
     history: 0,
     subscriber_max_buffer: 64,
     max_publishers: 1,
-    max_subscribers: 8,
+    max_subscribers: 12,
     max_nodes: 16,
 };
 
@@ -53,7 +55,7 @@ pub const HEARTBEAT_QOS: Qos = Qos {
     history: 0,
     subscriber_max_buffer: 64,
     max_publishers: 16,
-    max_subscribers: 8,
+    max_subscribers: 12,
     max_nodes: 24,
 };
 
@@ -103,12 +105,34 @@ topic!(SimBrake, "qolo/sim/brake", COMMAND_QOS);
 topic!(SimTruth, "qolo/sim/truth", CONTROL_QOS);
 
 /// Frames from the master (motor process) to the wheel drives on the sim bus.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::sim::CanToDrives")]
 pub struct CanToDrives(pub SimCanFrame);
 /// Frames from the wheel drives to the master on the sim bus.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[repr(C)]
 #[type_name("qolo::sim::CanToMaster")]
 pub struct CanToMaster(pub SimCanFrame);
