@@ -19,8 +19,11 @@ macro_rules! say_inline {
 }
 
 mod calibrate;
+mod health;
+mod health_view;
 mod owner;
 mod record;
+mod replay;
 mod up;
 mod verdict;
 mod watch;
@@ -64,6 +67,18 @@ enum Cmd {
     /// boot, create and hold every service, and tell systemd it is ready. The control
     /// processes run as their own units around it.
     Mesh(owner::MeshArgs),
+    /// Attach to a running instance and judge its health: every node alive (heartbeat and
+    /// iceoryx2 node), rates, jitter, latencies, the safety state and latched faults, the
+    /// wheels and the CAN bus, and the machine under it (doctor). Exit 0 only when healthy.
+    Health(health::HealthArgs),
+    /// Print every sample of a topic as one JSON line (codes as names), until Ctrl-C.
+    Echo(health::EchoArgs),
+    /// Measure a topic's rate and intervals from its samples' own stamps.
+    Hz(health::HzArgs),
+    /// Re-run the intent and safety cores on a recording and compare their outputs with the
+    /// recorded ones, sample by sample (--check): a regression test for any change of control
+    /// logic or config. Exit 0 when they agree.
+    Replay(replay::ReplayArgs),
     /// List the shipped scenarios.
     Scenarios,
     /// Validate a config file and say what is wrong, without starting anything.
@@ -148,6 +163,10 @@ fn main() -> ExitCode {
             owner::run(args)
         }
         Cmd::Calibrate(args) => calibrate::run(args),
+        Cmd::Health(args) => health::health(args),
+        Cmd::Echo(args) => health::echo(args),
+        Cmd::Hz(args) => health::hz(args),
+        Cmd::Replay(args) => replay::run(args),
         Cmd::Clean {
             common,
             latched_faults,

@@ -190,6 +190,12 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 inhibit: out.inhibit,
                 active_faults: out.active_faults,
                 latched_faults: out.latched_faults,
+                cycle_ns: start,
+                input_seq: [
+                    inputs.switches.map_or(0, |m| m.header.seq),
+                    inputs.intent.map_or(0, |m| m.header.seq),
+                    inputs.wheels.map_or(0, |m| m.header.seq),
+                ],
                 ..SafetyStatus::default()
             },
             stamp,

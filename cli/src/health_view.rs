@@ -1,0 +1,335 @@
+//! How `qolo health` shows its report: as text lines, or as a live terminal view (ratatui).
+
+use crate::health::Report;
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
+use ratatui::layout::{Constraint, Layout};
+use ratatui::style::{Color, Modifier, Style};
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Block, Paragraph, Row, Table};
+use std::io::IsTerminal;
+use std::process::ExitCode;
+use std::time::Duration;
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map(|v| format!("{v:.digits$}"))
+        .unwrap_or_else(|| "-".into())
+}
+
+fn names(v: &serde_json::Value) -> String {
+    match v.as_array() {
+        Some(a) if a.is_empty() => "none".into(),
+        Some(a) => a
+            .iter()
+            .filter_map(|x| x.as_str())
+            .collect::<Vec<_>>()
+            .join(" "),
+        None => v.as_str().unwrap_or("?").to_string(),
+    }
+}
+
+/// The safety line: state, posture, why motion is withheld, faults.
+fn safety_line(r: &Report) -> String {
+    match &r.safety {
+        None => "safety: no status heard".into(),
+        Some(s) => format!(
+            "safety: {}  posture {}  inhibit: {}  latched: {}  active: {}",
+            names(&s["state"]),
+            names(&s["posture"]),
+            names(&s["inhibit"]),
+            names(&s["latched_faults"]),
+            names(&s["active_faults"])
+        ),
+    }
+}
+
+/// The wheels line: speeds, drive states, bus.
+fn wheels_line(r: &Report) -> String {
+    match &r.wheels {
+        None => "wheels: no state heard".into(),
+        Some(w) => {
+            let wheel = |i: usize| {
+                let x = &w["wheel"][i];
+                format!(
+                    "{:+.3}/{:+.3} m/s {}",
+                    x["measured_mps"].as_f64().unwrap_or(f64::NAN),
+                    x["commanded_mps"].as_f64().unwrap_or(f64::NAN),
+                    names(&x["drive_state"])
+                )
+            };
+            format!(
+                "wheels (measured/commanded): left {}  right {}  CAN {} tx errors {} error frames {} rejected {} spoofed {}",
+                wheel(0),
+                wheel(1),
+                names(&w["bus_state"]),
+                w["tx_errors"],
+                w["bus_errors"],
+                w["rx_rejected"],
+                w["spoofed"]
+            )
+        }
+    }
+}
+
+/// The report as text, for a terminal or a log.
+pub fn text(r: &Report) -> Vec<String> {
+    let mut out = vec![format!(
+        "instance {}: {}",
+        r.instance,
+        if r.healthy { "healthy" } else { "NOT healthy" }
+    )];
+    for p in &r.problems {
+        out.push(format!("  ! {p}"));
+    }
+    out.push(format!(
+        "{:<8} {:>5} {:>7} {:>3} {:>8} {:>7} {:>7} {:>6} {:>8} {:>8} {:>8}",
+        "node",
+        "alive",
+        "pid",
+        "rst",
+        "hb age",
+        "cyc Hz",
+        "misses",
+        "lost",
+        "lat p50",
+        "lat p99",
+        "lat max"
+    ));
+    for n in &r.nodes {
+        out.push(format!(
+            "{:<8} {:>5} {:>7} {:>3} {:>6}ms {:>7} {:>7} {:>6} {:>6.0}us {:>6.0}us {:>6.0}us",
+            n.node,
+            if n.alive { "yes" } else { "DEAD" },
+            n.pid,
+            n.restarts,
+            opt(n.heartbeat_age_ms, 0),
+            opt(n.cycle_hz, 1),
+            n.deadline_misses,
+            n.lost_samples,
+            n.latency_p50_us,
+            n.latency_p99_us,
+            n.latency_max_us
+        ));
+    }
+    out.push(format!(
+        "{:<24} {:>8} {:>8} {:>9} {:>9} {:>9}",
+        "topic", "Hz", "expect", "jit rms", "jit max", "last age"
+    ));
+    for t in &r.topics {
+        out.push(format!(
+            "{:<24} {:>8.1} {:>8.0} {:>7.3}ms {:>7.3}ms {:>7}ms{}",
+            t.topic,
+            t.rate_hz,
+            t.expected_hz,
+            t.jitter_rms_ms,
+            t.jitter_max_ms,
+            opt(t.last_age_ms, 1),
+            if t.ok { "" } else { "  !" }
+        ));
+    }
+    out.push(safety_line(r));
+    out.push(wheels_line(r));
+    for c in &r.doctor {
+        out.push(format!("doctor: [{}] {}: {}", c.level, c.check, c.detail));
+    }
+    out
+}
+
+/// The live view: `next` listens for one window (returning early when its `stop` says so)
+/// and judges it; q, Esc or Ctrl-C quits. Exit status as for one snapshot, of the last window.
+pub fn watch(next: &mut dyn FnMut(&mut dyn FnMut() -> bool) -> Report) -> ExitCode {
+    if !std::io::stdout().is_terminal() {
+        eprintln!(
+            "qolo health --watch: needs a terminal (use --json or the text report in scripts)"
+        );
+        return ExitCode::from(2);
+    }
+    let mut terminal = ratatui::init();
+    let mut quit = false;
+    let mut stop = || {
+        while event::poll(Duration::ZERO).unwrap_or(false) {
+            if let Ok(Event::Key(k)) = event::read() {
+                let ctrl_c =
+                    k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                if k.kind == KeyEventKind::Press
+                    && (ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc))
+                {
+                    quit = true;
+                }
+            }
+        }
+        quit
+    };
+    let mut healthy = false;
+    loop {
+        let report = next(&mut stop);
+        if stop() {
+            break;
+        }
+        healthy = report.healthy;
+        if terminal.draw(|f| draw(f, &report)).is_err() {
+            break;
+        }
+    }
+    ratatui::restore();
+    if healthy {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}
+
+fn draw(f: &mut ratatui::Frame, r: &Report) {
+    let bad = Style::default().fg(Color::Red).add_modifier(Modifier::BOLD);
+    let good = Style::default().fg(Color::Green);
+    let head = Style::default().add_modifier(Modifier::BOLD);
+    let [title, problems, nodes, topics, state, doctor] = Layout::vertical([
+        Constraint::Length(1),
+        Constraint::Length((r.problems.len().clamp(1, 6) + 2) as u16),
+        Constraint::Length((r.nodes.len() + 3) as u16),
+        Constraint::Length((r.topics.len() + 3) as u16),
+        Constraint::Length(4),
+        Constraint::Min(3),
+    ])
+    .areas(f.area());
+    f.render_widget(
+        Paragraph::new(Line::from(vec![
+            Span::styled(format!("qolo health  instance {}  ", r.instance), head),
+            if r.healthy {
+                Span::styled("HEALTHY", good)
+            } else {
+                Span::styled("NOT HEALTHY", bad)
+            },
+            Span::raw("   (q quits)"),
+        ])),
+        title,
+    );
+    let lines: Vec<Line> = if r.problems.is_empty() {
+        vec![Line::styled("none", good)]
+    } else {
+        r.problems
+            .iter()
+            .map(|p| Line::styled(p.clone(), bad))
+            .collect()
+    };
+    f.render_widget(
+        Paragraph::new(lines).block(Block::bordered().title("problems")),
+        problems,
+    );
+    let rows = r.nodes.iter().map(|n| {
+        Row::new(vec![
+            n.node.clone(),
+            if n.alive {
+                "alive".into()
+            } else {
+                "DEAD".into()
+            },
+            n.pid.to_string(),
+            n.restarts.to_string(),
+            n.state.clone(),
+            format!("{} ms", opt(n.heartbeat_age_ms, 0)),
+            opt(n.cycle_hz, 1),
+            n.deadline_misses.to_string(),
+            format!("{:.0}/{:.0} us", n.cycle_mean_us, n.cycle_max_us),
+            format!(
+                "{:.0}/{:.0}/{:.0} us",
+                n.latency_p50_us, n.latency_p99_us, n.latency_max_us
+            ),
+            n.lost_samples.to_string(),
+        ])
+        .style(if n.alive { Style::default() } else { bad })
+    });
+    f.render_widget(
+        Table::new(
+            rows,
+            [
+                Constraint::Length(8),
+                Constraint::Length(6),
+                Constraint::Length(8),
+                Constraint::Length(4),
+                Constraint::Length(12),
+                Constraint::Length(8),
+                Constraint::Length(7),
+                Constraint::Length(7),
+                Constraint::Length(12),
+                Constraint::Length(18),
+                Constraint::Length(6),
+            ],
+        )
+        .header(
+            Row::new(vec![
+                "node",
+                "state",
+                "pid",
+                "rst",
+                "heartbeat",
+                "age",
+                "cyc Hz",
+                "misses",
+                "cycle mean/max",
+                "latency p50/p99/max",
+                "lost",
+            ])
+            .style(head),
+        )
+        .block(Block::bordered().title("nodes")),
+        nodes,
+    );
+    let rows = r.topics.iter().map(|t| {
+        Row::new(vec![
+            t.topic.to_string(),
+            format!("{:.1}", t.rate_hz),
+            format!("{:.0}", t.expected_hz),
+            format!("{:.3} ms", t.jitter_rms_ms),
+            format!("{:.3} ms", t.jitter_max_ms),
+            format!("{} ms", opt(t.last_age_ms, 1)),
+        ])
+        .style(if t.ok { Style::default() } else { bad })
+    });
+    f.render_widget(
+        Table::new(
+            rows,
+            [
+                Constraint::Length(24),
+                Constraint::Length(8),
+                Constraint::Length(7),
+                Constraint::Length(11),
+                Constraint::Length(11),
+                Constraint::Length(10),
+            ],
+        )
+        .header(
+            Row::new(vec![
+                "topic",
+                "Hz",
+                "expect",
+                "jitter rms",
+                "jitter max",
+                "last age",
+            ])
+            .style(head),
+        )
+        .block(Block::bordered().title("topics")),
+        topics,
+    );
+    f.render_widget(
+        Paragraph::new(vec![Line::raw(safety_line(r)), Line::raw(wheels_line(r))])
+            .block(Block::bordered().title("device")),
+        state,
+    );
+    let lines: Vec<Line> = r
+        .doctor
+        .iter()
+        .map(|c| {
+            let style = match c.level {
+                "fail" => bad,
+                "warn" => Style::default().fg(Color::Yellow),
+                _ => Style::default(),
+            };
+            Line::styled(format!("[{}] {}: {}", c.level, c.check, c.detail), style)
+        })
+        .collect();
+    f.render_widget(
+        Paragraph::new(lines).block(Block::bordered().title("doctor")),
+        doctor,
+    );
+}
