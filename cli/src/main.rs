@@ -22,6 +22,7 @@ mod calibrate;
 mod health;
 mod health_view;
 mod owner;
+mod plot;
 mod record;
 mod replay;
 mod up;
@@ -79,6 +80,9 @@ enum Cmd {
     /// recorded ones, sample by sample (--check): a regression test for any change of control
     /// logic or config. Exit 0 when they agree.
     Replay(replay::ReplayArgs),
+    /// Draw a recording as one picture (SVG): posture and switches, torso pressure map,
+    /// intent, wheel speeds, safety state and faults, the base's path.
+    Plot(plot::PlotArgs),
     /// List the shipped scenarios.
     Scenarios,
     /// Validate a config file and say what is wrong, without starting anything.
@@ -167,6 +171,7 @@ fn main() -> ExitCode {
         Cmd::Echo(args) => health::echo(args),
         Cmd::Hz(args) => health::hz(args),
         Cmd::Replay(args) => replay::run(args),
+        Cmd::Plot(args) => plot::run(args),
         Cmd::Clean {
             common,
             latched_faults,

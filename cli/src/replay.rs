@@ -9,7 +9,8 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// Options of `qolo replay`.
+/// Options of `qolo replay`. Exit status of --check: 0 every compared sample agrees, 1 some
+/// differ, 2 the file or config cannot be read, 3 nothing in the file can be compared.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReplayArgs {
     /// The recording (an MCAP file written by qolo-logger; a killed logger's file is read up
@@ -23,8 +24,7 @@ pub struct ReplayArgs {
     /// gains or limits than the recorded run's makes the check fail where they matter.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Safety cycles that may differ [% of cycles]: where an input the cycle judged is not
-    /// in the file (before the logger started, or lost by it).
+    /// Safety cycles that may differ [% of the compared cycles].
     #[arg(long, default_value_t = 0.0)]
     pub safety_tolerance_pct: f64,
 }
@@ -39,6 +39,7 @@ pub struct Recording {
     pub drive: Vec<DriveCommand>,
     pub status: Vec<SafetyStatus>,
     pub wheels: Vec<WheelState>,
+    pub truth: Vec<SimTruth>,
     /// Messages read.
     pub messages: u64,
     /// Why reading stopped early (a killed logger's cut), if it did.
@@ -86,6 +87,7 @@ pub fn read(path: &std::path::Path) -> Result<Recording, String> {
             t if t == DriveCommand::SERVICE => push(&mut rec.drive, data),
             t if t == SafetyStatus::SERVICE => push(&mut rec.status, data),
             t if t == WheelState::SERVICE => push(&mut rec.wheels, data),
+            t if t == SimTruth::SERVICE => push(&mut rec.truth, data),
             _ => Ok(()),
         };
         r.map_err(|e| format!("{}: message {}: {e}", path.display(), rec.messages))?;
@@ -96,10 +98,15 @@ pub fn read(path: &std::path::Path) -> Result<Recording, String> {
 /// What one comparison found.
 #[derive(Debug, Default)]
 pub struct Compared {
+    /// Outputs in the file.
+    pub total: u64,
+    /// Outputs compared.
     pub samples: u64,
     pub differ: u64,
     /// The first sample that differs: when, and how.
     pub first: Option<String>,
+    /// Why some outputs could not be compared (one line per publisher epoch), if any.
+    pub unchecked: Vec<String>,
 }
 
 impl Compared {
@@ -118,28 +125,97 @@ impl Compared {
     }
 }
 
+/// Where a process's outputs can be compared: from its start (seq 1 in the file) up to the
+/// first output or input the file does not have. A core's state depends on every sample it
+/// was given, so past a hole the replay cannot know it; it says so instead of guessing.
+struct Epochs {
+    current: Option<u64>,
+    last_seq: u64,
+    /// The current epoch is not (or no longer) comparable, and why.
+    stopped: Option<String>,
+}
+
+impl Epochs {
+    fn new() -> Epochs {
+        Epochs {
+            current: None,
+            last_seq: 0,
+            stopped: None,
+        }
+    }
+    /// Follows one output; returns whether its process was restarted (a fresh core is due).
+    fn follow(&mut self, h: &Header, t_s: f64, out: &mut Compared) -> bool {
+        let restarted = self.current != Some(h.epoch);
+        if restarted {
+            self.finish(out);
+            self.current = Some(h.epoch);
+            if h.seq > 1 {
+                self.stopped = Some(format!(
+                    "a process started {t_s:.3} s or earlier, before the file did (its first output in the file is seq {})",
+                    h.seq
+                ));
+            }
+        } else if self.stopped.is_none() && h.seq != self.last_seq.wrapping_add(1) {
+            self.stop(format!(
+                "the file lost {} output(s) at {t_s:.3} s",
+                h.seq.saturating_sub(self.last_seq + 1)
+            ));
+        }
+        self.last_seq = h.seq;
+        restarted
+    }
+    fn stop(&mut self, why: String) {
+        if self.stopped.is_none() {
+            self.stopped = Some(why);
+        }
+    }
+    fn finish(&mut self, out: &mut Compared) {
+        if let Some(why) = self.stopped.take() {
+            out.unchecked.push(why);
+        }
+    }
+}
+
 fn close(a: f64, b: f64) -> bool {
     a == b || (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0)
 }
 
 /// The intent core on every torso sample the recorded mapper mapped (each intent names its
-/// sample by `origin_ns`), compared with the recorded intent.
+/// sample by `origin_ns`), compared with the recorded intent. Each publisher (`epoch`: a
+/// restarted process, or a rogue beside the real one) is followed on its own.
 pub fn check_intent(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
     let t0 = rec.torso.first().map(|t| t.header.stamp_ns).unwrap_or(0);
     let by_stamp: BTreeMap<u64, &TorsoSample> =
         rec.torso.iter().map(|t| (t.header.stamp_ns, t)).collect();
     let mut out = Compared::default();
-    let mut mapper = qolo_intent::Mapper::new(&cfg.intent);
-    let mut epoch = None;
+    let mut runs: BTreeMap<u64, (qolo_intent::Mapper, Epochs)> = BTreeMap::new();
+    // publishers whose first intent names no torso sample of the file: not the mapper's
+    let mut foreign: BTreeMap<u64, u64> = BTreeMap::new();
     for i in &rec.intent {
-        // a restarted intent process starts with a fresh mapper
-        if epoch != Some(i.header.epoch) {
-            epoch = Some(i.header.epoch);
-            mapper = qolo_intent::Mapper::new(&cfg.intent);
+        if let Some(n) = foreign.get_mut(&i.header.epoch) {
+            *n += 1;
+            continue;
         }
-        let Some(t) = by_stamp.get(&i.header.origin_ns) else {
-            continue; // its torso sample is not in the file (before the logger started)
+        let t_s = i.header.stamp_ns.saturating_sub(t0) as f64 / 1e9;
+        let t = by_stamp.get(&i.header.origin_ns);
+        if t.is_none() && !runs.contains_key(&i.header.epoch) {
+            foreign.insert(i.header.epoch, 1);
+            continue;
+        }
+        out.total += 1;
+        let (mapper, epochs) = runs
+            .entry(i.header.epoch)
+            .or_insert_with(|| (qolo_intent::Mapper::new(&cfg.intent), Epochs::new()));
+        epochs.follow(&i.header, t_s, &mut out);
+        let Some(t) = t else {
+            epochs.stop(format!(
+                "the file lacks the torso sample of the intent at {t_s:.3} s"
+            ));
+            continue;
         };
+        if epochs.stopped.is_some() {
+            continue;
+        }
         let m = mapper.step(&t.pressure, t.valid_mask, t.header.stamp_ns);
         let mut d = Vec::new();
         for (what, rec_v, new_v) in [
@@ -160,58 +236,89 @@ pub fn check_intent(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
         }
         out.note(t0, i.header.stamp_ns, d);
     }
+    for (_, (_, mut epochs)) in runs {
+        epochs.finish(&mut out);
+    }
+    for n in foreign.values() {
+        out.unchecked.push(format!(
+            "{n} intents of a publisher whose samples name no torso sample of the file: not the mapper's (a rogue?), left out"
+        ));
+    }
     out
 }
 
-/// The sample of `v` with `seq`, the newest such stamped before `t_ns` (0: none), moving the
-/// cursor `k` forward.
-fn judged<T: Topic>(v: &[T], k: &mut usize, t_ns: u64, seq: u64) -> Option<T> {
-    while v.get(*k).is_some_and(|m| m.header().stamp_ns <= t_ns) {
-        *k += 1;
-    }
+/// Every sample of a stream by publisher and sequence number: (`epoch`, `seq`) -> sample.
+fn index<T: Topic>(v: &[T]) -> std::collections::HashMap<(u64, u64), T> {
+    v.iter()
+        .map(|m| ((m.header().epoch, m.header().seq), *m))
+        .collect()
+}
+
+/// The sample a cycle judged: `Ok(None)` if it had none yet (seq 0), `Err` if the file does
+/// not have it.
+fn judged<T: Topic>(
+    by_id: &std::collections::HashMap<(u64, u64), T>,
+    seq: u64,
+    epoch: u64,
+) -> Result<Option<T>, ()> {
     if seq == 0 {
-        return None;
+        return Ok(None);
     }
-    // inputs arrive in order: the one judged is among the newest few
-    v.get(k.saturating_sub(64)..*k)?
-        .iter()
-        .rev()
-        .find(|m| m.header().seq == seq)
-        .copied()
+    by_id.get(&(epoch, seq)).copied().map(Some).ok_or(())
 }
 
 /// The safety core on the inputs each recorded cycle judged (named by the status's
-/// `input_seq`), at the cycle's own time (`cycle_ns`), compared with the recorded command
-/// and status.
+/// `input_seq` and `input_epoch`), at the cycle's own time (`cycle_ns`), compared with the
+/// recorded command and status.
 pub fn check_safety(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
     let t0 = rec.torso.first().map(|t| t.header.stamp_ns).unwrap_or(0);
-    // a cycle is a command with the status of the same stamp (a rogue's commands have none)
-    let status: BTreeMap<u64, &SafetyStatus> =
-        rec.status.iter().map(|s| (s.header.stamp_ns, s)).collect();
+    // a cycle is a status with the command of the same stamp (a rogue's commands have none)
+    let drive: BTreeMap<u64, &DriveCommand> =
+        rec.drive.iter().map(|d| (d.header.stamp_ns, d)).collect();
     let mut out = Compared::default();
-    let mut sup: Option<qolo_safety::Supervisor> = None;
-    let mut epoch = None;
-    let (mut ks, mut ki, mut kw) = (0, 0, 0);
-    for d in &rec.drive {
-        let Some(s) = status.get(&d.header.stamp_ns) else {
+    let mut sup = qolo_safety::Supervisor::new(cfg.safety.clone());
+    let mut epochs = Epochs::new();
+    let (switches_by_id, intent_by_id, wheels_by_id) =
+        (index(&rec.switches), index(&rec.intent), index(&rec.wheels));
+    for s in &rec.status {
+        out.total += 1;
+        let now = s.cycle_ns;
+        let t_s = s.header.stamp_ns.saturating_sub(t0) as f64 / 1e9;
+        if epochs.follow(&s.header, t_s, &mut out) {
+            // a (re)started supervisor: it restored what the file kept latched
+            sup = qolo_safety::Supervisor::new(cfg.safety.clone());
+            sup.restore_latched(s.latched_faults);
+        }
+        let [seq_s, seq_i, seq_w] = s.input_seq;
+        let [ep_s, ep_i, ep_w] = s.input_epoch;
+        let inputs = (
+            judged(&switches_by_id, seq_s, ep_s),
+            judged(&intent_by_id, seq_i, ep_i),
+            judged(&wheels_by_id, seq_w, ep_w),
+        );
+        let Some(d) = drive.get(&s.header.stamp_ns) else {
+            epochs.stop(format!(
+                "the file lacks the drive command of the cycle at {t_s:.3} s"
+            ));
             continue;
         };
-        let now = s.cycle_ns;
-        let [seq_s, seq_i, seq_w] = s.input_seq;
-        let inputs = qolo_safety::Inputs {
-            switches: judged(&rec.switches, &mut ks, now, seq_s),
-            intent: judged(&rec.intent, &mut ki, now, seq_i),
-            wheels: judged(&rec.wheels, &mut kw, now, seq_w),
+        let (Ok(switches), Ok(intent), Ok(wheels)) = inputs else {
+            epochs.stop(format!(
+                "the file lacks an input the cycle at {t_s:.3} s judged"
+            ));
+            continue;
         };
-        if epoch != Some(d.header.epoch) {
-            // a (re)started supervisor: it restored what the file kept latched
-            epoch = Some(d.header.epoch);
-            let mut fresh = qolo_safety::Supervisor::new(cfg.safety.clone());
-            fresh.restore_latched(s.latched_faults);
-            sup = Some(fresh);
+        if epochs.stopped.is_some() {
+            continue;
         }
-        let Some(sup) = sup.as_mut() else { continue };
-        let o = sup.step(&inputs, now);
+        let o = sup.step(
+            &qolo_safety::Inputs {
+                switches,
+                intent,
+                wheels,
+            },
+            now,
+        );
         let mut diffs = Vec::new();
         if d.mode != o.mode as u8 || d.brake_release != o.brake_release {
             diffs.push(format!(
@@ -253,8 +360,9 @@ pub fn check_safety(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
                     .join(" ")
             ));
         }
-        out.note(t0, now, diffs);
+        out.note(t0, s.header.stamp_ns, diffs);
     }
+    epochs.finish(&mut out);
     out
 }
 
@@ -313,25 +421,42 @@ pub fn run(args: ReplayArgs) -> ExitCode {
     let safety = check_safety(&cfg, &rec);
     let pct = |c: &Compared| 100.0 * c.differ as f64 / c.samples.max(1) as f64;
     let mut ok = true;
+    let mut nothing = true;
     for (what, c, allowed) in [
         ("intent", &intent, 0.0),
         ("safety", &safety, args.safety_tolerance_pct),
     ] {
-        let pass = c.samples > 0 && pct(c) <= allowed;
+        let pass = pct(c) <= allowed;
         ok &= pass;
+        nothing &= c.samples == 0;
         say!(
-            "  {what}: {} samples compared, {} differ ({:.3} %, allowed {allowed} %): {}{}",
+            "  {what}: {} of {} compared, {} differ ({:.3} %, allowed {allowed} %): {}{}",
             c.samples,
+            c.total,
             c.differ,
             pct(c),
-            if pass { "same" } else { "DIFFERENT" },
+            if c.samples == 0 {
+                "nothing comparable"
+            } else if pass {
+                "same"
+            } else {
+                "DIFFERENT"
+            },
             c.first
                 .as_ref()
                 .map(|f| format!("; first {f}"))
                 .unwrap_or_default()
         );
+        for u in &c.unchecked {
+            say!("    not compared: {u}");
+        }
     }
-    if ok {
+    if ok && nothing {
+        eprintln!(
+            "qolo replay: nothing in this file can be checked (it starts after the control processes did, or lost their outputs)"
+        );
+        ExitCode::from(3)
+    } else if ok {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE

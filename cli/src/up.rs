@@ -310,6 +310,19 @@ pub fn run(args: UpArgs) -> ExitCode {
                 return fail(e);
             }
         }
+        // The logger records the control processes' start: they wait until it listens (its
+        // first heartbeat comes after its subscriptions), as systemd's After= and READY do
+        // on the device. A logger that does not come up within 3 s delays nothing further.
+        if name == node::LOGGER {
+            let waited = Instant::now();
+            while waited.elapsed() < Duration::from_secs(3)
+                && !procs.last().is_some_and(|p| p.up(&rec))
+                && mesh.running()
+            {
+                std::thread::sleep(Duration::from_millis(5));
+                rec.poll();
+            }
+        }
         // A rogue that is there before any control process: right after the plant.
         if name == node::SIM {
             for (i, f) in faults.iter().enumerate().filter(|(_, f)| f.before_start) {

@@ -37,6 +37,16 @@ fn attempt(
     (out, serde_json::from_str(&text).unwrap_or_default())
 }
 
+/// (compared, total) from `qolo replay --check`'s line for `core`: "  core: A of B compared, ...".
+fn replay_counts(stdout: &str, core: &str) -> (u64, u64) {
+    let line = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with(&format!("{core}:")))
+        .unwrap_or_else(|| panic!("no {core} line: {stdout}"));
+    let words: Vec<&str> = line.split_whitespace().collect();
+    (words[1].parse().unwrap(), words[3].parse().unwrap())
+}
+
 /// Only timing bounds [ms] failed: what a pause of the whole VM at the wrong moment does.
 fn only_timing_failed(json: &serde_json::Value) -> bool {
     let failed: Vec<_> = json["assertions"]
@@ -136,6 +146,62 @@ fn scenario(name: &str) {
             "{} ms between the killed logger's last message and the next one's first: {killed} {next}",
             gap_ns / 1_000_000
         );
+    }
+    // the intent and safety cores, re-run on each recording's inputs, agree with it sample
+    // by sample (a killed logger's file too, up to its last whole chunk); where the logger
+    // itself is not disturbed, nearly every cycle of the first file can be compared
+    for (k, f) in files.iter().enumerate() {
+        let out = run("qolo", &["replay", "--check", f.to_str().unwrap()]);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        // a restarted logger's file starts after the cores did: nothing in it to compare (3)
+        assert!(
+            out.status.success() || (k > 0 && out.status.code() == Some(3)),
+            "qolo replay --check {}:\n{stdout}{}",
+            f.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        if k == 0 && !name.contains("logger") {
+            for core in ["intent", "safety"] {
+                let (compared, total) = replay_counts(&stdout, core);
+                assert!(compared * 100 >= total * 95, "{name}: {core}: {stdout}");
+            }
+        }
+    }
+    if name == "stand-drive-sit" {
+        // and they do not when a gain or a limit changed: the mapper's top speed 0.7 m/s
+        // instead of 0.8, the supervisor's limit 0.3 m/s instead of 1.0
+        let vm = std::fs::read_to_string(root().join("deploy/config/vm.toml")).unwrap();
+        for (core, text) in [
+            ("intent", format!("{vm}\n[intent]\nv_max_mps = 0.7\n")),
+            (
+                "safety",
+                vm.replace(
+                    "[safety]\n",
+                    "[safety]\nv_max_mps = 0.3\nv_back_mps = 0.2\n",
+                ),
+            ),
+        ] {
+            let changed = dir.join(format!("changed-{core}.toml"));
+            std::fs::write(&changed, text).unwrap();
+            let f = files[0].to_str().unwrap();
+            let out = run(
+                "qolo",
+                &[
+                    "replay",
+                    "--check",
+                    f,
+                    "--config",
+                    changed.to_str().unwrap(),
+                ],
+            );
+            let stdout = String::from_utf8_lossy(&out.stdout);
+            assert_eq!(out.status.code(), Some(1), "{stdout}");
+            let line = stdout
+                .lines()
+                .find(|l| l.trim_start().starts_with(&format!("{core}:")))
+                .unwrap();
+            assert!(line.contains("DIFFERENT; first at"), "{stdout}");
+        }
     }
     // keep the verdict for the record (the note's table of measured times comes from these)
     let _ = std::fs::copy(&summary, keep.join(format!("{name}.json")));

@@ -196,6 +196,11 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                     inputs.intent.map_or(0, |m| m.header.seq),
                     inputs.wheels.map_or(0, |m| m.header.seq),
                 ],
+                input_epoch: [
+                    inputs.switches.map_or(0, |m| m.header.epoch),
+                    inputs.intent.map_or(0, |m| m.header.epoch),
+                    inputs.wheels.map_or(0, |m| m.header.epoch),
+                ],
                 ..SafetyStatus::default()
             },
             stamp,

@@ -276,7 +276,7 @@ fn every_field_of_every_sealed_message_is_covered() {
     each_change_breaks(DriveCommand::default(), &c);
 
     let mut c = header_changes::<SafetyStatus>();
-    c.extend::<[Change<SafetyStatus>; 8]>([
+    c.extend::<[Change<SafetyStatus>; 9]>([
         ("state", |m| m.state = 2),
         ("posture", |m| m.posture = 3),
         ("inhibit", |m| m.inhibit ^= 1 << 31),
@@ -285,6 +285,7 @@ fn every_field_of_every_sealed_message_is_covered() {
         ("cycle_ns", |m| m.cycle_ns ^= 1),
         ("input_seq[0]", |m| m.input_seq[0] ^= 1),
         ("input_seq[2]", |m| m.input_seq[2] ^= 1 << 63),
+        ("input_epoch[1]", |m| m.input_epoch[1] ^= 1 << 40),
     ]);
     each_change_breaks(SafetyStatus::default(), &c);
 

@@ -84,6 +84,7 @@ impl Recorded for SafetyStatus {
         ("inhibit", Coding::Bits(&inhibit::NAMES)),
         ("active_faults", Coding::Bits(&fault::NAMES)),
         ("latched_faults", Coding::Bits(&fault::NAMES)),
+        ("input_epoch", Coding::Decimal),
     ];
 }
 impl Recorded for WheelState {
@@ -266,6 +267,9 @@ fn encode_value(x: &Value, c: Coding) -> Value {
             json!(String::from_utf8_lossy(&raw))
         }
         (Coding::Decimal, Value::Number(n)) => json!(n.to_string()),
+        (Coding::Decimal, Value::Array(items)) => {
+            Value::Array(items.iter().map(|i| encode_value(i, c)).collect())
+        }
         _ => x.clone(),
     }
 }
@@ -318,6 +322,11 @@ fn decode_value(x: &Value, c: Coding) -> Result<Value, String> {
             bytes.resize(n, 0);
             Ok(json!(bytes))
         }
+        (Coding::Decimal, Value::Array(items)) => items
+            .iter()
+            .map(|i| decode_value(i, c))
+            .collect::<Result<Vec<_>, _>>()
+            .map(Value::Array),
         (Coding::Decimal, Value::String(s)) => s
             .parse::<u64>()
             .map(|n| json!(n))
@@ -356,6 +365,7 @@ mod tests {
             latched_faults: fault::CAN_BUS | 1 << 30,
             cycle_ns: 5,
             input_seq: [1, 2, 3],
+            input_epoch: [u64::MAX, 0, 1],
             auth_tag: [0xab; AUTH_TAG_LEN],
         });
         assert_eq!(v["state"], "armed");
@@ -367,6 +377,7 @@ mod tests {
         // above 2^53 a JSON reader would round it
         assert_eq!(v["header"]["epoch"], (u64::MAX - 3).to_string());
         assert_eq!(v["header"]["seq"], 7);
+        assert_eq!(v["input_epoch"], json!([u64::MAX.to_string(), "0", "1"]));
     }
 
     #[test]

@@ -451,9 +451,14 @@ pub struct SafetyStatus {
     pub latched_faults: u32,
     /// The time the cycle was judged at (CLOCK_MONOTONIC [ns]; the header's stamp is taken
     /// after it). With `input_seq`, what a replay needs to judge the cycle again exactly.
+    #[serde(default)] // absent from recordings made before it
     pub cycle_ns: u64,
     /// `seq` of the switches, intent and wheel samples the cycle judged (0: none yet).
+    #[serde(default)] // absent from recordings made before it
     pub input_seq: [u64; 3],
+    /// `epoch` of the same samples (0: none yet): which publisher sent them.
+    #[serde(default)] // absent from recordings made before it
+    pub input_epoch: [u64; 3],
     /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
@@ -627,6 +632,7 @@ pub struct Heartbeat {
     pub transport_allocations: u64,
     /// Samples this process's subscribers never saw since start (gaps in `seq`; the logger
     /// counts them, others report 0).
+    #[serde(default)] // absent from recordings made before it
     pub lost_samples: u64,
 }
 
