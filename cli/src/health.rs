@@ -76,8 +76,6 @@ const POLL: Duration = Duration::from_millis(10);
 const HEARTBEAT_PERIODS_DEAD: f64 = 3.0;
 /// A topic's rate may differ from the expected one by this fraction.
 const RATE_BAND: f64 = 0.10;
-/// A topic whose newest sample is older than this many periods is silent.
-const TOPIC_PERIODS_SILENT: f64 = 10.0;
 
 /// One sample as a monitor sees it: its header and its recorded form on demand.
 trait Tap {
@@ -167,6 +165,8 @@ pub struct Observed {
     pub live: Vec<(u32, String)>,
     /// iceoryx2 nodes that died without cleaning up.
     pub dead_nodes: usize,
+    /// When the last drain of the window ended (CLOCK_MONOTONIC [ns]): what ages are judged at.
+    pub end_ns: u64,
 }
 
 impl Observed {
@@ -217,6 +217,9 @@ pub struct Expected {
     pub sim: bool,
     pub rate_hz: f64,
     pub heartbeat_hz: f64,
+    /// A topic silent for longer than this is a problem [ns]: the supervisor's freshness
+    /// limit, and never under ten periods.
+    pub silent_ns: u64,
     pub build: String,
 }
 
@@ -239,6 +242,7 @@ impl Expected {
             sim,
             rate_hz: cfg.mesh.rate_hz,
             heartbeat_hz: cfg.mesh.heartbeat_hz,
+            silent_ns: ((cfg.safety.stale_ms * 1e6) as u64).max(10 * cfg.mesh.period_ns()),
             build: env!("CARGO_PKG_VERSION").into(),
         }
     }
@@ -418,7 +422,6 @@ pub fn judge(
             continue;
         }
         let t = obs.topics.get(topic).cloned().unwrap_or_default();
-        let period_ns = 1e9 / exp.rate_hz;
         let span_ns = t.last_stamp_ns.saturating_sub(t.first_stamp_ns);
         let rate_hz = if t.count > 1 && span_ns > 0 {
             (t.count - 1) as f64 / (span_ns as f64 / 1e9)
@@ -426,7 +429,7 @@ pub fn judge(
             0.0
         };
         let last_age_ns = (t.count > 0).then(|| now_ns.saturating_sub(t.last_stamp_ns));
-        let fresh = last_age_ns.is_some_and(|a| (a as f64) < TOPIC_PERIODS_SILENT * period_ns);
+        let fresh = last_age_ns.is_some_and(|a| a <= exp.silent_ns);
         let in_band = (rate_hz / exp.rate_hz - 1.0).abs() <= RATE_BAND;
         let r = TopicReport {
             topic,
@@ -731,6 +734,10 @@ impl Monitor {
                 obs.wheels = Some(r.msg);
             }
             self.heartbeats.drain(|hb| obs.heartbeat(*hb));
+            obs.end_ns = now_ns();
+        }
+        if obs.end_ns == 0 {
+            obs.end_ns = now_ns();
         }
         // our own monitor nodes are not part of the mesh
         obs.nodes.retain(|n, _| !n.starts_with("monitor"));
@@ -766,17 +773,29 @@ pub fn health(args: HealthArgs) -> ExitCode {
     };
     let window = Duration::from_secs_f64(args.window_s);
     if args.watch {
+        let instance = args.common.instance.clone();
         return crate::health_view::watch(&mut |stop| {
-            let obs = mon.listen(window, stop);
+            // a monitor leaves with its instance's launcher: left attached, it would keep
+            // the next launcher from starting (it refuses processes it does not own)
+            let mut stop_or_gone = || stop() || qolo_mesh::launcher_of(&instance).is_none();
+            let obs = mon.listen(window, &mut stop_or_gone);
+            if !mon.mesh.running() {
+                return Err("stopped by a signal".into());
+            }
+            if qolo_mesh::launcher_of(&instance).is_none() {
+                return Err(format!(
+                    "instance {instance:?} stopped (its launcher is gone)"
+                ));
+            }
             let doc = doctor(&args.common.instance, &cfg, &obs);
-            judge(
+            Ok(judge(
                 &args.common.instance,
                 &obs,
                 &exp,
                 window.as_nanos() as u64,
-                now_ns(),
+                obs.end_ns,
                 doc,
-            )
+            ))
         });
     }
     let obs = mon.listen(window, &mut || false);
@@ -786,7 +805,7 @@ pub fn health(args: HealthArgs) -> ExitCode {
         &obs,
         &exp,
         window.as_nanos() as u64,
-        now_ns(),
+        obs.end_ns,
         doc,
     );
     if args.json {
@@ -846,8 +865,14 @@ pub fn echo(args: EchoArgs) -> ExitCode {
     };
     let mut n = 0u64;
     let limit = args.count.unwrap_or(u64::MAX);
+    let mut polls = 0u64;
     while mesh.running() && n < limit {
         std::thread::sleep(POLL);
+        polls += 1;
+        if polls.is_multiple_of(50) && qolo_mesh::launcher_of(&args.common.instance).is_none() {
+            eprintln!("qolo echo: the instance stopped (its launcher is gone)");
+            return ExitCode::FAILURE;
+        }
         let mut closed = false;
         t.drain(true, &mut |_, v| {
             if n >= limit || closed {
@@ -876,6 +901,10 @@ pub fn hz(args: HzArgs) -> ExitCode {
     let window = Duration::from_secs_f64(args.window_s);
     let mut reports = 0;
     while mesh.running() && args.count.is_none_or(|c| reports < c) {
+        if qolo_mesh::launcher_of(&args.common.instance).is_none() {
+            eprintln!("qolo hz: the instance stopped (its launcher is gone)");
+            return ExitCode::FAILURE;
+        }
         let end = Instant::now() + window;
         let mut stamps: Vec<u64> = Vec::new();
         while Instant::now() < end && mesh.running() {
@@ -923,6 +952,7 @@ mod tests {
             sim: true,
             rate_hz: 400.0,
             heartbeat_hz: 10.0,
+            silent_ns: 25_000_000,
             build: "0.1.0".into(),
         }
     }

@@ -134,9 +134,13 @@ pub fn text(r: &Report) -> Vec<String> {
     out
 }
 
-/// The live view: `next` listens for one window (returning early when its `stop` says so)
-/// and judges it; q, Esc or Ctrl-C quits. Exit status as for one snapshot, of the last window.
-pub fn watch(next: &mut dyn FnMut(&mut dyn FnMut() -> bool) -> Report) -> ExitCode {
+/// Listens for one window, ending early when its argument says so, and judges it; `Err(why)`
+/// when the view must end (the instance stopped, a signal).
+pub type NextReport<'a> = dyn FnMut(&mut dyn FnMut() -> bool) -> Result<Report, String> + 'a;
+
+/// The live view, one window after the other; q, Esc or Ctrl-C quits, and so does a terminal
+/// that hangs up. Exit status as for one snapshot, of the last window.
+pub fn watch(next: &mut NextReport) -> ExitCode {
     if !std::io::stdout().is_terminal() {
         eprintln!(
             "qolo health --watch: needs a terminal (use --json or the text report in scripts)"
@@ -146,22 +150,38 @@ pub fn watch(next: &mut dyn FnMut(&mut dyn FnMut() -> bool) -> Report) -> ExitCo
     let mut terminal = ratatui::init();
     let mut quit = false;
     let mut stop = || {
-        while event::poll(Duration::ZERO).unwrap_or(false) {
-            if let Ok(Event::Key(k)) = event::read() {
-                let ctrl_c =
-                    k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
-                if k.kind == KeyEventKind::Press
-                    && (ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc))
-                {
-                    quit = true;
+        // A terminal that hung up ends us too. crossterm's poll spins on such a terminal
+        // (stdin at EOF), so ask the kernel first.
+        if !quit && stdin_hung_up() {
+            quit = true;
+        }
+        while !quit && event::poll(Duration::ZERO).unwrap_or(true) {
+            match event::read() {
+                Ok(Event::Key(k)) => {
+                    let ctrl_c =
+                        k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                    if k.kind == KeyEventKind::Press
+                        && (ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc))
+                    {
+                        quit = true;
+                    }
                 }
+                Ok(_) => {}
+                Err(_) => quit = true,
             }
         }
         quit
     };
     let mut healthy = false;
+    let mut ended = None;
     loop {
-        let report = next(&mut stop);
+        let report = match next(&mut stop) {
+            Ok(r) => r,
+            Err(why) => {
+                ended = Some(why);
+                break;
+            }
+        };
         if stop() {
             break;
         }
@@ -171,10 +191,28 @@ pub fn watch(next: &mut dyn FnMut(&mut dyn FnMut() -> bool) -> Report) -> ExitCo
         }
     }
     ratatui::restore();
+    if let Some(why) = ended {
+        eprintln!("qolo health: {why}");
+        return ExitCode::FAILURE;
+    }
     if healthy {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
+    }
+}
+
+/// The terminal on stdin hung up (its window closed, its tmux server killed).
+fn stdin_hung_up() -> bool {
+    use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+    use std::os::fd::AsFd;
+    let stdin = std::io::stdin();
+    let mut fds = [PollFd::new(stdin.as_fd(), PollFlags::POLLIN)];
+    match poll(&mut fds, PollTimeout::ZERO) {
+        Ok(_) => fds[0].revents().is_some_and(|r| {
+            r.intersects(PollFlags::POLLHUP | PollFlags::POLLERR | PollFlags::POLLNVAL)
+        }),
+        Err(_) => true,
     }
 }
 
@@ -250,8 +288,8 @@ fn draw(f: &mut ratatui::Frame, r: &Report) {
                 Constraint::Length(8),
                 Constraint::Length(7),
                 Constraint::Length(7),
-                Constraint::Length(12),
-                Constraint::Length(18),
+                Constraint::Length(16),
+                Constraint::Length(22),
                 Constraint::Length(6),
             ],
         )
