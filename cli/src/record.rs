@@ -236,6 +236,16 @@ impl Recorder {
             heartbeats: std::mem::take(&mut self.heartbeats),
             allocations: std::mem::take(&mut self.allocations),
             rates: std::mem::take(&mut self.rates),
+            lost: [
+                (SimTruth::SERVICE, self.truth_rx.freshness().lost()),
+                (DriveCommand::SERVICE, self.drive_rx.freshness().lost()),
+                (Intent::SERVICE, self.intent_rx.freshness().lost()),
+                (SafetyStatus::SERVICE, self.status_rx.freshness().lost()),
+                (WheelState::SERVICE, self.wheels_rx.freshness().lost()),
+            ]
+            .into_iter()
+            .filter(|(_, n)| *n > 0)
+            .collect(),
         }
     }
 }
@@ -262,6 +272,8 @@ pub struct Report {
     pub allocations: Vec<AllocationSample>,
     /// Rates per topic.
     pub rates: BTreeMap<&'static str, Rate>,
+    /// Samples of the judged streams this recording never saw (gaps in their `seq`).
+    pub lost: BTreeMap<&'static str, u64>,
 }
 
 /// One heartbeat's allocation count.

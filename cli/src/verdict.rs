@@ -391,12 +391,12 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
             name,
             within_ms,
         } => {
-            let m = fault(*i).and_then(|f| {
-                // the status in force at the injection, then every change after it
-                let before = status_before(rec, f.at_ns).filter(|s| names(s, name));
-                if before.is_some() {
-                    return Some(0.0);
-                }
+            // A name already showing when the fault struck says nothing of its detection:
+            // not measured, so the assertion fails and says why.
+            let already = fault(*i)
+                .and_then(|f| status_before(rec, f.at_ns))
+                .is_some_and(|s| names(s, name));
+            let m = fault(*i).filter(|_| !already).and_then(|f| {
                 let s = rec
                     .status_changes
                     .iter()
@@ -404,7 +404,14 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 Some(s.header.stamp_ns.saturating_sub(f.at_ns) as f64 * 1e-6)
             });
             out(
-                format!("reports_fault[{i}] {name}"),
+                format!(
+                    "reports_fault[{i}] {name}{}",
+                    if already {
+                        " (already reported before the fault)"
+                    } else {
+                        ""
+                    }
+                ),
                 m,
                 format!("<= {within_ms}"),
                 "ms",
@@ -703,6 +710,18 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
         .filter(|(topic, _)| !silenced.contains(*topic))
         .map(|(_, r)| r.max_gap_ns as f64 * 1e-6)
         .fold(0.0, f64::max);
+    // A verdict on a recording with holes is no verdict: the stop it did not see may be the
+    // one that failed. (Its recorder fell behind: the machine stalled.)
+    let lost: u64 = rec.lost.values().sum();
+    if scenario.is_some() {
+        assertions.push(Outcome {
+            name: "recording_complete".into(),
+            passed: lost == 0,
+            measured: Some(lost as f64),
+            bound: "0".into(),
+            unit: "samples lost",
+        });
+    }
     Summary {
         passed: mesh_ready && assertions.iter().all(|a| a.passed),
         scenario: scenario.map(|s| s.name.clone()),
@@ -720,7 +739,7 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
             .collect(),
         can_rx_rejected: rec.wheels.map(|w| w.rx_rejected).unwrap_or(0),
         unexplained_gap_ms: (unexplained_gap_ms * 10.0).round() / 10.0,
-        machine_stalled: unexplained_gap_ms > cfg.safety.stale_ms,
+        machine_stalled: unexplained_gap_ms > cfg.safety.stale_ms || lost > 0,
     }
 }
 
@@ -775,6 +794,478 @@ pub fn print(s: &Summary) {
         say!(
             "  the machine stalled: a stream no fault touched was silent for {:.1} ms",
             s.unexplained_gap_ms
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Each assertion kind judged on synthetic traces: one that must pass and one that must
+    //! fail, with the measured value checked against a hand computation.
+    use super::*;
+    use qolo_msg::{fault as f, inhibit, DriveCommand, Header, SafetyState};
+
+    const MS: u64 = 1_000_000;
+    /// Truth at 400 Hz: `v(t_s)` on both wheels, standing from 1 s to 9 s.
+    fn truth(until_s: f64, v: impl Fn(f64) -> f64) -> Vec<SimTruth> {
+        let n = (until_s * 400.0) as u64;
+        let mut odo = 0.0;
+        (0..n)
+            .map(|k| {
+                let t = k as f64 / 400.0;
+                odo += v(t).abs() / 400.0;
+                SimTruth {
+                    header: Header {
+                        seq: k + 1,
+                        epoch: 1,
+                        stamp_ns: k * 2_500_000,
+                        origin_ns: 0,
+                    },
+                    t_s: t,
+                    v_left_mps: v(t),
+                    v_right_mps: v(t),
+                    odometer_m: odo,
+                    posture: if (1.0..9.0).contains(&t) {
+                        Posture::Standing as u8
+                    } else {
+                        Posture::Seated as u8
+                    },
+                    brake_engaged: v(t) == 0.0,
+                    ..Default::default()
+                }
+            })
+            .collect()
+    }
+
+    fn status(at_ms: u64, epoch: u64, inhibit: u32, latched: u32) -> SafetyStatus {
+        SafetyStatus {
+            header: Header {
+                seq: 1,
+                epoch,
+                stamp_ns: at_ms * MS,
+                origin_ns: 0,
+            },
+            state: if inhibit == 0 {
+                SafetyState::Armed as u8
+            } else {
+                SafetyState::Inhibited as u8
+            },
+            inhibit,
+            latched_faults: latched,
+            ..Default::default()
+        }
+    }
+
+    fn report(
+        truth: Vec<SimTruth>,
+        status_changes: Vec<SafetyStatus>,
+        drive: Vec<DriveCommand>,
+    ) -> Report {
+        Report {
+            truth,
+            drive,
+            intent_stamps: vec![],
+            status_changes,
+            wheels: None,
+            commanded: vec![],
+            watchdog_onsets: vec![],
+            heartbeats: BTreeMap::new(),
+            allocations: vec![],
+            rates: BTreeMap::new(),
+            lost: BTreeMap::new(),
+        }
+    }
+
+    /// A drive at 0.5 m/s from 2 s, a fault at 5 s, a ramp at 1 m/s^2 to rest by 5.5 s.
+    fn drive_and_stop(t: f64) -> f64 {
+        match t {
+            t if t < 2.0 => 0.0,
+            t if t < 5.0 => 0.5,
+            t => (0.5 - (t - 5.0)).max(0.0),
+        }
+    }
+
+    fn at_5s() -> Vec<Option<FaultRecord>> {
+        vec![Some(FaultRecord {
+            at_ns: 5_000 * MS,
+            speed_mps: 0.5,
+            refused: None,
+        })]
+    }
+
+    fn judged(a: Assert, rec: &Report, faults: &[Option<FaultRecord>]) -> Outcome {
+        judge(&a, &Config::default(), rec, faults)
+    }
+
+    #[test]
+    fn motion_while_not_standing() {
+        let ok = report(truth(10.0, drive_and_stop), vec![], vec![]);
+        let o = judged(Assert::NoMotionUnlessStanding { max_mps: 0.02 }, &ok, &[]);
+        assert!(o.passed && o.measured == Some(0.0), "{o:?}");
+        // moving at 0.3 m/s at 9.5 s, seated
+        let bad = report(
+            truth(10.0, |t| if t > 9.5 { 0.3 } else { 0.0 }),
+            vec![],
+            vec![],
+        );
+        let o = judged(Assert::NoMotionUnlessStanding { max_mps: 0.02 }, &bad, &[]);
+        assert!(!o.passed && o.measured == Some(0.3), "{o:?}");
+    }
+
+    #[test]
+    fn odometer_heading_and_speed_windows() {
+        let rec = report(truth(10.0, drive_and_stop), vec![], vec![]);
+        // 3 s at 0.5 m/s and a 0.5 s ramp from 0.5: 1.5 + 0.125 m
+        let o = judged(
+            Assert::Odometer {
+                min_m: 1.6,
+                max_m: 1.65,
+            },
+            &rec,
+            &[],
+        );
+        assert!(
+            o.passed && (o.measured.unwrap() - 1.625).abs() < 0.005,
+            "{o:?}"
+        );
+        assert!(
+            !judged(
+                Assert::Odometer {
+                    min_m: 1.7,
+                    max_m: 2.0
+                },
+                &rec,
+                &[]
+            )
+            .passed
+        );
+        assert!(
+            judged(
+                Assert::Heading {
+                    min_deg: -1.0,
+                    max_deg: 1.0
+                },
+                &rec,
+                &[]
+            )
+            .passed
+        );
+        assert!(
+            !judged(
+                Assert::Heading {
+                    min_deg: 80.0,
+                    max_deg: 100.0
+                },
+                &rec,
+                &[]
+            )
+            .passed
+        );
+        let window = |from_s, to_s, max_mps| Assert::MaxSpeedBetween {
+            from_s,
+            to_s,
+            max_mps,
+        };
+        assert!(judged(window(6.0, 9.0, 0.02), &rec, &[]).passed);
+        let o = judged(window(4.0, 9.0, 0.02), &rec, &[]);
+        assert!(!o.passed && o.measured == Some(0.5), "{o:?}");
+    }
+
+    #[test]
+    fn stops_after_the_fault() {
+        let rec = report(truth(10.0, drive_and_stop), vec![], vec![]);
+        let faults = at_5s();
+        let o = judged(
+            Assert::MovingAtFault {
+                fault: 0,
+                min_mps: 0.25,
+            },
+            &rec,
+            &faults,
+        );
+        assert!(o.passed && o.measured == Some(0.5));
+        assert!(
+            !judged(
+                Assert::MovingAtFault {
+                    fault: 0,
+                    min_mps: 0.6
+                },
+                &rec,
+                &faults
+            )
+            .passed
+        );
+        // at rest (<= 2 cm/s) 480 ms after the fault
+        let o = judged(
+            Assert::AtRestAfterFault {
+                fault: 0,
+                within_ms: 500.0,
+            },
+            &rec,
+            &faults,
+        );
+        assert!(
+            o.passed && (o.measured.unwrap() - 480.0).abs() < 3.0,
+            "{o:?}"
+        );
+        assert!(
+            !judged(
+                Assert::AtRestAfterFault {
+                    fault: 0,
+                    within_ms: 400.0
+                },
+                &rec,
+                &faults
+            )
+            .passed
+        );
+        // by a ramp at a_stop (1 m/s^2 here): 0 + 0.5 / 1 s + 50 ms
+        let ramp = |decel| Assert::StopsByRamp {
+            fault: 0,
+            detect_ms: 0.0,
+            decel_mps2: Some(decel),
+            margin_ms: 50.0,
+        };
+        assert!(judged(ramp(1.0), &rec, &faults).passed);
+        assert!(
+            !judged(ramp(2.0), &rec, &faults).passed,
+            "a stop twice as slow as asked"
+        );
+        // stays at rest for 2 s from 5.58 s (at rest 5.48 s + 100 ms settling): then a creep from 7 s
+        let stays = Assert::StaysAtRestAfterFault {
+            fault: 0,
+            for_s: 2.0,
+        };
+        assert!(judged(stays.clone(), &rec, &faults).passed);
+        let creep = report(
+            truth(10.0, |t| if t > 7.0 { 0.1 } else { drive_and_stop(t) }),
+            vec![],
+            vec![],
+        );
+        assert!(!judged(stays, &creep, &faults).passed);
+        // a fault that was never injected is never judged a pass
+        for a in [
+            Assert::MovingAtFault {
+                fault: 0,
+                min_mps: 0.0,
+            },
+            Assert::AtRestAfterFault {
+                fault: 0,
+                within_ms: 1e6,
+            },
+        ] {
+            let o = judged(a, &rec, &[None]);
+            assert!(!o.passed && o.measured.is_none(), "{o:?}");
+        }
+    }
+
+    #[test]
+    fn decelerates_after_the_fault() {
+        let cmd = |at_ms: u64, mode: DriveMode| DriveCommand {
+            header: Header {
+                seq: at_ms,
+                epoch: 1,
+                stamp_ns: at_ms * MS,
+                origin_ns: 0,
+            },
+            mode: mode as u8,
+            ..Default::default()
+        };
+        let drive: Vec<_> = (4_000..6_000)
+            .step_by(5)
+            .map(|ms| {
+                cmd(
+                    ms,
+                    if ms < 5_030 {
+                        DriveMode::Drive
+                    } else {
+                        DriveMode::ControlledStop
+                    },
+                )
+            })
+            .collect();
+        let rec = report(truth(10.0, drive_and_stop), vec![], drive);
+        let o = judged(
+            Assert::DeceleratesAfterFault {
+                fault: 0,
+                within_ms: 35.0,
+            },
+            &rec,
+            &at_5s(),
+        );
+        assert!(o.passed && o.measured == Some(30.0), "{o:?}");
+        assert!(
+            !judged(
+                Assert::DeceleratesAfterFault {
+                    fault: 0,
+                    within_ms: 25.0
+                },
+                &rec,
+                &at_5s()
+            )
+            .passed
+        );
+    }
+
+    #[test]
+    fn reports_a_fault_only_when_it_appears_after_the_injection() {
+        let rec = |changes| report(truth(10.0, drive_and_stop), changes, vec![]);
+        let a = || Assert::ReportsFault {
+            fault: 0,
+            name: "drive_fault".into(),
+            within_ms: 10.0,
+        };
+        // reported 8 ms after the fault
+        let r = rec(vec![
+            status(1_000, 1, 0, 0),
+            status(5_008, 1, inhibit::FAULT_LATCHED, f::DRIVE_FAULT),
+        ]);
+        let o = judged(a(), &r, &at_5s());
+        assert!(o.passed && o.measured == Some(8.0), "{o:?}");
+        // 12 ms: too late
+        let r = rec(vec![
+            status(1_000, 1, 0, 0),
+            status(5_012, 1, inhibit::FAULT_LATCHED, f::DRIVE_FAULT),
+        ]);
+        assert!(!judged(a(), &r, &at_5s()).passed);
+        // never
+        let r = rec(vec![status(1_000, 1, 0, 0)]);
+        assert!(judged(a(), &r, &at_5s()).measured.is_none());
+        // already showing before the fault: not a detection (this passed at 0 ms before)
+        let r = rec(vec![status(
+            1_000,
+            1,
+            inhibit::FAULT_LATCHED,
+            f::DRIVE_FAULT,
+        )]);
+        let o = judged(a(), &r, &at_5s());
+        assert!(
+            !o.passed && o.measured.is_none() && o.name.contains("already reported"),
+            "{o:?}"
+        );
+        // an inhibit reason is a name too
+        let a = Assert::ReportsFault {
+            fault: 0,
+            name: "intent_stale".into(),
+            within_ms: 100.0,
+        };
+        let r = rec(vec![
+            status(1_000, 1, 0, 0),
+            status(5_070, 1, inhibit::INTENT_STALE, 0),
+        ]);
+        assert_eq!(judged(a, &r, &at_5s()).measured, Some(70.0));
+    }
+
+    #[test]
+    fn keeps_and_never_reports() {
+        let rec = |changes| report(truth(10.0, drive_and_stop), changes, vec![]);
+        let keeps = || Assert::KeepsReporting {
+            fault: 0,
+            name: "drive_fault".into(),
+        };
+        // a new supervisor run (epoch 2) after the fault still names it
+        let r = rec(vec![
+            status(1_000, 1, 0, f::DRIVE_FAULT),
+            status(5_600, 2, inhibit::FAULT_LATCHED, f::DRIVE_FAULT),
+        ]);
+        assert!(judged(keeps(), &r, &at_5s()).passed);
+        // the new run forgot it
+        let r = rec(vec![
+            status(1_000, 1, 0, f::DRIVE_FAULT),
+            status(5_600, 2, inhibit::NOT_STANDING, 0),
+        ]);
+        let o = judged(keeps(), &r, &at_5s());
+        assert!(!o.passed && o.measured == Some(1.0), "{o:?}");
+        // no new run at all: nothing was shown
+        let r = rec(vec![status(1_000, 1, 0, f::DRIVE_FAULT)]);
+        assert!(!judged(keeps(), &r, &at_5s()).passed);
+        let never = || Assert::NeverReports {
+            name: "can_bus".into(),
+        };
+        assert!(judged(never(), &rec(vec![status(1_000, 1, 0, 0)]), &[]).passed);
+        assert!(!judged(never(), &rec(vec![status(1_000, 1, 0, f::CAN_BUS)]), &[]).passed);
+        assert!(
+            !judged(never(), &rec(vec![]), &[]).passed,
+            "no status at all proves nothing"
+        );
+    }
+
+    #[test]
+    fn recovers_and_brakes() {
+        let rec = report(
+            truth(10.0, drive_and_stop),
+            vec![
+                status(1_000, 1, 0, 0),
+                status(5_650, 2, inhibit::AWAIT_NEUTRAL, 0),
+            ],
+            vec![],
+        );
+        let o = judged(
+            Assert::RecoversAfterFault {
+                fault: 0,
+                within_ms: 700.0,
+            },
+            &rec,
+            &at_5s(),
+        );
+        assert!(o.passed && o.measured == Some(650.0), "{o:?}");
+        assert!(
+            !judged(
+                Assert::RecoversAfterFault {
+                    fault: 0,
+                    within_ms: 600.0
+                },
+                &rec,
+                &at_5s()
+            )
+            .passed
+        );
+        // brakes engage in the truth once the wheels stop: 500 ms after the fault
+        let o = judged(
+            Assert::BrakesEngagedAfterFault {
+                fault: 0,
+                within_ms: 510.0,
+            },
+            &rec,
+            &at_5s(),
+        );
+        assert!(
+            o.passed && (o.measured.unwrap() - 500.0).abs() < 3.0,
+            "{o:?}"
+        );
+        assert!(
+            !judged(
+                Assert::BrakesEngagedAfterFault {
+                    fault: 0,
+                    within_ms: 400.0
+                },
+                &rec,
+                &at_5s()
+            )
+            .passed
+        );
+        let refused = |r| {
+            vec![Some(FaultRecord {
+                at_ns: 0,
+                speed_mps: 0.0,
+                refused: r,
+            })]
+        };
+        assert!(
+            judged(
+                Assert::InjectionRefused { fault: 0 },
+                &rec,
+                &refused(Some(true))
+            )
+            .passed
+        );
+        assert!(
+            !judged(
+                Assert::InjectionRefused { fault: 0 },
+                &rec,
+                &refused(Some(false))
+            )
+            .passed
         );
     }
 }
