@@ -1268,4 +1268,138 @@ mod tests {
             .passed
         );
     }
+
+    #[test]
+    fn commands_posture_and_script() {
+        let mut rec = report(truth(10.0, drive_and_stop), vec![], vec![]);
+        // the motor sent 0.3 m/s to an enabled drive at 0.5 s, seated
+        rec.commanded = vec![(500 * MS, 0.3), (3_000 * MS, 0.5)];
+        let a = || Assert::NoCommandUnlessStanding { max_mps: 0.0 };
+        let o = judged(a(), &rec, &[]);
+        assert!(!o.passed && o.measured == Some(0.3), "{o:?}");
+        rec.commanded = vec![(500 * MS, 0.0), (3_000 * MS, 0.5)];
+        assert!(judged(a(), &rec, &[]).passed);
+        rec.commanded.clear();
+        assert!(
+            !judged(a(), &rec, &[]).passed,
+            "no wheel state at all proves nothing"
+        );
+        // the last truth sample: seated at 9.99 s, script not done
+        let posture = |p: &str| Assert::FinalPosture { posture: p.into() };
+        assert!(judged(posture("seated"), &rec, &[]).passed);
+        assert!(!judged(posture("standing"), &rec, &[]).passed);
+        assert!(!judged(Assert::ScriptDone, &rec, &[]).passed);
+        if let Some(t) = rec.truth.last_mut() {
+            t.script_done = true;
+        }
+        assert!(judged(Assert::ScriptDone, &rec, &[]).passed);
+    }
+
+    #[test]
+    fn watchdog_and_stale_intent() {
+        let mut rec = report(truth(10.0, drive_and_stop), vec![], vec![]);
+        rec.watchdog_onsets = vec![1_000 * MS, 5_062 * MS];
+        let o = judged(
+            Assert::WatchdogAfterFault {
+                fault: 0,
+                within_ms: 65.0,
+            },
+            &rec,
+            &at_5s(),
+        );
+        assert!(o.passed && o.measured == Some(62.0), "{o:?}");
+        assert!(
+            !judged(
+                Assert::WatchdogAfterFault {
+                    fault: 0,
+                    within_ms: 60.0
+                },
+                &rec,
+                &at_5s()
+            )
+            .passed
+        );
+        // the last intent before the fault at 4997.5 ms: stale 10 ms (stale_ms) later; the
+        // first command out of drive 15 ms after that
+        rec.intent_stamps = (0..2_000)
+            .map(|k| k * 2_500_000)
+            .filter(|&t| t <= 5_000 * MS)
+            .collect();
+        let last = *rec.intent_stamps.last().unwrap();
+        let stale = last + (Config::default().safety.stale_ms * 1e6) as u64;
+        let cmd = |at: u64, mode: DriveMode| DriveCommand {
+            header: Header {
+                stamp_ns: at,
+                ..Default::default()
+            },
+            mode: mode as u8,
+            ..Default::default()
+        };
+        rec.drive = vec![
+            cmd(5_001 * MS, DriveMode::Drive),
+            cmd(stale + 15 * MS, DriveMode::ControlledStop),
+        ];
+        let a = |within_ms| Assert::DeceleratesAfterStale {
+            fault: 0,
+            stream: "intent".into(),
+            within_ms,
+        };
+        let o = judged(a(20.0), &rec, &at_5s());
+        assert!(
+            o.passed && (o.measured.unwrap() - 15.0).abs() < 1e-6,
+            "{o:?}"
+        );
+        assert!(!judged(a(10.0), &rec, &at_5s()).passed);
+        // at rest within v / a_stop (1 m/s^2) + margin of the stale instant: the ramp at
+        // 1 m/s^2 is, one at 0.5 m/s^2 (twice as long) is not
+        let a = || Assert::AtRestAfterStale {
+            fault: 0,
+            stream: "intent".into(),
+            margin_ms: 50.0,
+        };
+        let o = judged(a(), &rec, &at_5s());
+        assert!(o.passed, "{o:?}");
+        rec.truth = truth(10.0, |t| {
+            if t < 5.0 {
+                drive_and_stop(t)
+            } else {
+                (0.5 - 0.5 * (t - 5.0)).max(0.0)
+            }
+        });
+        let o = judged(a(), &rec, &at_5s());
+        assert!(!o.passed && o.measured.unwrap() > 900.0, "{o:?}");
+    }
+
+    #[test]
+    fn allocations_in_a_window() {
+        let mut rec = report(truth(10.0, drive_and_stop), vec![], vec![]);
+        let hb = |t_s: f64, pid: u32, allocations: u64| crate::record::AllocationSample {
+            node: "safety".into(),
+            t_s,
+            pid,
+            allocations,
+            transport: 7,
+        };
+        let a = || Assert::NoAllocationsBetween {
+            from_s: 2.0,
+            to_s: 8.0,
+            processes: vec!["safety".into()],
+        };
+        rec.allocations = vec![hb(1.0, 9, 100), hb(2.5, 9, 120), hb(7.5, 9, 120)];
+        assert!(judged(a(), &rec, &[]).passed);
+        rec.allocations = vec![hb(2.5, 9, 120), hb(7.5, 9, 123)];
+        let o = judged(a(), &rec, &[]);
+        assert!(!o.passed && o.measured == Some(3.0), "{o:?}");
+        // a restart inside the window, one heartbeat only, or a process that counts nothing:
+        // not measured
+        for samples in [
+            vec![hb(2.5, 9, 120), hb(7.5, 10, 120)],
+            vec![hb(2.5, 9, 120)],
+            vec![hb(2.5, 9, 0), hb(7.5, 9, 0)],
+        ] {
+            rec.allocations = samples;
+            let o = judged(a(), &rec, &[]);
+            assert!(!o.passed && o.measured.is_none(), "{o:?}");
+        }
+    }
 }
