@@ -10,7 +10,8 @@ fn qolo(args: &[&str]) -> std::process::Output {
     run("qolo", args)
 }
 
-fn health(inst: &str, window_s: &str) -> (bool, serde_json::Value) {
+/// `qolo health --json`: None while the instance is not running yet (exit 2).
+fn try_health(inst: &str, window_s: &str) -> Option<(bool, serde_json::Value)> {
     let out = qolo(&[
         "health",
         "--config",
@@ -22,6 +23,9 @@ fn health(inst: &str, window_s: &str) -> (bool, serde_json::Value) {
         window_s,
     ]);
     let code = out.status.code();
+    if code == Some(2) {
+        return None;
+    }
     assert!(
         matches!(code, Some(0) | Some(1)),
         "qolo health: {code:?} {}",
@@ -29,7 +33,11 @@ fn health(inst: &str, window_s: &str) -> (bool, serde_json::Value) {
     );
     let v = serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)));
-    (code == Some(0), v)
+    Some((code == Some(0), v))
+}
+
+fn health(inst: &str, window_s: &str) -> (bool, serde_json::Value) {
+    try_health(inst, window_s).expect("qolo health: the instance is not running")
 }
 
 fn all_alive(v: &serde_json::Value) -> bool {
@@ -74,7 +82,11 @@ fn health_sees_a_healthy_mesh_and_names_a_killed_process_within_a_second() {
     let t0 = Instant::now();
     let mut last = serde_json::Value::Null;
     while t0.elapsed() < Duration::from_secs(10) {
-        let (healthy, v) = health(&inst, "1");
+        // qolo up may not hold its instance yet
+        let Some((healthy, v)) = try_health(&inst, "1") else {
+            std::thread::sleep(Duration::from_millis(100));
+            continue;
+        };
         if healthy {
             last = v;
             break;
