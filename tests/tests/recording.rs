@@ -177,3 +177,126 @@ fn a_minute_recorded_read_by_the_official_reader_with_a_killed_logger_in_it() {
     let _ = std::fs::remove_dir_all(&dir);
     forget_instance(&inst);
 }
+
+/// Rotation every 2 s, retention of 3 MB (a file holds 2.7 MB here), and the log directory
+/// replaced by a file for 3 s
+/// (a full disk or a lost mount looks the same to the logger): the logger pauses, says so,
+/// keeps the control path and its own process running, and resumes in a new file that says
+/// what was not recorded. Every file it closed is whole.
+#[test]
+fn rotation_retention_and_a_vanished_directory() {
+    let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
+    let inst = instance("rotate");
+    let dir = std::env::temp_dir().join(&inst);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("rotate.toml");
+    let mut text = std::fs::read_to_string(root().join("deploy/config/vm.toml")).unwrap();
+    text.push_str("\n[logger]\nrotate_s = 2.0\nkeep_mb = 3\n");
+    std::fs::write(&cfg, text).unwrap();
+    let run_dir = dir.join(&inst);
+    let moved = dir.join("moved");
+    let vandal = {
+        let (run_dir, moved) = (run_dir.clone(), moved.clone());
+        std::thread::spawn(move || {
+            // once the third file is open: the second rotation has pruned the first
+            let t0 = Instant::now();
+            while !run_dir.join("run.2.mcap").exists() && t0.elapsed() < Duration::from_secs(15) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            std::fs::rename(&run_dir, &moved).unwrap();
+            std::fs::write(&run_dir, b"not a directory").unwrap();
+            std::thread::sleep(Duration::from_secs(3));
+            std::fs::remove_file(&run_dir).unwrap();
+        })
+    };
+    let out = run(
+        "qolo",
+        &[
+            "up",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--instance",
+            &inst,
+            "--duration-s",
+            "10.5",
+            "--status-every-s",
+            "0",
+            "--log-dir",
+            dir.to_str().unwrap(),
+        ],
+    );
+    vandal.join().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        !stdout.contains("restarted"),
+        "a process restarted: {stdout}"
+    );
+    let mcaps = |d: &std::path::Path| {
+        let mut v: Vec<_> = std::fs::read_dir(d)
+            .unwrap()
+            .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+            .filter(|n| n.ends_with(".mcap"))
+            .collect();
+        // by segment index: run.mcap, run.1.mcap, run.2.mcap, ...
+        v.sort_by_key(|n| {
+            n.split('.')
+                .nth(1)
+                .and_then(|k| k.parse::<u32>().ok())
+                .unwrap_or(0)
+        });
+        v
+    };
+    // before: run.mcap (0-2 s) was removed to keep 3 MB; run.1 and run.2 closed whole
+    let before = mcaps(&moved);
+    assert_eq!(before, ["run.1.mcap", "run.2.mcap"], "{before:?}");
+    for f in &before {
+        let r = mcap_stream(&moved.join(f));
+        assert_eq!(r["ended"], "footer", "{f}: {r}");
+        check_rate(&r, f);
+    }
+    // the pause and the resumption, said once each in the logger's log
+    let log = std::fs::read_to_string(moved.join("logger.log")).unwrap();
+    assert_eq!(log.matches("recording paused").count(), 1, "{log}");
+    assert_eq!(log.matches("recording resumed").count(), 1, "{log}");
+    // after: new files in the recreated directory, their names going on from where they were
+    // (run.3, run.4, ...), the first saying what was not recorded
+    let after = mcaps(&run_dir);
+    assert!(after.len() >= 2 && after[0] == "run.3.mcap", "{after:?}");
+    let first = mcap_stream(&run_dir.join(&after[0]));
+    assert!(
+        first["channels"]["/qolo/logger/loss"]["messages"]
+            .as_u64()
+            .unwrap_or(0)
+            >= 8,
+        "{first}"
+    );
+    assert_eq!(first["ended"], "footer");
+    check_rate(&first, "run.mcap after");
+    let _ = std::fs::remove_dir_all(&dir);
+    forget_instance(&inst);
+}
+
+/// The control topics at their rate over the file's own span, none invalid or lost within it.
+fn check_rate(r: &serde_json::Value, what: &str) {
+    let span_s =
+        (r["last_log_ns"].as_u64().unwrap() - r["first_log_ns"].as_u64().unwrap()) as f64 / 1e9;
+    for topic in CONTROL {
+        let c = &r["channels"][topic];
+        let rate = c["messages"].as_u64().unwrap_or(0) as f64 / span_s;
+        assert!(
+            (rate / RATE_HZ - 1.0).abs() < 0.1,
+            "{what} {topic}: {rate:.1} Hz over {span_s:.2} s"
+        );
+        assert_eq!(
+            (c["invalid"].as_u64(), c["lost"].as_u64()),
+            (Some(0), Some(0)),
+            "{what} {topic}: {c}"
+        );
+    }
+}

@@ -149,7 +149,7 @@ fn scenario(name: &str) {
     }
     // the intent and safety cores, re-run on each recording's inputs, agree with it sample
     // by sample (a killed logger's file too, up to its last whole chunk); where the logger
-    // itself is not disturbed, nearly every cycle of the first file can be compared
+    // is up first and undisturbed, nearly every cycle of the first file can be compared
     for (k, f) in files.iter().enumerate() {
         let out = run("qolo", &["replay", "--check", f.to_str().unwrap()]);
         let stdout = String::from_utf8_lossy(&out.stdout);
@@ -160,7 +160,8 @@ fn scenario(name: &str) {
             f.display(),
             String::from_utf8_lossy(&out.stderr)
         );
-        if k == 0 && !name.contains("logger") {
+        // (not where the logger is disturbed, or started after the control processes)
+        if k == 0 && !name.contains("logger") && !name.starts_with("start-order") {
             for core in ["intent", "safety"] {
                 let (compared, total) = replay_counts(&stdout, core);
                 assert!(compared * 100 >= total * 95, "{name}: {core}: {stdout}");

@@ -52,10 +52,14 @@ fn main() -> ExitCode {
 /// One recorded topic.
 struct Channel<T: Topic> {
     sub: Sub<T>,
+    /// Its channel in the current segment.
     id: u16,
     seq: u32,
     /// Newest `seq` seen per publisher (`epoch`): a jump is a loss. Few publishers per topic.
     last_seq: Vec<(u64, u64)>,
+    /// Samples drained while no file was open (recording paused), since the last segment.
+    unrecorded: u64,
+    lost_total: u64,
 }
 
 type McapWriter = Writer<BufWriter<File>>;
@@ -65,12 +69,15 @@ type McapWriter = Writer<BufWriter<File>>;
 struct Loss {
     /// Topic whose samples are missing.
     topic: &'static str,
-    /// Samples missing in this gap (the jump in the publisher's `seq`).
+    /// Samples missing here.
     lost: u64,
-    /// Samples of this topic lost since the logger started.
+    /// Samples of this topic missing since the logger started.
     lost_total: u64,
     /// `seq` of the first sample after the gap.
     seq: u64,
+    /// Why: "seq gap" (the logger fell behind its subscription) or "not recorded" (no file
+    /// could be written: disk full, directory gone).
+    why: &'static str,
 }
 
 /// What one drain of a topic did.
@@ -78,25 +85,52 @@ struct Loss {
 struct Drained {
     samples: usize,
     lost: u64,
+    /// Bytes written to the file.
+    bytes: u64,
+}
+
+/// The file being written: one segment of the recording.
+struct Segment {
+    writer: McapWriter,
+    path: PathBuf,
+    opened_ns: u64,
+    bytes: u64,
+    loss_id: u16,
+    loss_seq: u32,
+}
+
+impl Segment {
+    fn write_loss(&mut self, loss: &Loss, stamp: u64, buf: &mut Vec<u8>) -> Result<(), String> {
+        buf.clear();
+        serde_json::to_writer(&mut *buf, loss).map_err(|e| e.to_string())?;
+        self.loss_seq = self.loss_seq.wrapping_add(1);
+        let header = MessageHeader {
+            channel_id: self.loss_id,
+            sequence: self.loss_seq,
+            log_time: stamp,
+            publish_time: stamp,
+        };
+        self.writer
+            .write_to_known_channel(&header, buf)
+            .map_err(|e| format!("writing a loss of {}: {e}", loss.topic))?;
+        self.bytes += buf.len() as u64 + 31;
+        Ok(())
+    }
 }
 
 /// Everything the logger does with one topic, whatever its type.
 trait Record {
-    /// Drains the topic into the file; returns what it drained, or the write error.
-    /// `offset_ns` puts the messages' monotonic stamps on the wall clock.
+    /// Adds the topic's schema and channel to a new segment.
+    fn register(&mut self, w: &mut McapWriter) -> Result<(), String>;
+    /// Drains the topic into the segment (or, with none, counts what was not recorded);
+    /// returns what it drained, or the write error. `offset_ns` puts the messages'
+    /// monotonic stamps on the wall clock.
     fn record(
         &mut self,
-        w: &mut Option<McapWriter>,
+        seg: Option<&mut Segment>,
         buf: &mut Vec<u8>,
         offset_ns: i64,
-        loss: &mut LossChannel,
     ) -> Result<Drained, String>;
-}
-
-/// The channel that records losses.
-struct LossChannel {
-    id: u16,
-    seq: u32,
 }
 
 impl<T: Recorded> Channel<T> {
@@ -121,99 +155,244 @@ impl<T: Recorded> Channel<T> {
 }
 
 impl<T: Recorded> Record for Channel<T> {
+    fn register(&mut self, w: &mut McapWriter) -> Result<(), String> {
+        let schema = serde_json::to_vec(&json::schema::<T>()).map_err(|e| e.to_string())?;
+        let schema = w
+            .add_schema(&format!("qolo.{}", T::schema_name()), "jsonschema", &schema)
+            .map_err(|e| format!("schema of {}: {e}", T::SERVICE))?;
+        self.id = w
+            .add_channel(
+                schema,
+                &format!("/{}", T::SERVICE),
+                "json",
+                &BTreeMap::new(),
+            )
+            .map_err(|e| format!("channel of {}: {e}", T::SERVICE))?;
+        self.seq = 0;
+        Ok(())
+    }
+
     fn record(
         &mut self,
-        w: &mut Option<McapWriter>,
+        mut seg: Option<&mut Segment>,
         buf: &mut Vec<u8>,
         offset_ns: i64,
-        loss: &mut LossChannel,
     ) -> Result<Drained, String> {
         let mut out = Drained::default();
-        let mut err = None;
         let mut msgs = Vec::new();
         self.sub.drain(|msg| msgs.push(*msg));
+        let mut failed = None;
         for msg in msgs {
             out.samples += 1;
             let lost = self.gap(msg.header());
             out.lost += lost;
-            let Some(writer) = w.as_mut() else { continue };
-            if err.is_some() {
-                continue;
-            }
-            let stamp = msg.header().stamp_ns.saturating_add_signed(offset_ns);
-            if lost > 0 {
-                buf.clear();
-                let record = Loss {
-                    topic: T::SERVICE,
-                    lost,
-                    lost_total: out.lost,
-                    seq: msg.header().seq,
-                };
-                loss.seq = loss.seq.wrapping_add(1);
-                let header = MessageHeader {
-                    channel_id: loss.id,
-                    sequence: loss.seq,
-                    log_time: stamp,
-                    publish_time: stamp,
-                };
-                if let Err(e) = serde_json::to_writer(&mut *buf, &record)
-                    .map_err(|e| e.to_string())
-                    .and_then(|()| {
-                        writer
-                            .write_to_known_channel(&header, buf)
-                            .map_err(|e| e.to_string())
-                    })
-                {
-                    err = Some(format!("writing a loss of {}: {e}", T::SERVICE));
-                    continue;
-                }
-            }
-            buf.clear();
-            if let Err(e) = serde_json::to_writer(&mut *buf, &json::encode(&msg)) {
-                err = Some(format!("encoding {}: {e}", T::SERVICE));
-                continue;
-            }
-            self.seq = self.seq.wrapping_add(1);
-            let header = MessageHeader {
-                channel_id: self.id,
-                sequence: self.seq,
-                log_time: stamp,
-                publish_time: stamp,
-            };
-            if let Err(e) = writer.write_to_known_channel(&header, buf) {
-                err = Some(format!("writing {}: {e}", T::SERVICE));
+            self.lost_total += lost;
+            match seg.as_deref_mut().filter(|_| failed.is_none()) {
+                None => self.unrecorded += 1,
+                Some(seg) => match self.write(seg, &msg, lost, buf, offset_ns) {
+                    Ok(n) => out.bytes += n,
+                    Err(e) => {
+                        // this sample and the rest of the drain wait for the next segment
+                        self.unrecorded += 1;
+                        failed = Some(e);
+                    }
+                },
             }
         }
-        match err {
+        match failed {
             Some(e) => Err(e),
             None => Ok(out),
         }
     }
 }
 
-/// The schema's name: the message type, as the contract names it.
-fn schema_name<T: Recorded>() -> String {
-    format!("qolo.{}", T::schema_name())
+impl<T: Recorded> Channel<T> {
+    /// Writes one sample, after what went missing before it; returns the bytes written.
+    fn write(
+        &mut self,
+        seg: &mut Segment,
+        msg: &T,
+        lost: u64,
+        buf: &mut Vec<u8>,
+        offset_ns: i64,
+    ) -> Result<u64, String> {
+        let stamp = msg.header().stamp_ns.saturating_add_signed(offset_ns);
+        for (n, why) in [(self.unrecorded, "not recorded"), (lost, "seq gap")] {
+            if n > 0 {
+                if why == "not recorded" {
+                    self.lost_total += n;
+                }
+                let loss = Loss {
+                    topic: T::SERVICE,
+                    lost: n,
+                    lost_total: self.lost_total,
+                    seq: msg.header().seq,
+                    why,
+                };
+                seg.write_loss(&loss, stamp, buf)?;
+            }
+        }
+        self.unrecorded = 0;
+        buf.clear();
+        serde_json::to_writer(&mut *buf, &json::encode(msg))
+            .map_err(|e| format!("encoding {}: {e}", T::SERVICE))?;
+        self.seq = self.seq.wrapping_add(1);
+        let header = MessageHeader {
+            channel_id: self.id,
+            sequence: self.seq,
+            log_time: stamp,
+            publish_time: stamp,
+        };
+        seg.writer
+            .write_to_known_channel(&header, buf)
+            .map_err(|e| format!("writing {}: {e}", T::SERVICE))?;
+        // the message record's own fields: opcode, length, header
+        let n = buf.len() as u64 + 31;
+        seg.bytes += n;
+        Ok(n)
+    }
 }
 
-fn channel<T: Recorded>(
-    mesh: &Mesh,
-    w: &mut McapWriter,
-) -> Result<Box<dyn Record>, Box<dyn std::error::Error>> {
-    let schema = serde_json::to_vec(&json::schema::<T>())?;
-    let schema = w.add_schema(&schema_name::<T>(), "jsonschema", &schema)?;
-    let id = w.add_channel(
-        schema,
-        &format!("/{}", T::SERVICE),
-        "json",
-        &BTreeMap::new(),
-    )?;
+fn channel<T: Recorded>(mesh: &Mesh) -> Result<Box<dyn Record>, Box<dyn std::error::Error>> {
     Ok(Box::new(Channel::<T> {
         sub: mesh.subscriber::<T>(64, false)?,
-        id,
+        id: 0,
         seq: 0,
         last_seq: Vec::new(),
+        unrecorded: 0,
+        lost_total: 0,
     }))
+}
+
+/// Opens the next segment at the first free name from `base`, with the run's metadata and
+/// every channel.
+fn open_segment(
+    base: &Path,
+    next: &mut u32,
+    metadata: &BTreeMap<String, String>,
+    channels: &mut [Box<dyn Record>],
+) -> Result<Segment, String> {
+    let mut k = *next;
+    while segment_path(base, k).exists() {
+        k += 1;
+    }
+    let path = segment_path(base, k);
+    let file = File::create_new(&path).map_err(|e| format!("log file {}: {e}", path.display()))?;
+    // a name is used up only once its file exists
+    *next = k + 1;
+    // Chunks of 64 KiB: about 60 ms of the mesh, the most a crash can lose. Not compressed
+    // yet: zstd here cost the logger 5 % of a core and raised the chain's p99 latency by
+    // 0.6 ms on the 2-core CI machine.
+    let mut w = WriteOptions::new()
+        .compression(None)
+        .chunk_size(Some(64 * 1024))
+        .profile("qolo")
+        .create(BufWriter::new(file))
+        .map_err(|e| format!("log file {}: {e}", path.display()))?;
+    let err = |e: mcap::McapError| format!("log file {}: {e}", path.display());
+    w.write_metadata(&mcap::records::Metadata {
+        name: "qolo".into(),
+        metadata: metadata.clone(),
+    })
+    .map_err(err)?;
+    for c in channels.iter_mut() {
+        c.register(&mut w)?;
+    }
+    let loss_schema =
+        serde_json::to_vec(&schemars::schema_for!(Loss)).map_err(|e| e.to_string())?;
+    let loss_schema = w
+        .add_schema("qolo.Loss", "jsonschema", &loss_schema)
+        .map_err(err)?;
+    let loss_id = w
+        .add_channel(loss_schema, "/qolo/logger/loss", "json", &BTreeMap::new())
+        .map_err(err)?;
+    Ok(Segment {
+        writer: w,
+        path,
+        opened_ns: now_ns(),
+        bytes: 0,
+        loss_id,
+        loss_seq: 0,
+    })
+}
+
+/// Stops writing: the segment is closed if it can be (a footer makes it whole), and the
+/// pause is said once.
+fn pause(seg: &mut Option<Segment>, paused: &mut Option<(u64, String)>, why: String) {
+    if let Some(s) = seg.take() {
+        let _ = close_segment(s);
+    }
+    if paused.is_none() {
+        tracing::error!("recording paused: {why}; control unaffected, retrying every second");
+        *paused = Some((now_ns(), why));
+    }
+}
+
+/// Closes a segment with its summary and footer (so that every reader reads it whole).
+fn close_segment(seg: Segment) -> Result<PathBuf, String> {
+    let Segment {
+        mut writer, path, ..
+    } = seg;
+    writer
+        .finish()
+        .map_err(|e| format!("closing {}: {e}", path.display()))?;
+    Ok(path)
+}
+
+/// Index of the segment `name` of the recording at `base` (`stem.mcap` 0, `stem.N.mcap` N).
+fn segment_index(base: &Path, name: &str) -> Option<u32> {
+    let stem = base.file_stem()?.to_string_lossy().into_owned();
+    if name == format!("{stem}.mcap") {
+        return Some(0);
+    }
+    name.strip_prefix(&format!("{stem}."))?
+        .strip_suffix(".mcap")?
+        .parse()
+        .ok()
+}
+
+/// The recording's files beside `base`: (path, index, size, modified), oldest first.
+fn segments(base: &Path) -> Vec<(PathBuf, u32, u64, std::time::SystemTime)> {
+    let dir = base.parent().unwrap_or(Path::new("."));
+    let mut out: Vec<_> = std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .filter_map(|e| {
+                    let k = segment_index(base, &e.file_name().to_string_lossy())?;
+                    let m = e.metadata().ok()?;
+                    Some((e.path(), k, m.len(), m.modified().ok()?))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    out.sort_by_key(|(_, k, _, t)| (*t, *k));
+    out
+}
+
+/// Deletes the oldest finished segments while the recording takes more than `keep_mb`
+/// (0: keep everything); never `current`.
+fn prune(base: &Path, keep_mb: u64, current: &Path) {
+    if keep_mb == 0 {
+        return;
+    }
+    let files = segments(base);
+    let mut total: u64 = files.iter().map(|(_, _, n, _)| n).sum();
+    for (path, _, n, _) in files {
+        if total <= keep_mb.saturating_mul(1_000_000) || path == current {
+            continue;
+        }
+        match std::fs::remove_file(&path) {
+            Ok(()) => {
+                total = total.saturating_sub(n);
+                tracing::info!(
+                    "removed {} ({} MB): the recording keeps logger.keep_mb = {keep_mb} MB",
+                    path.display(),
+                    n / 1_000_000
+                );
+            }
+            Err(e) => tracing::warn!("cannot remove {}: {e}", path.display()),
+        }
+    }
 }
 
 fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
@@ -229,79 +408,99 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
         }
         return Ok(());
     }
-    let path = cli.out.clone().unwrap_or_else(|| {
+    let base = cli.out.clone().unwrap_or_else(|| {
         PathBuf::from(&cfg.logger.dir).join(format!(
             "qolo-{}-{}.mcap",
             cli.common.instance,
             std::process::id()
         ))
     });
-    let dir = path
+    let dir = base
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."))
         .to_path_buf();
-    std::fs::create_dir_all(&dir).map_err(|e| format!("log dir {}: {e}", dir.display()))?;
-    // A restarted logger never overwrites what the one before it recorded.
-    let path = unused_path(&path);
-    let file = File::create_new(&path).map_err(|e| format!("log file {}: {e}", path.display()))?;
-    tracing::info!("recording to {}", path.display());
-    // Chunks of 64 KiB: about 60 ms of the mesh, the most a crash can lose. Not compressed
-    // yet: zstd here cost the logger 5 % of a core and raised the chain's p99 latency by
-    // 0.6 ms on the 2-core CI machine (issue 13 has it, with the logger's priority below
-    // the chain's).
-    let mut w = WriteOptions::new()
-        .compression(None)
-        .chunk_size(Some(64 * 1024))
-        .profile("qolo")
-        .create(BufWriter::new(file))?;
-    // Message times are the senders' own stamps (CLOCK_MONOTONIC), put on the wall clock by
-    // one offset taken now and kept in the file: a viewer dates the run right, and a later
-    // step of the wall clock bends nothing.
-    let offset_ns = wall_offset_ns();
-    w.write_metadata(&mcap::records::Metadata {
-        name: "qolo".into(),
-        metadata: run_metadata(cfg, cli, offset_ns),
-    })?;
     let mut channels: Vec<Box<dyn Record>> = vec![
-        channel::<TorsoSample>(&mesh, &mut w)?,
-        channel::<Switches>(&mesh, &mut w)?,
-        channel::<Intent>(&mesh, &mut w)?,
-        channel::<DriveCommand>(&mesh, &mut w)?,
-        channel::<SafetyStatus>(&mesh, &mut w)?,
-        channel::<WheelState>(&mesh, &mut w)?,
-        channel::<Heartbeat>(&mesh, &mut w)?,
-        channel::<SimTruth>(&mesh, &mut w)?,
+        channel::<TorsoSample>(&mesh)?,
+        channel::<Switches>(&mesh)?,
+        channel::<Intent>(&mesh)?,
+        channel::<DriveCommand>(&mesh)?,
+        channel::<SafetyStatus>(&mesh)?,
+        channel::<WheelState>(&mesh)?,
+        channel::<Heartbeat>(&mesh)?,
+        channel::<SimTruth>(&mesh)?,
     ];
-    let loss_schema = serde_json::to_vec(&schemars::schema_for!(Loss))?;
-    let loss_schema = w.add_schema("qolo.Loss", "jsonschema", &loss_schema)?;
-    let mut loss = LossChannel {
-        id: w.add_channel(loss_schema, "/qolo/logger/loss", "json", &BTreeMap::new())?,
-        seq: 0,
-    };
-    let mut writer = Some(w);
-    let mut buf = Vec::with_capacity(4096);
+    // Message times are the senders' own stamps (CLOCK_MONOTONIC), put on the wall clock by
+    // one offset taken now and kept in every segment: a viewer dates the run right, and a
+    // later step of the wall clock bends nothing.
+    let offset_ns = wall_offset_ns();
+    let metadata = run_metadata(cfg, cli, offset_ns);
+    let (rotate_bytes, rotate_ns) = (
+        cfg.logger.rotate_mb.saturating_mul(1_000_000),
+        (cfg.logger.rotate_s * 1e9) as u64,
+    );
+    // Recording never stops the logger: without a file (no directory, a full disk, a write
+    // error) it keeps draining its subscriptions, counts what it could not record, says so
+    // once, and tries again every second. The control path never waits for any of it.
+    let mut seg: Option<Segment> = None;
+    let mut next_index = first_free_index(&base);
+    let mut paused: Option<(u64, String)> = None;
+    let mut next_try = 0;
     let mut next_disk_check = 0;
+    let mut buf = Vec::with_capacity(4096);
     let mut recorded: u64 = 0;
-    tracing::info!(file = %path.display(), "recording");
     while mesh.running() {
         tick.wait();
         let now = now_ns();
-        if now >= next_disk_check && writer.is_some() {
+        if now >= next_disk_check {
             next_disk_check = now + 1_000_000_000;
-            if qolo_mesh::free_mb(&dir).is_some_and(|mb| mb < cfg.logger.min_free_mb) {
-                tracing::error!(
-                    "less than logger.min_free_mb = {} MB free in {}: recording stopped, control unaffected",
-                    cfg.logger.min_free_mb,
-                    dir.display()
-                );
-                if let Some(mut w) = writer.take() {
-                    let _ = w.finish();
+            if let Some(mb) = qolo_mesh::free_mb(&dir).filter(|mb| *mb < cfg.logger.min_free_mb) {
+                if seg.is_some() {
+                    pause(
+                        &mut seg,
+                        &mut paused,
+                        format!(
+                            "{mb} MB free in {}, under logger.min_free_mb = {}",
+                            dir.display(),
+                            cfg.logger.min_free_mb
+                        ),
+                    );
                 }
             }
         }
+        // open (or reopen) a segment
+        if seg.is_none() && now >= next_try {
+            next_try = now + 1_000_000_000;
+            let room = qolo_mesh::free_mb(&dir).is_none_or(|mb| mb >= cfg.logger.min_free_mb);
+            let opened = std::fs::create_dir_all(&dir)
+                .map_err(|e| format!("log dir {}: {e}", dir.display()))
+                .and_then(|()| {
+                    if room {
+                        open_segment(&base, &mut next_index, &metadata, &mut channels)
+                    } else {
+                        Err(format!(
+                            "under logger.min_free_mb = {} MB free",
+                            cfg.logger.min_free_mb
+                        ))
+                    }
+                });
+            match opened {
+                Ok(s) => {
+                    match paused.take() {
+                        Some((since, _)) => tracing::warn!(
+                            "recording resumed in {} after {:.1} s; what was not recorded meanwhile is in the file on /qolo/logger/loss",
+                            s.path.display(),
+                            now.saturating_sub(since) as f64 / 1e9
+                        ),
+                        None => tracing::info!("recording to {}", s.path.display()),
+                    }
+                    seg = Some(s);
+                }
+                Err(e) => pause(&mut seg, &mut paused, e),
+            }
+        }
         for c in channels.iter_mut() {
-            match c.record(&mut writer, &mut buf, offset_ns, &mut loss) {
+            match c.record(seg.as_mut(), &mut buf, offset_ns) {
                 Ok(d) => {
                     recorded += d.samples as u64;
                     if d.lost > 0 {
@@ -314,20 +513,36 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
                         stats.lost_samples += d.lost;
                     }
                 }
-                Err(e) => {
-                    tracing::error!("{e}: recording stopped, control unaffected");
-                    writer = None;
+                Err(e) => pause(&mut seg, &mut paused, e),
+            }
+        }
+        // rotation by size and age, then retention
+        if let Some(s) = seg.as_ref() {
+            let now = now_ns();
+            if s.bytes >= rotate_bytes || now.saturating_sub(s.opened_ns) >= rotate_ns {
+                if let Some(s) = seg.take() {
+                    match close_segment(s) {
+                        Ok(done) => {
+                            tracing::info!(
+                                "closed {} (logger.rotate_mb / rotate_s)",
+                                done.display()
+                            );
+                            prune(&base, cfg.logger.keep_mb, &done);
+                        }
+                        Err(e) => pause(&mut seg, &mut paused, e),
+                    }
                 }
+                next_try = 0; // the next segment at once
             }
         }
         stats.deadline_misses = tick.misses();
         stats.cycle(now_ns().saturating_sub(now));
-        heartbeat.maybe_send(now_ns(), if writer.is_some() { 1 } else { 2 }, &mut stats);
+        heartbeat.maybe_send(now_ns(), if seg.is_some() { 1 } else { 2 }, &mut stats);
     }
-    if let Some(mut w) = writer {
-        w.finish()?;
+    if let Some(s) = seg {
+        let done = close_segment(s)?;
+        tracing::info!(recorded, file = %done.display(), "logger stopped");
     }
-    tracing::info!(recorded, file = %path.display(), "logger stopped");
     Ok(())
 }
 
@@ -379,21 +594,28 @@ fn run_metadata(cfg: &qolo_config::Config, cli: &Cli, offset_ns: i64) -> BTreeMa
     m
 }
 
-/// `path` if nothing is there yet, else `stem.1.ext`, `stem.2.ext`, ... whichever is free.
-fn unused_path(path: &Path) -> PathBuf {
-    if !path.exists() {
-        return path.to_path_buf();
+/// The name of segment `k` of the recording at `base`: `stem.ext`, then `stem.k.ext`.
+fn segment_path(base: &Path, k: u32) -> PathBuf {
+    if k == 0 {
+        return base.to_path_buf();
     }
-    let stem = path
+    let stem = base
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "qolo".into());
-    let ext = path
+    let ext = base
         .extension()
         .map(|e| e.to_string_lossy().into_owned())
         .unwrap_or_else(|| "mcap".into());
-    (1u32..)
-        .map(|n| path.with_file_name(format!("{stem}.{n}.{ext}")))
-        .find(|p| !p.exists())
-        .unwrap_or_else(|| path.to_path_buf())
+    base.with_file_name(format!("{stem}.{k}.{ext}"))
+}
+
+/// Index of the next segment: past every segment already there, so that names grow with
+/// time (a restarted logger never overwrites, and never fills a hole retention left).
+fn first_free_index(base: &Path) -> u32 {
+    segments(base)
+        .iter()
+        .map(|(_, k, _, _)| k.saturating_add(1))
+        .max()
+        .unwrap_or(0)
 }

@@ -695,6 +695,12 @@ pub struct LoggerConfig {
     pub dir: String,
     /// Stop recording (and say so) when less than this is free on the disk [MB].
     pub min_free_mb: u64,
+    /// Start a new file when the current one holds this much [MB].
+    pub rotate_mb: u64,
+    /// Start a new file when the current one is this old [s].
+    pub rotate_s: f64,
+    /// Delete the oldest files of a recording while it takes more than this [MB]; 0 keeps all.
+    pub keep_mb: u64,
 }
 
 impl Default for LoggerConfig {
@@ -703,6 +709,9 @@ impl Default for LoggerConfig {
             enabled: true,
             dir: "logs".into(),
             min_free_mb: 200,
+            rotate_mb: 1000,
+            rotate_s: 600.0,
+            keep_mb: 20_000,
         }
     }
 }
@@ -1171,6 +1180,10 @@ impl Config {
         if self.logger.dir.is_empty() {
             c.fail("logger.dir", "must not be empty".into());
         }
+        let l = &self.logger;
+        c.range("logger.rotate_mb", l.rotate_mb as f64, 1.0, 1e6);
+        c.range("logger.rotate_s", l.rotate_s, 1.0, 86400.0);
+        c.range("logger.keep_mb", l.keep_mb as f64, 0.0, 1e9);
 
         match c.errors.into_iter().next() {
             Some(e) => Err(e),
