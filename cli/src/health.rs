@@ -670,6 +670,10 @@ struct Monitor {
     wheels: Sub<WheelState>,
     heartbeats: Sub<Heartbeat>,
     period_ns: u64,
+    /// Dead nodes found before this monitor joined (its join cleans them up).
+    dead_before: usize,
+    /// The instance's launcher went away while listening.
+    launcher_gone: bool,
 }
 
 impl Monitor {
@@ -684,6 +688,10 @@ impl Monitor {
                 common.instance
             ));
         }
+        // counted before joining: joining removes what dead nodes left
+        let dead_before = qolo_mesh::instance_config(&common.instance)
+            .map(|c| qolo_mesh::dead_nodes(&c))
+            .unwrap_or(0);
         let mesh = Mesh::join(
             &format!("monitor{}", std::process::id()),
             &common.instance,
@@ -692,16 +700,24 @@ impl Monitor {
         .map_err(|e| e.to_string())?;
         let mut taps = Vec::new();
         for (topic, sim_only) in TOPICS {
-            if topic == Heartbeat::SERVICE || (sim_only && !exp.sim) {
+            // the status and the wheels are read typed, one subscriber each
+            if [
+                Heartbeat::SERVICE,
+                SafetyStatus::SERVICE,
+                WheelState::SERVICE,
+            ]
+            .contains(&topic)
+                || (sim_only && !exp.sim)
+            {
                 continue;
             }
             taps.push(tap(&mesh, topic)?);
         }
         let status = mesh
-            .monitor_subscriber::<SafetyStatus>(2)
+            .monitor_subscriber::<SafetyStatus>(64)
             .map_err(|e| e.to_string())?;
         let wheels = mesh
-            .monitor_subscriber::<WheelState>(2)
+            .monitor_subscriber::<WheelState>(64)
             .map_err(|e| e.to_string())?;
         let heartbeats = mesh
             .monitor_subscriber::<Heartbeat>(64)
@@ -713,6 +729,8 @@ impl Monitor {
             wheels,
             heartbeats,
             period_ns: cfg.mesh.period_ns(),
+            dead_before,
+            launcher_gone: false,
         })
     }
 
@@ -727,14 +745,23 @@ impl Monitor {
                 let period = self.period_ns;
                 t.drain(false, &mut |h, _| obs.topic(service, h, period));
             }
-            if let Some(r) = self.status.latest() {
-                obs.status = Some(r.msg);
-            }
-            if let Some(r) = self.wheels.latest() {
-                obs.wheels = Some(r.msg);
-            }
+            let period = self.period_ns;
+            self.status.drain(|m| {
+                obs.topic(SafetyStatus::SERVICE, &m.header, period);
+                obs.status = Some(*m);
+            });
+            self.wheels.drain(|m| {
+                obs.topic(WheelState::SERVICE, &m.header, period);
+                obs.wheels = Some(*m);
+            });
             self.heartbeats.drain(|hb| obs.heartbeat(*hb));
             obs.end_ns = now_ns();
+            // a monitor leaves with its launcher: left attached, it would keep the next
+            // launcher from starting (it refuses processes it does not own)
+            if qolo_mesh::launcher_of(self.mesh.instance()).is_none() {
+                self.launcher_gone = true;
+                break;
+            }
         }
         if obs.end_ns == 0 {
             obs.end_ns = now_ns();
@@ -744,7 +771,7 @@ impl Monitor {
         let config = qolo_mesh::instance_config(self.mesh.instance()).ok();
         if let Some(c) = config {
             obs.live = qolo_mesh::live_nodes(&c);
-            obs.dead_nodes = qolo_mesh::dead_nodes(&c);
+            obs.dead_nodes = qolo_mesh::dead_nodes(&c) + std::mem::take(&mut self.dead_before);
         }
         obs
     }
@@ -771,18 +798,18 @@ pub fn health(args: HealthArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let window = Duration::from_secs_f64(args.window_s);
+    // at least one and a half heartbeat periods: every live node is heard at least once
+    let window = Duration::from_secs_f64(args.window_s.max(1.5 / cfg.mesh.heartbeat_hz));
     if args.watch {
         let instance = args.common.instance.clone();
         return crate::health_view::watch(&mut |stop| {
             // a monitor leaves with its instance's launcher: left attached, it would keep
             // the next launcher from starting (it refuses processes it does not own)
-            let mut stop_or_gone = || stop() || qolo_mesh::launcher_of(&instance).is_none();
-            let obs = mon.listen(window, &mut stop_or_gone);
+            let obs = mon.listen(window, stop);
             if !mon.mesh.running() {
                 return Err("stopped by a signal".into());
             }
-            if qolo_mesh::launcher_of(&instance).is_none() {
+            if mon.launcher_gone {
                 return Err(format!(
                     "instance {instance:?} stopped (its launcher is gone)"
                 ));
@@ -799,6 +826,13 @@ pub fn health(args: HealthArgs) -> ExitCode {
         });
     }
     let obs = mon.listen(window, &mut || false);
+    if mon.launcher_gone {
+        eprintln!(
+            "qolo health: instance {:?} stopped while listening (its launcher is gone)",
+            args.common.instance
+        );
+        return ExitCode::from(2);
+    }
     let doc = doctor(&args.common.instance, &cfg, &obs);
     let report = judge(
         &args.common.instance,
@@ -869,7 +903,7 @@ pub fn echo(args: EchoArgs) -> ExitCode {
     while mesh.running() && n < limit {
         std::thread::sleep(POLL);
         polls += 1;
-        if polls.is_multiple_of(50) && qolo_mesh::launcher_of(&args.common.instance).is_none() {
+        if polls.is_multiple_of(5) && qolo_mesh::launcher_of(&args.common.instance).is_none() {
             eprintln!("qolo echo: the instance stopped (its launcher is gone)");
             return ExitCode::FAILURE;
         }
@@ -910,6 +944,10 @@ pub fn hz(args: HzArgs) -> ExitCode {
         while Instant::now() < end && mesh.running() {
             std::thread::sleep(POLL);
             t.drain(false, &mut |h, _| stamps.push(h.stamp_ns));
+            if qolo_mesh::launcher_of(&args.common.instance).is_none() {
+                eprintln!("qolo hz: the instance stopped (its launcher is gone)");
+                return ExitCode::FAILURE;
+            }
         }
         let dts: Vec<f64> = stamps
             .windows(2)

@@ -365,6 +365,8 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
         ],
     )?;
     let onsets = fault_onsets(rec, &clock);
+    let status_stamps: std::collections::HashSet<u64> =
+        rec.status.iter().map(|s| s.header.stamp_ns).collect();
     lines(
         safety,
         "safety state (0 inhibited 1 arming 2 armed 3 stopping), drive mode (0 disabled 1 drive 2 controlled stop 3 quick stop), faults as they start",
@@ -386,6 +388,9 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
                 thin(
                     rec.drive
                         .iter()
+                        // the supervisor's commands only: each has its status, of the same
+                        // stamp (a rogue's have none)
+                        .filter(|d| status_stamps.contains(&d.header.stamp_ns))
                         .map(|d| (clock.s(d.header.stamp_ns), d.mode as f64 + 0.05))
                         .collect(),
                     n,

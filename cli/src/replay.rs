@@ -44,6 +44,9 @@ pub struct Recording {
     pub messages: u64,
     /// Why reading stopped early (a killed logger's cut), if it did.
     pub cut: Option<String>,
+    /// Messages that could not be decoded, and the first of them.
+    pub undecodable: u64,
+    pub first_undecodable: Option<String>,
 }
 
 fn push<T: Recorded>(out: &mut Vec<T>, data: &[u8]) -> Result<(), String> {
@@ -53,7 +56,7 @@ fn push<T: Recorded>(out: &mut Vec<T>, data: &[u8]) -> Result<(), String> {
 }
 
 /// Reads every message of a recording (as far as it is whole).
-pub fn read(path: &std::path::Path) -> Result<Recording, String> {
+fn read_inner(path: &std::path::Path) -> Result<Recording, String> {
     use mcap::read::Options;
     let buf = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut rec = Recording::default();
@@ -90,9 +93,33 @@ pub fn read(path: &std::path::Path) -> Result<Recording, String> {
             t if t == SimTruth::SERVICE => push(&mut rec.truth, data),
             _ => Ok(()),
         };
-        r.map_err(|e| format!("{}: message {}: {e}", path.display(), rec.messages))?;
+        if let Err(e) = r {
+            // one bad message does not make the file unreadable: counted, and the cores
+            // that needed it stop being compared there (their input is missing)
+            rec.undecodable += 1;
+            rec.first_undecodable
+                .get_or_insert(format!("message {}: {e}", rec.messages));
+        }
+    }
+    if rec.messages == 0 {
+        if let Some(why) = &rec.cut {
+            return Err(format!(
+                "{}: not a readable MCAP file: {why}",
+                path.display()
+            ));
+        }
     }
     Ok(rec)
+}
+
+/// [`read_inner`], with a panic in a reader of a corrupt file turned into an error.
+pub fn read(path: &std::path::Path) -> Result<Recording, String> {
+    std::panic::catch_unwind(|| read_inner(path)).unwrap_or_else(|_| {
+        Err(format!(
+            "{}: the MCAP reader gave up on a corrupt record",
+            path.display()
+        ))
+    })
 }
 
 /// What one comparison found.
@@ -158,7 +185,7 @@ impl Epochs {
         } else if self.stopped.is_none() && h.seq != self.last_seq.wrapping_add(1) {
             self.stop(format!(
                 "the file lost {} output(s) at {t_s:.3} s",
-                h.seq.saturating_sub(self.last_seq + 1)
+                h.seq.saturating_sub(self.last_seq.saturating_add(1))
             ));
         }
         self.last_seq = h.seq;
@@ -278,6 +305,7 @@ pub fn check_safety(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
     let mut out = Compared::default();
     let mut sup = qolo_safety::Supervisor::new(cfg.safety.clone());
     let mut epochs = Epochs::new();
+    let mut previous_latched: Option<u32> = None;
     let (switches_by_id, intent_by_id, wheels_by_id) =
         (index(&rec.switches), index(&rec.intent), index(&rec.wheels));
     for s in &rec.status {
@@ -285,9 +313,17 @@ pub fn check_safety(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
         let now = s.cycle_ns;
         let t_s = s.header.stamp_ns.saturating_sub(t0) as f64 / 1e9;
         if epochs.follow(&s.header, t_s, &mut out) {
-            // a (re)started supervisor: it restored what the file kept latched
+            // A (re)started supervisor restores what its predecessor kept latched (the latch
+            // file): the last latched set of the run before, or for the file's first run,
+            // the best guess there is, its own first one.
             sup = qolo_safety::Supervisor::new(cfg.safety.clone());
-            sup.restore_latched(s.latched_faults);
+            sup.restore_latched(previous_latched.unwrap_or(s.latched_faults));
+        }
+        previous_latched = Some(s.latched_faults);
+        if s.cycle_ns == 0 {
+            epochs.stop(format!(
+                "the status at {t_s:.3} s does not say what its cycle judged (recorded before cycle_ns existed)"
+            ));
         }
         let [seq_s, seq_i, seq_w] = s.input_seq;
         let [ep_s, ep_i, ep_w] = s.input_epoch;
@@ -413,9 +449,15 @@ pub fn run(args: ReplayArgs) -> ExitCode {
             .map(|p| p.display().to_string())
             .unwrap_or_else(|| "as recorded".into())
     );
+    if let Some(first) = &rec.first_undecodable {
+        say!(
+            "  {} message(s) could not be decoded; the first: {first}",
+            rec.undecodable
+        );
+    }
     if rec.intent.is_empty() || rec.drive.is_empty() {
         eprintln!("qolo replay: nothing to check: the file has no intents or no drive commands");
-        return ExitCode::from(2);
+        return ExitCode::from(3);
     }
     let intent = check_intent(&cfg, &rec);
     let safety = check_safety(&cfg, &rec);

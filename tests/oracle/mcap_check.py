@@ -87,9 +87,12 @@ with open(sys.argv[1], "rb") as f:
                 h = msg.get("header") if isinstance(msg, dict) else None
                 if isinstance(h, dict) and "seq" in h and "epoch" in h:
                     key = (ch.topic, h["epoch"])
-                    if key in last_seq and h["seq"] > last_seq[key] + 1:
+                    if key not in last_seq:
+                        last_seq[key] = h["seq"]
+                    elif h["seq"] > last_seq[key]:
+                        # a repeated or older seq (a rogue's replay) is no loss and moves nothing
                         c["lost"] += h["seq"] - last_seq[key] - 1
-                    last_seq[key] = h["seq"]
+                        last_seq[key] = h["seq"]
     except (McapError, EOFError, ValueError, KeyError) as e:
         out["ended"] = f"cut: {type(e).__name__}: {e}"[:200]
 print(json.dumps(out))

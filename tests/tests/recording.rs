@@ -174,6 +174,34 @@ fn a_minute_recorded_read_by_the_official_reader_with_a_killed_logger_in_it() {
         );
     }
     println!("killed file: {killed}\nrestarted file: {next}\ngap {gap_s:.3} s");
+    // a file cut anywhere, or with flipped bytes, is read as far as it is whole, and never
+    // makes `qolo replay` or `qolo plot` crash
+    let whole = std::fs::read(dir.join(&inst).join("run.1.mcap")).unwrap();
+    let bad = dir.join("bad.mcap");
+    let mut cases: Vec<Vec<u8>> = [0, 7, 8, 100, 5_000, 100_000, whole.len() / 2]
+        .iter()
+        .map(|&n| whole[..n.min(whole.len())].to_vec())
+        .collect();
+    let mut flipped = whole.clone();
+    for k in (1000..flipped.len()).step_by(flipped.len() / 97) {
+        flipped[k] ^= 0xA5;
+    }
+    cases.push(flipped);
+    for (k, bytes) in cases.iter().enumerate() {
+        std::fs::write(&bad, bytes).unwrap();
+        for cmd in [&["replay", "--check"][..], &["plot"][..]] {
+            let mut args = cmd.to_vec();
+            args.push(bad.to_str().unwrap());
+            let out = run("qolo", &args);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                matches!(out.status.code(), Some(0..=3)) && !err.contains("panicked"),
+                "case {k} ({} bytes), qolo {cmd:?}: {:?} {err}",
+                bytes.len(),
+                out.status
+            );
+        }
+    }
     let _ = std::fs::remove_dir_all(&dir);
     forget_instance(&inst);
 }

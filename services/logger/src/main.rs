@@ -1,7 +1,10 @@
-//! `qolo-logger`: records every topic to an MCAP file (JSON-encoded, readable by Foxglove and
-//! the `mcap` tools). It is a subscriber like any other: publishers never wait for it, so a
-//! slow disk can lose log samples (counted) but never delays a control cycle. Chunks are small,
-//! so a killed logger loses at most the last ~64 KiB (`mcap recover` reads the rest).
+//! `qolo-logger`: records the control path's topics, the heartbeats and the plant's truth to
+//! MCAP (JSON with a JSON Schema per channel, readable by Foxglove and the `mcap` tools). It is
+//! a subscriber like any other: publishers never wait for it, so a slow disk can lose log
+//! samples (counted, and written into the file where they went missing) but never delays a
+//! control cycle. Chunks are small, so a killed logger loses at most the last ~64 KiB. Files
+//! rotate by size and age, the oldest are deleted past a total, and when no file can be
+//! written the logger pauses, keeps draining, and resumes.
 
 use clap::Parser;
 use mcap::records::MessageHeader;
@@ -18,7 +21,10 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(version, about = "Qolo logger: records every topic to MCAP")]
+#[command(
+    version,
+    about = "Qolo logger: records the control path, heartbeats and plant truth to MCAP"
+)]
 struct Cli {
     #[command(flatten)]
     common: CommonArgs,
@@ -73,7 +79,8 @@ struct Loss {
     lost: u64,
     /// Samples of this topic missing since the logger started.
     lost_total: u64,
-    /// `seq` of the first sample after the gap.
+    /// `seq` of the first sample after the gap (for "not recorded": after the newest one
+    /// drained).
     seq: u64,
     /// Why: "seq gap" (the logger fell behind its subscription) or "not recorded" (no file
     /// could be written: disk full, directory gone).
@@ -93,6 +100,8 @@ struct Drained {
 struct Segment {
     writer: McapWriter,
     path: PathBuf,
+    /// The open file itself, to notice when `path` no longer names it.
+    file: File,
     opened_ns: u64,
     bytes: u64,
     loss_id: u16,
@@ -131,18 +140,34 @@ trait Record {
         buf: &mut Vec<u8>,
         offset_ns: i64,
     ) -> Result<Drained, String>;
+    /// Writes, first thing in a new segment, what was drained without a file since the last
+    /// one (at `stamp` [ns, wall clock]).
+    fn write_unrecorded(
+        &mut self,
+        seg: &mut Segment,
+        buf: &mut Vec<u8>,
+        stamp: u64,
+    ) -> Result<(), String>;
 }
 
 impl<T: Recorded> Channel<T> {
+    /// A sample drained with no file to write it to.
+    fn not_recorded(&mut self) {
+        self.unrecorded += 1;
+        self.lost_total += 1;
+    }
+
     /// Lost samples before `h`, counted per publisher.
     fn gap(&mut self, h: &Header) -> u64 {
         let found = self.last_seq.iter_mut().find(|(e, _)| *e == h.epoch);
         match found {
-            Some((_, last)) => {
+            // only forward: a repeated or older sample (a replay) is no loss and moves nothing
+            Some((_, last)) if h.seq > *last => {
                 let lost = h.seq.saturating_sub(last.saturating_add(1));
                 *last = h.seq;
                 lost
             }
+            Some(_) => 0,
             None => {
                 if self.last_seq.len() >= 32 {
                     self.last_seq.remove(0);
@@ -155,6 +180,27 @@ impl<T: Recorded> Channel<T> {
 }
 
 impl<T: Recorded> Record for Channel<T> {
+    fn write_unrecorded(
+        &mut self,
+        seg: &mut Segment,
+        buf: &mut Vec<u8>,
+        stamp: u64,
+    ) -> Result<(), String> {
+        if self.unrecorded == 0 {
+            return Ok(());
+        }
+        let loss = Loss {
+            topic: T::SERVICE,
+            lost: self.unrecorded,
+            lost_total: self.lost_total,
+            seq: self.last_seq.last().map_or(0, |(_, s)| s.saturating_add(1)),
+            why: "not recorded",
+        };
+        seg.write_loss(&loss, stamp, buf)?;
+        self.unrecorded = 0;
+        Ok(())
+    }
+
     fn register(&mut self, w: &mut McapWriter) -> Result<(), String> {
         let schema = serde_json::to_vec(&json::schema::<T>()).map_err(|e| e.to_string())?;
         let schema = w
@@ -188,12 +234,12 @@ impl<T: Recorded> Record for Channel<T> {
             out.lost += lost;
             self.lost_total += lost;
             match seg.as_deref_mut().filter(|_| failed.is_none()) {
-                None => self.unrecorded += 1,
+                None => self.not_recorded(),
                 Some(seg) => match self.write(seg, &msg, lost, buf, offset_ns) {
                     Ok(n) => out.bytes += n,
                     Err(e) => {
                         // this sample and the rest of the drain wait for the next segment
-                        self.unrecorded += 1;
+                        self.not_recorded();
                         failed = Some(e);
                     }
                 },
@@ -217,22 +263,16 @@ impl<T: Recorded> Channel<T> {
         offset_ns: i64,
     ) -> Result<u64, String> {
         let stamp = msg.header().stamp_ns.saturating_add_signed(offset_ns);
-        for (n, why) in [(self.unrecorded, "not recorded"), (lost, "seq gap")] {
-            if n > 0 {
-                if why == "not recorded" {
-                    self.lost_total += n;
-                }
-                let loss = Loss {
-                    topic: T::SERVICE,
-                    lost: n,
-                    lost_total: self.lost_total,
-                    seq: msg.header().seq,
-                    why,
-                };
-                seg.write_loss(&loss, stamp, buf)?;
-            }
+        if lost > 0 {
+            let loss = Loss {
+                topic: T::SERVICE,
+                lost,
+                lost_total: self.lost_total,
+                seq: msg.header().seq,
+                why: "seq gap",
+            };
+            seg.write_loss(&loss, stamp, buf)?;
         }
-        self.unrecorded = 0;
         buf.clear();
         serde_json::to_writer(&mut *buf, &json::encode(msg))
             .map_err(|e| format!("encoding {}: {e}", T::SERVICE))?;
@@ -278,6 +318,9 @@ fn open_segment(
     }
     let path = segment_path(base, k);
     let file = File::create_new(&path).map_err(|e| format!("log file {}: {e}", path.display()))?;
+    let same_file = file
+        .try_clone()
+        .map_err(|e| format!("log file {}: {e}", path.display()))?;
     // a name is used up only once its file exists
     *next = k + 1;
     // Chunks of 64 KiB: about 60 ms of the mesh, the most a crash can lose. Not compressed
@@ -309,6 +352,7 @@ fn open_segment(
     Ok(Segment {
         writer: w,
         path,
+        file: same_file,
         opened_ns: now_ns(),
         bytes: 0,
         loss_id,
@@ -329,32 +373,69 @@ fn pause(seg: &mut Option<Segment>, paused: &mut Option<(u64, String)>, why: Str
 }
 
 /// Closes a segment with its summary and footer (so that every reader reads it whole).
+/// Flushed and synced: "closed" means on the disk, and only then may retention delete older
+/// files on its strength.
 fn close_segment(seg: Segment) -> Result<PathBuf, String> {
     let Segment {
         mut writer, path, ..
     } = seg;
-    writer
-        .finish()
-        .map_err(|e| format!("closing {}: {e}", path.display()))?;
+    let err = |e: &dyn std::fmt::Display| format!("closing {}: {e}", path.display());
+    writer.finish().map_err(|e| err(&e))?;
+    let file = writer
+        .into_inner()
+        .into_inner()
+        .map_err(|e| err(&e.error().to_string()))?;
+    file.sync_all().map_err(|e| err(&e))?;
     Ok(path)
+}
+
+/// Why the open segment can no longer be trusted to reach the disk, if it cannot: its name
+/// no longer names it (the directory was removed or renamed), or its file system cannot say
+/// how much room is left.
+fn segment_lost(seg: &Segment, dir: &Path) -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    let here = std::fs::metadata(&seg.path).ok();
+    let open = seg.file.metadata().ok();
+    let same =
+        matches!((&here, &open), (Some(a), Some(b)) if a.dev() == b.dev() && a.ino() == b.ino());
+    if !same {
+        return Some(format!(
+            "{} is gone (its directory was removed, renamed or replaced)",
+            seg.path.display()
+        ));
+    }
+    if qolo_mesh::free_mb(dir).is_none() {
+        return Some(format!("cannot read the free space of {}", dir.display()));
+    }
+    None
 }
 
 /// Index of the segment `name` of the recording at `base` (`stem.mcap` 0, `stem.N.mcap` N).
 fn segment_index(base: &Path, name: &str) -> Option<u32> {
     let stem = base.file_stem()?.to_string_lossy().into_owned();
-    if name == format!("{stem}.mcap") {
+    let ext = base
+        .extension()
+        .map(|e| e.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "mcap".into());
+    if name == format!("{stem}.{ext}") {
         return Some(0);
     }
     name.strip_prefix(&format!("{stem}."))?
-        .strip_suffix(".mcap")?
+        .strip_suffix(&format!(".{ext}"))?
         .parse()
         .ok()
 }
 
+/// The directory of `base` ("." for a bare file name).
+fn dir_of(base: &Path) -> &Path {
+    base.parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+}
+
 /// The recording's files beside `base`: (path, index, size, modified), oldest first.
 fn segments(base: &Path) -> Vec<(PathBuf, u32, u64, std::time::SystemTime)> {
-    let dir = base.parent().unwrap_or(Path::new("."));
-    let mut out: Vec<_> = std::fs::read_dir(dir)
+    let mut out: Vec<_> = std::fs::read_dir(dir_of(base))
         .map(|d| {
             d.filter_map(|e| e.ok())
                 .filter_map(|e| {
@@ -370,7 +451,8 @@ fn segments(base: &Path) -> Vec<(PathBuf, u32, u64, std::time::SystemTime)> {
 }
 
 /// Deletes the oldest finished segments while the recording takes more than `keep_mb`
-/// (0: keep everything); never `current`.
+/// (0: keep everything); never `current`. With the segment being written, the recording can
+/// take up to `keep_mb + rotate_mb`.
 fn prune(base: &Path, keep_mb: u64, current: &Path) {
     if keep_mb == 0 {
         return;
@@ -415,11 +497,7 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
             std::process::id()
         ))
     });
-    let dir = base
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."))
-        .to_path_buf();
+    let dir = dir_of(&base).to_path_buf();
     let mut channels: Vec<Box<dyn Record>> = vec![
         channel::<TorsoSample>(&mesh)?,
         channel::<Switches>(&mesh)?,
@@ -454,6 +532,9 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
         let now = now_ns();
         if now >= next_disk_check {
             next_disk_check = now + 1_000_000_000;
+            if let Some(why) = seg.as_ref().and_then(|s| segment_lost(s, &dir)) {
+                pause(&mut seg, &mut paused, why);
+            }
             if let Some(mb) = qolo_mesh::free_mb(&dir).filter(|mb| *mb < cfg.logger.min_free_mb) {
                 if seg.is_some() {
                     pause(
@@ -471,7 +552,9 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
         // open (or reopen) a segment
         if seg.is_none() && now >= next_try {
             next_try = now + 1_000_000_000;
-            let room = qolo_mesh::free_mb(&dir).is_none_or(|mb| mb >= cfg.logger.min_free_mb);
+            // resume with some room above the limit, not to pause again a second later
+            let resume_mb = cfg.logger.min_free_mb + (cfg.logger.min_free_mb / 10).max(50);
+            let room = qolo_mesh::free_mb(&dir).is_none_or(|mb| mb >= resume_mb);
             let opened = std::fs::create_dir_all(&dir)
                 .map_err(|e| format!("log dir {}: {e}", dir.display()))
                 .and_then(|()| {
@@ -479,11 +562,18 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
                         open_segment(&base, &mut next_index, &metadata, &mut channels)
                     } else {
                         Err(format!(
-                            "under logger.min_free_mb = {} MB free",
+                            "under {resume_mb} MB free (logger.min_free_mb = {} and a margin)",
                             cfg.logger.min_free_mb
                         ))
                     }
                 });
+            let opened = opened.and_then(|mut s| {
+                let stamp = now_ns().saturating_add_signed(offset_ns);
+                for c in channels.iter_mut() {
+                    c.write_unrecorded(&mut s, &mut buf, stamp)?;
+                }
+                Ok(s)
+            });
             match opened {
                 Ok(s) => {
                     match paused.take() {

@@ -547,17 +547,22 @@ impl Mesh {
     /// mesh can never keep a restarting control process from its inputs.
     pub fn monitor_subscriber<T: Topic>(&self, buffer: usize) -> Result<Sub<T>, MeshError> {
         let service = self.pubsub::<T>()?;
+        // taken first, then counted (ours included): two monitors attaching at once may both
+        // give up, but never both stay
+        let sub = self.subscriber::<T>(buffer, false)?;
         let used = service.dynamic_config().number_of_subscribers();
-        if used + 1 + SLOTS_KEPT_FOR_CONTROL > T::QOS.max_subscribers {
+        if used + SLOTS_KEPT_FOR_CONTROL > T::QOS.max_subscribers {
+            drop(sub);
             return Err(MeshError(format!(
-                "{}: {used} of its {} subscriber slots are taken, and a monitor leaves {} free \
+                "{}: {} of its {} subscriber slots are taken, and a monitor leaves {} free \
                  for the control path: close another monitor (qolo health, echo, hz)",
                 T::SERVICE,
+                used.saturating_sub(1),
                 T::QOS.max_subscribers,
                 SLOTS_KEPT_FOR_CONTROL
             )));
         }
-        self.subscriber::<T>(buffer, false)
+        Ok(sub)
     }
 
     /// A subscriber of `T` keeping up to `buffer` samples. With `wake` it also gets a listener,

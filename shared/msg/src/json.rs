@@ -188,7 +188,32 @@ pub fn schema<T: Recorded>() -> Value {
             coded(at);
         }
     }
+    numbers_may_be_null(&mut v);
     v
+}
+
+/// JSON has no NaN or infinity: `serde_json` writes them as `null`, and the schema says so
+/// (such a message is recorded as it was, and `decode` refuses it by name).
+fn numbers_may_be_null(v: &mut Value) {
+    match v {
+        Value::Object(o) => {
+            if o.get("type") == Some(&json!("number")) {
+                o.insert("type".into(), json!(["number", "null"]));
+                let d = o
+                    .get("description")
+                    .and_then(Value::as_str)
+                    .unwrap_or_default()
+                    .to_string();
+                o.insert(
+                    "description".into(),
+                    json!(format!("{d} (null: not a finite number)").trim_start()),
+                );
+            }
+            o.values_mut().for_each(numbers_may_be_null);
+        }
+        Value::Array(a) => a.iter_mut().for_each(numbers_may_be_null),
+        _ => {}
+    }
 }
 
 fn coding_schema(c: Coding) -> Value {
@@ -298,9 +323,11 @@ fn decode_value(x: &Value, c: Coding) -> Result<Value, String> {
                     Some(b) => b,
                     None => name_to_code(names, s)?,
                 };
-                bits |= 1u64
-                    .checked_shl(bit as u32)
+                let bit = u32::try_from(bit)
+                    .ok()
+                    .filter(|b| *b < 64)
                     .ok_or(format!("bit {bit} out of range"))?;
+                bits |= 1u64 << bit;
             }
             Ok(json!(bits))
         }
@@ -331,6 +358,10 @@ fn decode_value(x: &Value, c: Coding) -> Result<Value, String> {
             .parse::<u64>()
             .map(|n| json!(n))
             .map_err(|_| format!("{s:?} is not a decimal number")),
+        // the wire form itself (a code, a bit set as a number, bytes as an array): what
+        // recordings made before the coded forms hold
+        (Coding::Name(_) | Coding::Bits(_) | Coding::Decimal, Value::Number(_)) => Ok(x.clone()),
+        (Coding::Hex | Coding::Text(_), Value::Array(_)) => Ok(x.clone()),
         _ => Err(format!("{x} is not in its recorded form")),
     }
 }
@@ -454,6 +485,26 @@ mod tests {
         let mut v = encode(&Intent::default());
         v["v_mps"] = json!("fast");
         assert!(decode::<Intent>(v).is_err());
+        // a bit beyond 63 is refused, not wrapped onto bit 1
+        let mut v = encode(&SafetyStatus::default());
+        v["inhibit"] = json!(["bit4294967297"]);
+        assert!(decode::<SafetyStatus>(v)
+            .unwrap_err()
+            .0
+            .contains("out of range"));
+        // the wire form, as recordings made before the coded forms hold it, reads as it was
+        let mut v = serde_json::to_value(SafetyStatus {
+            state: 2,
+            inhibit: inhibit::SITTING,
+            ..Default::default()
+        })
+        .unwrap();
+        v["header"]["epoch"] = json!(7);
+        let s = decode::<SafetyStatus>(v).unwrap();
+        assert_eq!(
+            (s.state, s.inhibit, s.header.epoch),
+            (2, inhibit::SITTING, 7)
+        );
     }
 
     /// Every leaf of every schema has a description: a viewer shows what the field is and its
