@@ -27,6 +27,16 @@ fn wall_ns() -> u64 {
         .as_nanos() as u64
 }
 
+/// (compared, total) from `qolo replay --check`'s line for `core`: "  core: A of B compared, ...".
+fn replay_counts(stdout: &str, core: &str) -> (u64, u64) {
+    let line = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with(&format!("{core}:")))
+        .unwrap_or_else(|| panic!("no {core} line: {stdout}"));
+    let words: Vec<&str> = line.split_whitespace().collect();
+    (words[1].parse().unwrap(), words[3].parse().unwrap())
+}
+
 /// Every channel is there with a schema that describes every field, every message valid
 /// against it, none lost, and each topic at its rate over the file's own time span.
 fn check_file(r: &serde_json::Value, what: &str) {
@@ -174,6 +184,44 @@ fn a_minute_recorded_read_by_the_official_reader_with_a_killed_logger_in_it() {
         );
     }
     println!("killed file: {killed}\nrestarted file: {next}\ngap {gap_s:.3} s");
+    // the intent and safety cores, re-run on the killed logger's file, agree with it sample by
+    // sample; with gestures that start at a tenth of the drive pressure they do not (the user
+    // sits still: the seated pressure, about 83, now starts one)
+    let killed_file = dir.join(&inst).join("run.mcap");
+    let out = run(
+        "qolo",
+        &["replay", "--check", killed_file.to_str().unwrap()],
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (compared, total) = replay_counts(&text, "safety");
+    assert!(compared * 100 >= total * 95, "{text}");
+    let changed = dir.join("threshold.toml");
+    let mut cfg = std::fs::read_to_string(root().join("deploy/config/vm.toml")).unwrap();
+    cfg.push_str("\n[intent]\nthreshold_on = 60.0\nthreshold_off = 50.0\n");
+    std::fs::write(&changed, cfg).unwrap();
+    let out = run(
+        "qolo",
+        &[
+            "replay",
+            "--check",
+            killed_file.to_str().unwrap(),
+            "--config",
+            changed.to_str().unwrap(),
+        ],
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(
+        text.lines()
+            .any(|l| l.contains("intent:") && l.contains("DIFFERENT")),
+        "{text}"
+    );
+    println!("{text}");
     // a file cut anywhere, or with flipped bytes, is read as far as it is whole, and never
     // makes `qolo replay` or `qolo plot` crash
     let whole = std::fs::read(dir.join(&inst).join("run.1.mcap")).unwrap();
