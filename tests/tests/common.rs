@@ -154,3 +154,13 @@ pub fn pid_of(node: &str, instance: &str) -> Option<u32> {
         .then_some(pid)
     })
 }
+
+/// (compared, total) from `qolo replay --check`'s line for `core`: "  core: A of B compared, ...".
+pub fn replay_counts(stdout: &str, core: &str) -> (u64, u64) {
+    let line = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with(&format!("{core}:")))
+        .unwrap_or_else(|| panic!("no {core} line: {stdout}"));
+    let words: Vec<&str> = line.split_whitespace().collect();
+    (words[1].parse().unwrap(), words[3].parse().unwrap())
+}

@@ -27,16 +27,6 @@ fn wall_ns() -> u64 {
         .as_nanos() as u64
 }
 
-/// (compared, total) from `qolo replay --check`'s line for `core`: "  core: A of B compared, ...".
-fn replay_counts(stdout: &str, core: &str) -> (u64, u64) {
-    let line = stdout
-        .lines()
-        .find(|l| l.trim_start().starts_with(&format!("{core}:")))
-        .unwrap_or_else(|| panic!("no {core} line: {stdout}"));
-    let words: Vec<&str> = line.split_whitespace().collect();
-    (words[1].parse().unwrap(), words[3].parse().unwrap())
-}
-
 /// Every channel is there with a schema that describes every field, every message valid
 /// against it, none lost, and each topic at its rate over the file's own time span.
 fn check_file(r: &serde_json::Value, what: &str) {

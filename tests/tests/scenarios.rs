@@ -37,16 +37,6 @@ fn attempt(
     (out, serde_json::from_str(&text).unwrap_or_default())
 }
 
-/// (compared, total) from `qolo replay --check`'s line for `core`: "  core: A of B compared, ...".
-fn replay_counts(stdout: &str, core: &str) -> (u64, u64) {
-    let line = stdout
-        .lines()
-        .find(|l| l.trim_start().starts_with(&format!("{core}:")))
-        .unwrap_or_else(|| panic!("no {core} line: {stdout}"));
-    let words: Vec<&str> = line.split_whitespace().collect();
-    (words[1].parse().unwrap(), words[3].parse().unwrap())
-}
-
 /// Only timing bounds [ms] failed: what a pause of the whole VM at the wrong moment does.
 fn only_timing_failed(json: &serde_json::Value) -> bool {
     let failed: Vec<_> = json["assertions"]
