@@ -9,10 +9,10 @@
 //! Both have a first-order speed response and brakes.
 
 use qolo_config::{CanProfile, MotorConfig, SimConfig};
-use qolo_motor::cia402::{self, cw, nmt_state, object, sdo, Message, State402};
 use qolo_motor::kinematics::{from_drive_units, to_drive_units};
-use qolo_motor::yamaha_jw::{self, Side};
-use qolo_motor::CanFrame;
+use qolo_wheelbus::cia402::{self, cw, nmt_state, object, sdo, Message, State402};
+use qolo_wheelbus::yamaha_jw::{self, Side};
+use qolo_wheelbus::CanFrame;
 
 const HEARTBEAT_PERIOD_NS: u64 = 100_000_000;
 /// EMCY error code of a generic drive fault (CiA 301: 0x1000 generic error).
@@ -570,7 +570,7 @@ impl WheelDrive {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use qolo_motor::yamaha_jw;
+    use qolo_wheelbus::yamaha_jw;
 
     fn enable(d: &mut SimDrive, m: &MotorConfig, t: u64) {
         let mut out = Vec::new();

@@ -4,7 +4,6 @@
 
 use clap::Parser;
 use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Tick};
-use qolo_motor::CanFrame;
 use qolo_msg::{
     node, CanToDrives, CanToMaster, Header, Heartbeat, Posture, SimAdc, SimBrake, SimCanFrame,
     SimGpio, SimTruth,
@@ -13,6 +12,7 @@ use qolo_sim::inject::Injector;
 use qolo_sim::plant::Plant;
 use qolo_sim::scenario::Scenario;
 use qolo_sim::user::Script;
+use qolo_wheelbus::CanFrame;
 use std::collections::BTreeSet;
 use std::fs::File;
 use std::io::{BufWriter, Write};

@@ -6,8 +6,8 @@ use crate::scenario::FaultAction;
 use crate::user::{pressures, Anticipation, Feel, Goal, Script};
 use qolo_config::Config;
 use qolo_motor::kinematics::base_motion;
-use qolo_motor::CanFrame;
 use qolo_msg::{Posture, CHANNELS};
+use qolo_wheelbus::CanFrame;
 
 /// Electrical inputs the sensors see.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

@@ -2,13 +2,13 @@
 //! the wheel bus in either profile (CiA 402 or the original Yamaha JW layout). `step` is pure:
 //! frames received and `now` in, frames to send and state out.
 
-use crate::bus::{BusError, CanFrame, FrameBuf, Received};
-use crate::cia402::{self, cw, nmt_state, object, sdo, State402};
-use crate::errframe::{self, BusLevel};
 use crate::kinematics::{from_drive_units, to_drive_units, wheel_speeds};
-use crate::yamaha_jw::{self, Side};
 use qolo_config::{CanProfile, MotorConfig};
 use qolo_msg::{DriveCommand, DriveMode, DriveState, Wheel, WheelState};
+use qolo_wheelbus::bus::{BusError, CanFrame, FrameBuf, Received};
+use qolo_wheelbus::cia402::{self, cw, nmt_state, object, sdo, State402};
+use qolo_wheelbus::errframe::{self, BusLevel};
+use qolo_wheelbus::yamaha_jw::{self, Side};
 
 /// A drive that does not answer an NMT reset with its boot-up message within this is reset
 /// again [ns].
@@ -730,8 +730,8 @@ impl Driver {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cia402::Message;
     use qolo_msg::Header;
+    use qolo_wheelbus::cia402::Message;
 
     const P: u64 = 2_500_000;
 
@@ -1236,7 +1236,7 @@ mod tests {
 
     #[test]
     fn error_frames_set_the_bus_state_and_a_recovery_never_resumes_motion_by_itself() {
-        use crate::errframe::{class, controller};
+        use qolo_wheelbus::errframe::{class, controller};
         let mut b = Bench::new(MotorConfig::default());
         b.drive(0.5, DriveMode::Drive, 200);
         let err = |class: u32, ctrl: u8| Received::Error {

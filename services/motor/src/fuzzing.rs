@@ -2,9 +2,10 @@
 //! (`fuzz/`) and the property tests, so that CI checks the same properties the fuzzer does.
 //! Each returns the first property that failed, never panics by itself.
 
-use crate::{cia402, errframe, yamaha_jw, CanFrame, Driver, Received};
+use crate::Driver;
 use qolo_config::{CanProfile, MotorConfig};
 use qolo_msg::{DriveCommand, DriveMode, Header};
+use qolo_wheelbus::{cia402, errframe, yamaha_jw, CanFrame, Received};
 
 /// `bus_state` from passive up ([`errframe::BusLevel::Passive`]).
 const PASSIVE: u8 = errframe::BusLevel::Passive as u8;

@@ -14,16 +14,10 @@
     )
 )]
 
-pub mod bus;
-pub mod candump;
-pub mod cia402;
 pub mod driver;
-pub mod errframe;
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod kinematics;
-pub mod socketcan_bus;
-pub mod yamaha_jw;
 
-pub use bus::{BusError, CanBus, CanFrame, FrameBuf, Received};
 pub use driver::Driver;
+pub use qolo_wheelbus::{BusError, CanBus, CanFrame, FrameBuf, Received};

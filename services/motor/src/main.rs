@@ -7,10 +7,10 @@ qolo_mesh::count_allocations!();
 use clap::Parser;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub, Sub};
-use qolo_motor::candump::Candump;
-use qolo_motor::socketcan_bus::SocketCanBus;
 use qolo_motor::{BusError, CanBus, CanFrame, Driver, Received};
 use qolo_msg::{node, CanToDrives, CanToMaster, DriveCommand, Header, SimCanFrame, WheelState};
+use qolo_wheelbus::candump::Candump;
+use qolo_wheelbus::socketcan_bus::SocketCanBus;
 use std::process::ExitCode;
 use std::time::Duration;
 

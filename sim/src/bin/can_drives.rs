@@ -6,9 +6,9 @@
 
 use clap::Parser;
 use qolo_config::{CanProfile, MotorConfig, SimConfig};
-use qolo_motor::socketcan_bus::SocketCanBus;
-use qolo_motor::{cia402, yamaha_jw, CanBus, CanFrame, Received};
 use qolo_sim::drive::WheelDrive;
+use qolo_wheelbus::socketcan_bus::SocketCanBus;
+use qolo_wheelbus::{cia402, yamaha_jw, CanBus, CanFrame, Received};
 use std::io::Write;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};

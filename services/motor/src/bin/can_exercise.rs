@@ -6,9 +6,9 @@
 
 use clap::Parser;
 use qolo_config::{CanProfile, MotorConfig};
-use qolo_motor::socketcan_bus::SocketCanBus;
 use qolo_motor::{CanBus, Driver};
 use qolo_msg::{DriveCommand, DriveMode, DriveState, Header};
+use qolo_wheelbus::socketcan_bus::SocketCanBus;
 use std::io::Write;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};

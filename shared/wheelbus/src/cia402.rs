@@ -9,9 +9,9 @@ pub const NMT_ID: u32 = 0x000;
 pub const SYNC_ID: u32 = 0x080;
 /// EMCY base (0x080 + node).
 pub const EMCY_BASE: u32 = 0x080;
-/// TPDO1 base (0x180 + node): statusword, actual velocity.
+/// TPDO1 base (0x180 + node): the master maps statusword and velocity actual there.
 pub const TPDO1_BASE: u32 = 0x180;
-/// RPDO1 base (0x200 + node): controlword, target velocity.
+/// RPDO1 base (0x200 + node): the master maps controlword and target velocity there.
 pub const RPDO1_BASE: u32 = 0x200;
 /// Heartbeat base (0x700 + node).
 pub const HEARTBEAT_BASE: u32 = 0x700;
@@ -22,11 +22,53 @@ pub const SDO_RX_BASE: u32 = 0x600;
 
 /// NMT start remote node.
 pub const NMT_START: u8 = 0x01;
+/// NMT stop remote node.
+pub const NMT_STOP: u8 = 0x02;
+/// NMT enter pre-operational.
+pub const NMT_PRE_OPERATIONAL: u8 = 0x80;
 /// NMT reset node.
 pub const NMT_RESET: u8 = 0x81;
+/// NMT reset communication.
+pub const NMT_RESET_COMMUNICATION: u8 = 0x82;
 
-/// Object dictionary entries the master configures at start-up.
+/// Object dictionary entries (CiA 301 communication area, CiA 402 device profile).
 pub mod object {
+    /// Device type (UNSIGNED32): profile number 402 in the low 16 bits.
+    pub const DEVICE_TYPE: u16 = 0x1000;
+    /// Error register (UNSIGNED8).
+    pub const ERROR_REGISTER: u16 = 0x1001;
+    /// COB-ID SYNC (UNSIGNED32).
+    pub const COB_ID_SYNC: u16 = 0x1005;
+    /// Identity object: 1 vendor id, 2 product code, 3 revision, 4 serial number.
+    pub const IDENTITY: u16 = 0x1018;
+    /// RPDO communication parameter of RPDO n+1 is `RPDO_COMM + n`: 1 COB-ID, 2 transmission
+    /// type, 5 event timer.
+    pub const RPDO_COMM: u16 = 0x1400;
+    /// RPDO mapping parameter of RPDO n+1 is `RPDO_MAP + n`: 0 count, 1..=8 entries.
+    pub const RPDO_MAP: u16 = 0x1600;
+    /// TPDO communication parameter of TPDO n+1 is `TPDO_COMM + n`: 1 COB-ID, 2 transmission
+    /// type, 3 inhibit time, 5 event timer.
+    pub const TPDO_COMM: u16 = 0x1800;
+    /// TPDO mapping parameter of TPDO n+1 is `TPDO_MAP + n`.
+    pub const TPDO_MAP: u16 = 0x1A00;
+    /// Abort connection option code (INTEGER16): what a drive does when its master is lost.
+    pub const ABORT_CONNECTION_OPTION: u16 = 0x6007;
+    /// Error code (UNSIGNED16): the last fault.
+    pub const ERROR_CODE: u16 = 0x603F;
+    /// Controlword (UNSIGNED16).
+    pub const CONTROLWORD: u16 = 0x6040;
+    /// Statusword (UNSIGNED16).
+    pub const STATUSWORD: u16 = 0x6041;
+    /// Velocity actual value (INTEGER32) [velocity units].
+    pub const VELOCITY_ACTUAL: u16 = 0x606C;
+    /// Max profile velocity (UNSIGNED32) [velocity units].
+    pub const MAX_PROFILE_VELOCITY: u16 = 0x607F;
+    /// Max motor speed (UNSIGNED32) [rpm].
+    pub const MAX_MOTOR_SPEED: u16 = 0x6080;
+    /// Target velocity (INTEGER32) [velocity units].
+    pub const TARGET_VELOCITY: u16 = 0x60FF;
+    /// Supported drive modes (UNSIGNED32): bit 2 pv, bit 8 csv.
+    pub const SUPPORTED_DRIVE_MODES: u16 = 0x6502;
     /// Consumer heartbeat time, sub 1: `(producer node << 16) | time_ms`.
     pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
     /// Producer heartbeat time [ms].
@@ -45,6 +87,28 @@ pub mod object {
     pub const QUICK_STOP_DECELERATION: u16 = 0x6085;
 }
 
+/// PDO parameters (CiA 301 7.4.8).
+pub mod pdo {
+    /// COB-ID bit 31: the PDO does not exist / is not valid.
+    pub const COB_ID_INVALID: u32 = 0x8000_0000;
+    /// Transmission type: synchronous, every SYNC (1..=240: every nth).
+    pub const SYNC_EVERY: u8 = 1;
+    /// Transmission type: event-driven, manufacturer-specific.
+    pub const EVENT_MANUFACTURER: u8 = 0xFE;
+    /// Transmission type: event-driven, device profile.
+    pub const EVENT_PROFILE: u8 = 0xFF;
+
+    /// A mapping entry: object index, sub-index and length in bits.
+    pub fn map_entry(index: u16, sub: u8, bits: u8) -> u32 {
+        (u32::from(index) << 16) | (u32::from(sub) << 8) | u32::from(bits)
+    }
+
+    /// A mapping entry split into index, sub-index and length in bits.
+    pub fn split_entry(entry: u32) -> (u16, u8, u8) {
+        ((entry >> 16) as u16, (entry >> 8) as u8, entry as u8)
+    }
+}
+
 /// SDO command specifiers (first data byte) used here: expedited transfers only.
 pub mod sdo {
     /// Upload (read) request.
@@ -53,10 +117,77 @@ pub mod sdo {
     pub const DOWNLOAD_OK: u8 = 0x60;
     /// Transfer aborted; bytes 4..8 carry the abort code.
     pub const ABORT: u8 = 0x80;
+    /// Abort code: SDO protocol timed out.
+    pub const ABORT_TIMEOUT: u32 = 0x0504_0000;
+    /// Abort code: command specifier not valid or unknown.
+    pub const ABORT_COMMAND: u32 = 0x0504_0001;
+    /// Abort code: attempt to read a write-only object.
+    pub const ABORT_WRITE_ONLY: u32 = 0x0601_0001;
+    /// Abort code: attempt to write a read-only object.
+    pub const ABORT_READ_ONLY: u32 = 0x0601_0002;
     /// Abort code: object does not exist.
     pub const ABORT_NO_OBJECT: u32 = 0x0602_0000;
-    /// Abort code: value range exceeded.
+    /// Abort code: object cannot be mapped to the PDO.
+    pub const ABORT_NOT_MAPPABLE: u32 = 0x0604_0041;
+    /// Abort code: the objects to be mapped would exceed the PDO length.
+    pub const ABORT_PDO_LENGTH: u32 = 0x0604_0042;
+    /// Abort code: data type does not match, length of service parameter does not match.
+    pub const ABORT_LENGTH: u32 = 0x0607_0010;
+    /// Abort code: sub-index does not exist.
+    pub const ABORT_NO_SUB: u32 = 0x0609_0011;
+    /// Abort code: invalid value for parameter (download only).
     pub const ABORT_RANGE: u32 = 0x0609_0030;
+    /// Abort code: data cannot be transferred or stored because of the present device state.
+    pub const ABORT_DEVICE_STATE: u32 = 0x0800_0022;
+
+    /// What an abort code means (CiA 301 table of SDO abort codes), for messages to people.
+    pub fn abort_text(code: u32) -> &'static str {
+        match code {
+            0x0503_0000 => "toggle bit not alternated",
+            0x0504_0000 => "SDO protocol timed out",
+            0x0504_0001 => "client/server command specifier not valid or unknown",
+            0x0504_0002 => "invalid block size",
+            0x0504_0003 => "invalid sequence number",
+            0x0504_0004 => "CRC error",
+            0x0504_0005 => "out of memory",
+            0x0601_0000 => "unsupported access to an object",
+            0x0601_0001 => "attempt to read a write only object",
+            0x0601_0002 => "attempt to write a read only object",
+            0x0602_0000 => "object does not exist in the object dictionary",
+            0x0604_0041 => "object cannot be mapped to the PDO",
+            0x0604_0042 => "the number and length of the objects to be mapped would exceed PDO length",
+            0x0604_0043 => "general parameter incompatibility reason",
+            0x0604_0047 => "general internal incompatibility in the device",
+            0x0606_0000 => "access failed due to a hardware error",
+            0x0607_0010 => "data type does not match, length of service parameter does not match",
+            0x0607_0012 => "data type does not match, length of service parameter too high",
+            0x0607_0013 => "data type does not match, length of service parameter too low",
+            0x0609_0011 => "sub-index does not exist",
+            0x0609_0030 => "invalid value for parameter (download only)",
+            0x0609_0031 => "value of parameter written too high (download only)",
+            0x0609_0032 => "value of parameter written too low (download only)",
+            0x0609_0036 => "maximum value is less than minimum value",
+            0x060A_0023 => "resource not available: SDO connection",
+            0x0800_0000 => "general error",
+            0x0800_0020 => "data cannot be transferred or stored to the application",
+            0x0800_0021 => "data cannot be transferred or stored to the application because of local control",
+            0x0800_0022 => "data cannot be transferred or stored to the application because of the present device state",
+            0x0800_0023 => "object dictionary dynamic generation fails or no object dictionary is present",
+            0x0800_0024 => "no data available",
+            _ => "abort code not in CiA 301",
+        }
+    }
+
+    /// True for an expedited upload response (`0x4n` with e = 1).
+    pub fn is_expedited_upload(command: u8) -> bool {
+        command & 0xE2 == 0x42
+    }
+
+    /// The valid bytes of an expedited upload's data, the rest masked off.
+    pub fn expedited_value(command: u8, data: u32) -> u32 {
+        let n = u32::from(expedited_size(command));
+        data & (u32::MAX >> (8 * (4 - n)))
+    }
 
     /// Expedited download (write) request with `size` (1..=4) data bytes.
     pub fn download_command(size: u8) -> u8 {
