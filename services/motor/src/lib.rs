@@ -17,7 +17,10 @@
 pub mod driver;
 #[doc(hidden)]
 pub mod fuzzing;
+pub mod gate;
 pub mod kinematics;
+pub mod master;
+pub mod motion;
 
 pub use driver::Driver;
 pub use qolo_wheelbus::{BusError, CanBus, CanFrame, FrameBuf, Received};

@@ -190,6 +190,7 @@ fn run(
             }
         }
         let (frames, mut state) = driver.step(cmd.as_ref(), start);
+        // `frames` borrows the driver: its reports are read after the sends below.
         state.refused_commands = forged.saturating_add(replayed);
         let mut results = [const { Ok::<(), BusError>(()) }; 12];
         for (f, r) in frames.iter().zip(results.iter_mut()) {
@@ -207,6 +208,9 @@ fn run(
                 }
             }
             driver.sent(r);
+        }
+        while let Some(report) = driver.take_report() {
+            tracing::error!("{report}");
         }
         let sent = now_ns();
         wheels_tx.publish_quiet(state, sent)?;
@@ -234,14 +238,62 @@ fn run(
         }
         heartbeat.maybe_send(now_ns(), 1, &mut stats);
     }
-    // Leaving: command zero and disable, so the drives do not wait for their bus timeout.
-    let (frames, _) = driver.step(None, now_ns() + 1_000_000_000);
-    for f in frames {
-        let _ = bus.send(f);
-    }
+    leave(&mut driver, bus.as_mut(), candump.as_mut(), period);
     if let Some(e) = candump.as_mut().and_then(|d| d.flush()) {
         tracing::error!("candump trace incomplete: {e}");
     }
     tracing::info!("motor stopped");
     Ok(())
+}
+
+/// The longest a clean exit waits for the wheels to stop and the drives to be let go of [ns]:
+/// the ramp from the top speed at the watchdog's deceleration, and some.
+const LEAVE_LIMIT_NS: u64 = 4_000_000_000;
+
+/// Leaving: the wheels ramp to zero in real time with the drives enabled, then the drives are
+/// disabled and let go of, so that none waits for its own timeout to stop.
+fn leave<W: std::io::Write>(
+    driver: &mut Driver,
+    bus: &mut dyn CanBus,
+    mut candump: Option<&mut Candump<W>>,
+    period: u64,
+) {
+    let start = now_ns();
+    let mut next = start;
+    loop {
+        let now = now_ns();
+        let wall = candump.as_ref().map(|_| wall_ns()).unwrap_or(0);
+        for _ in 0..256 {
+            match bus.try_recv() {
+                Ok(Some(rx)) => {
+                    if let Some(d) = candump.as_deref_mut() {
+                        d.record(wall, &rx);
+                    }
+                    driver.receive(&rx, now);
+                }
+                _ => break,
+            }
+        }
+        let (frames, done) = driver.shutdown_step(now);
+        for f in frames {
+            if bus.send(f).is_ok() {
+                if let Some(d) = candump.as_deref_mut() {
+                    d.sent(wall, f);
+                }
+            }
+        }
+        while let Some(report) = driver.take_report() {
+            tracing::error!("{report}");
+        }
+        if done {
+            tracing::info!("wheels stopped and drives disabled");
+            return;
+        }
+        if now.saturating_sub(start) > LEAVE_LIMIT_NS {
+            tracing::warn!("leaving before the drives confirmed they are disabled: they stop on their own timeout");
+            return;
+        }
+        next += period;
+        std::thread::sleep(Duration::from_nanos(next.saturating_sub(now_ns())));
+    }
 }

@@ -599,6 +599,9 @@ pub struct MotorConfig {
     pub velocity_mode: VelocityMode,
     /// Deceleration of the drives' own quick stop (0x6085) [m/s^2].
     pub quick_stop_decel_mps2: f64,
+    /// Top ground speed of either wheel [m/s]: the motor clamps every target to it and writes
+    /// it into the drives as their max motor speed (0x6080), so neither side exceeds it.
+    pub v_max_mps: f64,
     /// Period of the heartbeat we produce [ms].
     pub heartbeat_ms: f64,
     /// Consumer heartbeat time written into the drives (0x1016): they stop by themselves when
@@ -637,6 +640,7 @@ impl Default for MotorConfig {
             feedback_stale_ms: 10.0,
             velocity_mode: VelocityMode::CyclicSyncVelocity,
             quick_stop_decel_mps2: 1.5,
+            v_max_mps: 1.5,
             heartbeat_ms: 10.0,
             drive_consumer_ms: 50.0,
             drive_heartbeat_ms: 100.0,
@@ -1101,6 +1105,16 @@ impl Config {
             0.1,
             5.0,
         );
+        c.range("motor.v_max_mps", o.v_max_mps, 0.1, 3.0);
+        if o.v_max_mps.is_finite() && f.v_max_mps.is_finite() && o.v_max_mps < f.v_max_mps {
+            c.fail(
+                "motor.v_max_mps",
+                format!(
+                    "= {} must be at least safety.v_max_mps = {}, or the motor would clip a speed the supervisor allows",
+                    o.v_max_mps, f.v_max_mps
+                ),
+            );
+        }
         c.range("motor.heartbeat_ms", o.heartbeat_ms, 5.0, 1000.0);
         c.range("motor.drive_consumer_ms", o.drive_consumer_ms, 10.0, 1000.0);
         c.range(

@@ -97,7 +97,15 @@ fn run(cli: &Cli) -> Result<(), String> {
     // Late cycles since `late_since`, and the longest gap among them.
     let mut late = (0u32, Duration::ZERO);
     let mut late_since = start;
-    loop {
+    let mut last_wheels_log = start;
+    // SIGTERM or ctrl-c: leave as the service does, ramping down and disabling the drives.
+    let running = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    {
+        let running = running.clone();
+        ctrlc::set_handler(move || running.store(false, std::sync::atomic::Ordering::SeqCst))
+            .map_err(|e| format!("cannot handle SIGTERM: {e}"))?;
+    }
+    while running.load(std::sync::atomic::Ordering::SeqCst) {
         let now = Instant::now();
         let t_s = now.duration_since(start).as_secs_f64();
         // The master's own silences (the scheduler or the VM held it): a drive that times
@@ -173,12 +181,60 @@ fn run(cli: &Cli) -> Result<(), String> {
                 last_states[i] = (w.drive_state, w.emcy_code);
             }
         }
+        while let Some(report) = driver.take_report() {
+            eprintln!("qolo-can-exercise: {report}");
+            log(format!(
+                r#"{{"t_s":{t_s:.4},"event":"report","text":{report:?}}}"#
+            ));
+        }
+        if now.duration_since(last_wheels_log) >= Duration::from_millis(250) {
+            log(format!(
+                r#"{{"t_s":{t_s:.4},"event":"wheels","commanded_mps":[{:.4},{:.4}],"measured_mps":[{:.4},{:.4}]}}"#,
+                ws.wheel[0].commanded_mps,
+                ws.wheel[1].commanded_mps,
+                ws.wheel[0].measured_mps,
+                ws.wheel[1].measured_mps
+            ));
+            last_wheels_log = now;
+        }
         if ws.bus_state != last_bus {
             log(format!(
                 r#"{{"t_s":{t_s:.4},"event":"bus_state","bus_state":{},"tx_errors":{},"sent_ok":{sent_ok},"sent_failed":{sent_failed}}}"#,
                 ws.bus_state, ws.tx_errors
             ));
             last_bus = ws.bus_state;
+        }
+        deadline += period;
+        let now = Instant::now();
+        if deadline > now {
+            std::thread::sleep(deadline - now);
+        } else {
+            deadline = now;
+        }
+    }
+    let t_s = start.elapsed().as_secs_f64();
+    log(format!(r#"{{"t_s":{t_s:.4},"event":"leaving"}}"#));
+    let leave_start = Instant::now();
+    loop {
+        let now = Instant::now();
+        let now_ns = now.duration_since(start).as_nanos() as u64 + 1_000_000_000;
+        while let Ok(Some(rx)) = bus.try_recv() {
+            driver.receive(&rx, now_ns);
+        }
+        let (frames, done) = driver.shutdown_step(now_ns);
+        for f in frames.to_vec() {
+            let _ = bus.send(&f);
+        }
+        let t_s = start.elapsed().as_secs_f64();
+        if done {
+            log(format!(r#"{{"t_s":{t_s:.4},"event":"left"}}"#));
+            return Ok(());
+        }
+        if now.duration_since(leave_start) > Duration::from_secs(4) {
+            log(format!(
+                r#"{{"t_s":{t_s:.4},"event":"left","timeout":true}}"#
+            ));
+            return Err("the drives did not confirm they are disabled within 4 s".into());
         }
         deadline += period;
         let now = Instant::now();
