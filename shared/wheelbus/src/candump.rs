@@ -8,11 +8,12 @@ use std::io::{self, Write};
 
 const CAN_ERR_FLAG: u32 = 0x2000_0000;
 
-/// Appends one candump log line for `rx` at `stamp_ns` (wall clock) on `interface`.
+/// Appends one candump log line for `rx` at `stamp_ns` (wall clock) on `interface`; the
+/// seconds are zero-padded to 10 digits, as candump.c writes them (`"(%010lu.%06lu) "`).
 pub fn format_line(out: &mut String, stamp_ns: u64, interface: &str, rx: &Received) {
     let _ = write!(
         out,
-        "({}.{:06}) {} ",
+        "({:010}.{:06}) {} ",
         stamp_ns / 1_000_000_000,
         stamp_ns % 1_000_000_000 / 1_000,
         interface
@@ -106,7 +107,7 @@ mod tests {
         );
         assert_eq!(
             line(5_000, &Received::Frame(cia402::sync())),
-            "(0.000005) can0 080#\n"
+            "(0000000000.000005) can0 080#\n"
         );
         assert_eq!(
             line(
@@ -116,7 +117,7 @@ mod tests {
                     data: [0; 8]
                 }
             ),
-            "(0.000000) can0 20000040#0000000000000000\n"
+            "(0000000000.000000) can0 20000040#0000000000000000\n"
         );
     }
 
@@ -131,7 +132,7 @@ mod tests {
         }
         assert_eq!(
             String::from_utf8_lossy(&buf),
-            "(1.000000) vcan0 080#\n(2.000000) vcan0 701#05\n"
+            "(0000000001.000000) vcan0 080#\n(0000000002.000000) vcan0 701#05\n"
         );
     }
 }
