@@ -205,3 +205,240 @@ impl Driver {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The driver without drives: what it sends on its own, what it makes of foreign frames,
+    //! and the JW profile (whose drives only echo). Against a simulated CiA 402 drive:
+    //! `tests/with_sim_drive.rs`.
+    use super::*;
+    use qolo_msg::{DriveMode, DriveState, Header};
+    use qolo_wheelbus::cia402::{self, cw, Message};
+    use qolo_wheelbus::yamaha_jw::{self, Side};
+
+    const P: u64 = 2_500_000;
+
+    fn cmd(now: u64, v: f64, mode: DriveMode) -> DriveCommand {
+        DriveCommand {
+            header: Header {
+                stamp_ns: now,
+                ..Header::default()
+            },
+            v_mps: v,
+            omega_radps: 0.0,
+            mode: mode as u8,
+            brake_release: true,
+            ..DriveCommand::default()
+        }
+    }
+
+    fn rx(f: CanFrame) -> Received {
+        Received::Frame(f)
+    }
+
+    #[test]
+    fn the_first_cycle_resets_both_drives_then_syncs_and_beats() {
+        let cfg = MotorConfig {
+            heartbeat_ms: 20.0,
+            ..MotorConfig::default()
+        };
+        let mut d = Driver::new(cfg);
+        let (frames, _) = d.step(None, 1_000);
+        let f: Vec<(u32, Vec<u8>)> = frames
+            .iter()
+            .map(|f| (f.id, f.payload().to_vec()))
+            .collect();
+        assert_eq!(
+            f,
+            [
+                (0x000, vec![0x81, 1]),
+                (0x000, vec![0x81, 2]),
+                (0x080, vec![]),
+                (0x77E, vec![0x05])
+            ]
+        );
+        // nothing answers: SYNC every cycle, our heartbeat every heartbeat_ms (20 ms)
+        let (frames, _) = d.step(None, 1_000 + P);
+        assert_eq!(frames.iter().map(|f| f.id).collect::<Vec<_>>(), [0x080]);
+        let (frames, _) = d.step(None, 1_000 + 20_000_000);
+        assert_eq!(
+            frames.iter().map(|f| f.id).collect::<Vec<_>>(),
+            [0x080, 0x77E]
+        );
+        // and the reset is repeated after the boot timeout (1 s)
+        let (frames, _) = d.step(None, 1_000 + 1_000_000_000);
+        assert_eq!(frames.iter().filter(|f| f.id == 0).count(), 2);
+    }
+
+    #[test]
+    fn frames_with_our_own_ids_are_spoofing_and_unknown_frames_are_rejected() {
+        let mut d = Driver::new(MotorConfig::default());
+        for f in [
+            cia402::sync(),
+            cia402::nmt(cia402::NMT_START, 1),
+            cia402::rpdo1(1, cw::ENABLE_OPERATION, 1000),
+            cia402::sdo_download(2, 0x6060, 0, 3, 1),
+            cia402::heartbeat(0x7E, 5),
+        ] {
+            d.receive(&rx(f), 0);
+        }
+        for f in [
+            cia402::tpdo1(9, 0x27, 0),
+            cia402::rpdo1(9, 0, 0),
+            CanFrame::new(0x123, &[1]).unwrap_or_default(),
+            yamaha_jw::command(1, 1),
+            // a drive's TPDO2 of the predefined connection set
+            CanFrame::new(0x281, &[0x27, 0, 9]).unwrap_or_default(),
+        ] {
+            d.receive(&rx(f), 0);
+        }
+        let (_, ws) = d.step(None, 1);
+        assert_eq!(ws.spoofed, 5);
+        assert!(ws.spoofing);
+        assert_eq!(ws.rx_rejected, 5);
+        assert_eq!(ws.wheel[0].drive_state, DriveState::Unknown as u8);
+        let (_, ws) = d.step(None, SPOOF_HOLD_NS + 1);
+        assert!(!ws.spoofing, "reported for a second, then it is the count");
+        assert_eq!(ws.spoofed, 5);
+    }
+
+    #[test]
+    fn an_interface_that_refuses_to_send_is_bus_off_until_a_send_succeeds() {
+        let mut d = Driver::new(MotorConfig::default());
+        d.sent(&Err(BusError::Down("vcan0: Network is down".into())));
+        let (_, ws) = d.step(None, 1);
+        assert_eq!((ws.bus_state, ws.tx_errors), (3, 1));
+        d.sent(&Err(BusError::WouldBlock));
+        d.sent(&Ok(()));
+        let (_, ws) = d.step(None, 2);
+        assert_eq!((ws.bus_state, ws.tx_errors), (0, 2));
+    }
+
+    fn jw_cfg() -> MotorConfig {
+        MotorConfig {
+            profile: CanProfile::YamahaJw,
+            ..MotorConfig::default()
+        }
+    }
+
+    fn jw_command(frames: &[CanFrame]) -> Option<(i16, i16)> {
+        match frames {
+            [f] => match yamaha_jw::decode(f) {
+                Some(yamaha_jw::Message::Command { left, right }) => Some((left, right)),
+                _ => None,
+            },
+            _ => None,
+        }
+    }
+
+    #[test]
+    fn yamaha_jw_sends_one_command_frame_per_cycle_and_reads_feedback() {
+        let cfg = jw_cfg();
+        let mut d = Driver::new(cfg.clone());
+        let mut t = 1_000_000_000;
+        let mut last = (0, 0);
+        for _ in 0..400 {
+            let c = DriveCommand {
+                omega_radps: 0.2,
+                ..cmd(t, 0.5, DriveMode::Drive)
+            };
+            let (frames, _) = d.step(Some(&c), t);
+            let Some((left, right)) = jw_command(frames) else {
+                panic!("one command frame per cycle, got {frames:?}");
+            };
+            last = (left, right);
+            d.receive(&rx(yamaha_jw::feedback(Side::Left, left, left)), t);
+            d.receive(&rx(yamaha_jw::feedback(Side::Right, right, right)), t);
+            t += P;
+        }
+        // 0.5 -/+ 0.2 * 0.274 m/s on 0.152 m wheels
+        assert_eq!(
+            last,
+            (
+                yamaha_jw::to_raw(0.4452, 0.152),
+                yamaha_jw::to_raw(0.5548, 0.152)
+            )
+        );
+        let (_, ws) = d.step(Some(&cmd(t, 0.5, DriveMode::Drive)), t);
+        assert!((ws.wheel[1].measured_mps - 0.5548).abs() < 1e-3);
+        assert_eq!(ws.wheel[0].drive_state, DriveState::Enabled as u8);
+        assert!(!ws.wheel[0].fault && !ws.wheel[0].stale);
+    }
+
+    #[test]
+    fn yamaha_jw_disabled_commands_zero_and_a_wrong_echo_is_a_fault() {
+        let mut d = Driver::new(jw_cfg());
+        let (frames, ws) = d.step(Some(&cmd(0, 0.8, DriveMode::Disabled)), 0);
+        assert_eq!(jw_command(frames), Some((0, 0)));
+        assert_eq!(ws.wheel[0].drive_state, DriveState::Unknown as u8);
+        for i in 1..=3u64 {
+            d.receive(&rx(yamaha_jw::feedback(Side::Right, 999, 0)), i * P);
+            let (_, ws) = d.step(Some(&cmd(i * P, 0.0, DriveMode::Disabled)), i * P);
+            assert_eq!(ws.wheel[1].fault, i >= 3, "after {i} wrong echoes");
+        }
+        d.receive(&rx(yamaha_jw::command(5, 5)), 4 * P);
+        let (_, ws) = d.step(None, 4 * P);
+        assert!(ws.spoofing);
+    }
+
+    #[test]
+    fn yamaha_jw_leaving_ramps_to_zero_then_sends_nothing() {
+        let mut d = Driver::new(jw_cfg());
+        let mut t = 1_000_000_000;
+        for _ in 0..400 {
+            d.step(Some(&cmd(t, 0.5, DriveMode::Drive)), t);
+            t += P;
+        }
+        let mut lefts = Vec::new();
+        loop {
+            let (frames, done) = d.shutdown_step(t);
+            if let Some((left, _)) = jw_command(frames) {
+                lefts.push(left);
+            }
+            if done {
+                break;
+            }
+            t += P;
+            assert!(lefts.len() < 1000);
+        }
+        assert!(
+            lefts.len() > 150,
+            "a ramp, not a jump: {} frames",
+            lefts.len()
+        );
+        assert!(lefts.windows(2).all(|w| w[1] <= w[0]));
+        assert_eq!(lefts.last(), Some(&0));
+        let (frames, done) = d.shutdown_step(t + P);
+        assert!(done && frames.is_empty());
+    }
+
+    proptest::proptest! {
+        /// Whatever arrives on the bus, without a fresh drive command no nonzero speed is sent.
+        #[test]
+        fn no_frame_sequence_moves_a_wheel_without_a_command(
+            frames in proptest::collection::vec(
+                (0u32..0x800, 0u8..=8, proptest::array::uniform8(0u8..), proptest::bool::ANY),
+                0..200,
+            ),
+            jw in proptest::bool::ANY,
+        ) {
+            let cfg = if jw { jw_cfg() } else { MotorConfig::default() };
+            let mut d = Driver::new(cfg);
+            let mut t = 0;
+            for (id, len, data, ext) in frames {
+                let id = if ext { 0x1FF1_2000 | (id & 0x3F) } else { id };
+                d.receive(&rx(CanFrame { id, extended: ext, len, data }), t);
+                let (out, _) = d.step(None, t);
+                for f in out {
+                    if let Some(Message::Rpdo1 { target, .. }) = cia402::decode(f) {
+                        proptest::prop_assert_eq!(target, 0);
+                    }
+                    if let Some(yamaha_jw::Message::Command { left, right }) = yamaha_jw::decode(f) {
+                        proptest::prop_assert_eq!((left, right), (0, 0));
+                    }
+                }
+                t += P;
+            }
+        }
+    }
+}

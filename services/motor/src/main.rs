@@ -247,8 +247,9 @@ fn run(
 }
 
 /// The longest a clean exit waits for the wheels to stop and the drives to be let go of [ns]:
-/// the ramp from the top speed at the watchdog's deceleration, and some.
-const LEAVE_LIMIT_NS: u64 = 4_000_000_000;
+/// the ramp from the top speed (1.5 m/s at 1 m/s^2), and some; within the 3 s that `qolo up`
+/// and systemd (TimeoutStopSec) give before they kill.
+const LEAVE_LIMIT_NS: u64 = 2_500_000_000;
 
 /// Leaving: the wheels ramp to zero in real time with the drives enabled, then the drives are
 /// disabled and let go of, so that none waits for its own timeout to stop.

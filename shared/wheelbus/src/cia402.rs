@@ -325,8 +325,11 @@ fn sdo_frame(base: u32, node: u8, command: u8, index: u16, sub: u8, data: u32) -
     }
 }
 
-/// Expedited SDO download (write) of `value` (`size` bytes) to `index:sub` of `node`.
+/// Expedited SDO download (write) of `value` (`size` bytes) to `index:sub` of `node`; the
+/// bytes past `size` are zero (CiA 301: they carry no data).
 pub fn sdo_download(node: u8, index: u16, sub: u8, value: u32, size: u8) -> CanFrame {
+    let size = size.clamp(1, 4);
+    let value = value & (u32::MAX >> (8 * (4 - u32::from(size))));
     sdo_frame(
         SDO_RX_BASE,
         node,

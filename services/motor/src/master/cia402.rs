@@ -24,6 +24,9 @@ const SDO_TIMEOUT_NS: u64 = 50_000_000;
 const SDO_TRIES: u8 = 3;
 /// NMT start is repeated this often while a drive is not operational [ns].
 const NMT_RETRY_NS: u64 = 500_000_000;
+/// A drive unheard this long while we leave is gone already (its bus or the sim stopped)
+/// [ns].
+const SILENT_ON_LEAVING_NS: u64 = 100_000_000;
 /// Bytes of the TPDO1 the plan maps: statusword (16 bits) and velocity actual (32 bits).
 const TPDO1_LEN: u8 = 6;
 
@@ -504,8 +507,16 @@ impl Link {
         }
     }
 
-    /// Leaving: a drive that is disabled (or was never started) is let go of.
-    fn leave(&mut self) {
+    /// Leaving: a drive that is disabled (or was never started, or is silent: there is
+    /// nobody to tell) is let go of.
+    fn leave(&mut self, now_ns: u64) {
+        if self
+            .last_feedback_ns
+            .is_none_or(|t| now_ns.saturating_sub(t) > SILENT_ON_LEAVING_NS)
+        {
+            self.phase = Phase::Released;
+            return;
+        }
         let enabled = matches!(
             self.state,
             Some(
@@ -676,7 +687,7 @@ impl Master for Cia402Master {
                 link.dropped = false;
             }
             if leaving && !sp.enable {
-                link.leave();
+                link.leave(now_ns);
             }
             link.supervise(frames, now_ns, lost_ns);
             let control = link.controlword(sp.enable, sp.quick_stop);
@@ -736,5 +747,124 @@ impl Master for Cia402Master {
             }
         }
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// CiA 301 7.4.8 (PDO mapping procedure), checked over the plan as a drive would: a PDO's
+    /// mapping changes only while the PDO is invalid (COB-ID bit 31) and its count is 0; the
+    /// count is the number of entries written; the PDO is valid again at the end.
+    #[test]
+    fn the_plan_maps_each_pdo_in_the_order_cia_301_asks() {
+        let cfg = MotorConfig::default();
+        let node = 2u8;
+        let plan = plan(&cfg, node);
+        // (comm index, map index) -> (valid, count, entries written)
+        let mut pdos: std::collections::BTreeMap<u16, (bool, u32, Vec<u32>)> = [
+            (object::RPDO_COMM, (true, 1, vec![])),
+            (object::TPDO_COMM, (true, 1, vec![])),
+        ]
+        .into_iter()
+        .collect();
+        let mut written = std::collections::BTreeMap::new();
+        for s in plan {
+            match s {
+                Step::Write {
+                    index, sub, value, ..
+                } => {
+                    written.insert((index, sub), value);
+                    let comm = index & !0x0200;
+                    if let Some((valid, count, entries)) = pdos.get_mut(&comm) {
+                        let mapping = index & 0x0200 != 0;
+                        match (mapping, sub) {
+                            (false, 1) => *valid = value & pdo::COB_ID_INVALID == 0,
+                            (true, 0) => {
+                                assert!(!*valid, "{index:#x}:0 written while the PDO is valid");
+                                assert!(value == 0 || value as usize == entries.len());
+                                *count = value;
+                                if value == 0 {
+                                    entries.clear();
+                                }
+                            }
+                            (true, _) => {
+                                assert!(!*valid, "{index:#x}:{sub} written while valid");
+                                assert_eq!(*count, 0, "{index:#x}:{sub} written with count");
+                                entries.push(value);
+                            }
+                            _ => {}
+                        }
+                    }
+                }
+                Step::Verify { index, sub, value } => {
+                    if let Some(w) = written.get(&(index, sub)) {
+                        assert_eq!(*w, value, "{index:#x}:{sub} read back");
+                    }
+                }
+            }
+        }
+        let rpdo = &pdos[&object::RPDO_COMM];
+        assert_eq!((rpdo.0, rpdo.1), (true, 2));
+        assert_eq!(rpdo.2, [0x6040_0010, 0x60FF_0020]);
+        let tpdo = &pdos[&object::TPDO_COMM];
+        assert_eq!((tpdo.0, tpdo.1), (true, 2));
+        assert_eq!(tpdo.2, [0x6041_0010, 0x606C_0020]);
+        // the COB-IDs of the predefined connection set, node 2
+        assert_eq!(written[&(0x1400, 1)], 0x202);
+        assert_eq!(written[&(0x1800, 1)], 0x182);
+        assert_eq!(written[&(0x1801, 1)], 0x8000_0282);
+        // max motor speed: 1.5 m/s on the original wheels is 1191 motor rpm
+        assert_eq!(written[&(object::MAX_MOTOR_SPEED, 0)], 1191);
+    }
+
+    #[test]
+    fn the_heartbeat_keeps_its_period_on_jittering_cycles() {
+        let cfg = MotorConfig::default();
+        let mut m = Cia402Master::new(&cfg);
+        let mut t: u64 = 1_000_000_000;
+        let mut beats = Vec::new();
+        // 2.5 ms cycles, each off by up to +-0.4 ms (a fixed pseudo-random pattern)
+        for i in 0u64..4000 {
+            let jitter = ((i * 7919) % 801) as i64 - 400;
+            let now = t.saturating_add_signed(jitter * 1000);
+            if m.heartbeat_due(now) {
+                beats.push(now);
+            }
+            m.last_cycle_ns.replace(now);
+            m.cycle_ns = 2_500_000;
+            t += 2_500_000;
+        }
+        let gaps: Vec<f64> = beats
+            .windows(2)
+            .map(|w| (w[1] - w[0]) as f64 * 1e-6)
+            .collect();
+        let mean = gaps.iter().sum::<f64>() / gaps.len() as f64;
+        assert!((mean - 10.0).abs() < 0.05, "mean {mean} ms");
+        assert!(
+            gaps.iter().all(|g| (7.9..=12.1).contains(g)),
+            "{:?}",
+            gaps.iter()
+                .fold((f64::MAX, 0.0f64), |(a, b), g| (a.min(*g), b.max(*g)))
+        );
+    }
+
+    #[test]
+    fn refusals_name_the_drive_the_object_and_the_abort() {
+        let r = Refusal {
+            index: 0x6085,
+            sub: 0,
+            value: 1191,
+            read: None,
+            code: Some(sdo::ABORT_RANGE),
+        };
+        let text = r.describe(2);
+        assert!(
+            text.starts_with("drive 2 refused 0x6085:00 = 0x000004a7"),
+            "{text}"
+        );
+        assert!(text.contains("invalid value for parameter"), "{text}");
+        assert!(text.contains("0x06090030"), "{text}");
     }
 }
