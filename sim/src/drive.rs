@@ -1,24 +1,25 @@
 //! Simulated wheel drives, one per profile, behind one interface ([`WheelDrive`]).
-//! - [`SimDrive`] (CiA 402): NMT, an SDO server for the start-up configuration, the power
-//!   state machine, RPDO/TPDO on SYNC, its own heartbeat, EMCY on faults, and its own
-//!   timeouts: it stops by itself when the master's RPDOs or SYNC fall silent for
-//!   `sim.drive_timeout_ms`, or its heartbeat for the consumer time the master configured.
+//! - CiA 402: [`qolo_cia402_drive::Drive`], a drive with factory defaults written from CiA
+//!   301 and CiA 402 apart from the master (its own object dictionary, SDO server, NMT, PDOs
+//!   from its mapping objects, power state machine, heartbeat consumer, EMCY, gearbox and
+//!   wheel: [`WheelModel::QOLO`]). Qolo's drives come commissioned with two stored
+//!   parameters, kept over every boot and reset: the RPDO1 event timer (0x1400:5, deadline
+//!   monitoring) from `sim.drive_timeout_ms`, and the quick stop deceleration (0x6085) from
+//!   `sim.drive_quick_stop_mps2` until the master writes its own. `sim.drive_tau_s` and
+//!   `sim.brake_decel_mps2` are the plant's side of the drive.
 //! - [`JwDrive`] (the original Qolo wheel bus): follows the command frame, answers each with
 //!   its feedback, and stops when the master falls silent for `sim.drive_timeout_ms`.
 //!
 //! Both have a first-order speed response and brakes.
 
+use qolo_cia402_drive::{Drive, PowerState, WheelModel};
 use qolo_config::{CanProfile, MotorConfig, SimConfig};
-use qolo_motor::kinematics::{from_drive_units, to_drive_units};
-use qolo_wheelbus::cia402::{self, cw, nmt_state, object, sdo, Message, State402};
+use qolo_wheelbus::cia402::object;
 use qolo_wheelbus::yamaha_jw::{self, Side};
 use qolo_wheelbus::CanFrame;
 
-const HEARTBEAT_PERIOD_NS: u64 = 100_000_000;
-/// EMCY error code of a generic drive fault (CiA 301: 0x1000 generic error).
-pub const EMCY_GENERIC: u16 = 0x1000;
-/// EMCY error code of a lost master heartbeat (CiA 301: 0x8130 life guard / heartbeat error).
-pub const EMCY_HEARTBEAT: u16 = 0x8130;
+pub use qolo_cia402_drive::{EMCY_GENERIC, EMCY_HEARTBEAT};
+
 /// A rebooting JW drive is silent this long [ns].
 const JW_BOOT_NS: u64 = 200_000_000;
 
@@ -39,308 +40,24 @@ fn approach_zero(x: f64, step: f64) -> f64 {
     }
 }
 
-/// One simulated CiA 402 drive.
-#[derive(Debug, Clone)]
-pub struct SimDrive {
-    node: u8,
-    nmt: u8,
-    state: State402,
-    controlword: u16,
-    target_units: i32,
-    last_master_ns: Option<u64>,
-    next_heartbeat_ns: u64,
-    /// Ground speed of the wheel [m/s].
-    pub speed_mps: f64,
-    /// The drive stopped because the master fell silent (latched until a fault reset).
-    pub timed_out: bool,
-    booted: bool,
-    /// Object dictionary entries the master writes.
-    mode: u8,
-    consumer: Option<(u8, u64)>,
-    producer_ms: u16,
-    quick_stop_decel_units: Option<u32>,
-    last_master_heartbeat_ns: Option<u64>,
-    /// EMCY to send on the next step.
-    emcy_pending: Option<u16>,
+/// The RPDO deadline a drive is commissioned with for `timeout_ms` [ms] (0: none).
+pub fn rpdo_deadline_ms(timeout_ms: f64) -> u16 {
+    if timeout_ms.is_finite() && timeout_ms > 0.0 {
+        timeout_ms.round().clamp(1.0, f64::from(u16::MAX)) as u16
+    } else {
+        0
+    }
 }
 
-impl SimDrive {
-    /// A drive that has just been powered (it will send its boot-up message).
-    pub fn new(node: u8) -> SimDrive {
-        SimDrive {
-            node,
-            nmt: nmt_state::PRE_OPERATIONAL,
-            state: State402::SwitchOnDisabled,
-            controlword: 0,
-            target_units: 0,
-            last_master_ns: None,
-            next_heartbeat_ns: 0,
-            speed_mps: 0.0,
-            timed_out: false,
-            booted: false,
-            mode: 0,
-            consumer: None,
-            producer_ms: 0,
-            quick_stop_decel_units: None,
-            last_master_heartbeat_ns: None,
-            emcy_pending: None,
-        }
-    }
-
-    /// Goes to the fault state at once (an internal drive fault: overcurrent, encoder...).
-    pub fn inject_fault(&mut self) {
-        self.state = State402::Fault;
-        self.emcy_pending = Some(EMCY_GENERIC);
-    }
-
-    /// Reboots: power state, NMT and configuration as at power-on; the wheel keeps rolling.
-    pub fn reboot(&mut self) {
-        let speed = self.speed_mps;
-        *self = SimDrive::new(self.node);
-        self.speed_mps = speed;
-    }
-
-    /// The power state.
-    pub fn state(&self) -> State402 {
-        self.state
-    }
-
-    /// The mode of operation the master configured (0: none yet).
-    pub fn mode(&self) -> u8 {
-        self.mode
-    }
-
-    /// The NMT state.
-    pub fn nmt(&self) -> u8 {
-        self.nmt
-    }
-
-    /// The consumer heartbeat time the master configured [ms], if any.
-    pub fn consumer_ms(&self) -> Option<u64> {
-        self.consumer.map(|(_, ms)| ms)
-    }
-
-    /// The last target velocity received [drive units].
-    pub fn target_units(&self) -> i32 {
-        self.target_units
-    }
-
-    fn sdo_write(&mut self, index: u16, sub: u8, value: u32) -> Result<(), u32> {
-        match (index, sub) {
-            (object::MODE_OF_OPERATION, 0) => match value {
-                3 | 9 => self.mode = value as u8,
-                _ => return Err(sdo::ABORT_RANGE),
-            },
-            (object::CONSUMER_HEARTBEAT, 1) => {
-                let node = (value >> 16) as u8;
-                let ms = u64::from(value & 0xFFFF);
-                self.consumer = (ms > 0).then_some((node, ms));
-            }
-            (object::PRODUCER_HEARTBEAT, 0) => self.producer_ms = value as u16,
-            (object::PROFILE_ACCELERATION | object::PROFILE_DECELERATION, 0) => {}
-            (object::QUICK_STOP_DECELERATION, 0) => self.quick_stop_decel_units = Some(value),
-            (object::QUICK_STOP_OPTION, 0) => {}
-            _ => return Err(sdo::ABORT_NO_OBJECT),
-        }
-        Ok(())
-    }
-
-    fn sdo_read(&self, index: u16, sub: u8) -> Result<(u32, u8), u32> {
-        match (index, sub) {
-            (object::MODE_DISPLAY, 0) => Ok((u32::from(self.mode), 1)),
-            (object::PRODUCER_HEARTBEAT, 0) => Ok((u32::from(self.producer_ms), 2)),
-            _ => Err(sdo::ABORT_NO_OBJECT),
-        }
-    }
-
-    /// Handles one frame from the master; may answer (TPDO1 on SYNC, SDO responses).
-    pub fn on_frame(
-        &mut self,
-        f: &CanFrame,
-        now_ns: u64,
-        motor: &MotorConfig,
-        out: &mut Vec<CanFrame>,
-    ) {
-        match cia402::decode(f) {
-            Some(Message::Nmt { command, node }) if node == 0 || node == self.node => match command
-            {
-                cia402::NMT_START => self.nmt = nmt_state::OPERATIONAL,
-                cia402::NMT_RESET => {
-                    let speed = self.speed_mps;
-                    *self = SimDrive::new(self.node);
-                    self.speed_mps = speed;
-                }
-                0x02 => self.nmt = nmt_state::STOPPED,
-                0x80 => self.nmt = nmt_state::PRE_OPERATIONAL,
-                _ => {}
-            },
-            Some(Message::SdoRequest {
-                node,
-                command,
-                index,
-                sub,
-                data,
-            }) if node == self.node && self.nmt != nmt_state::STOPPED => {
-                let reply = if command & 0xE3 == 0x23 {
-                    let n = sdo::expedited_size(command);
-                    let value = data & (u32::MAX >> (8 * (4 - u32::from(n))));
-                    match self.sdo_write(index, sub, value) {
-                        Ok(()) => (sdo::DOWNLOAD_OK, 0),
-                        Err(code) => (sdo::ABORT, code),
-                    }
-                } else if command == sdo::UPLOAD_REQUEST {
-                    match self.sdo_read(index, sub) {
-                        Ok((v, n)) => (sdo::upload_response_command(n), v),
-                        Err(code) => (sdo::ABORT, code),
-                    }
-                } else {
-                    // only expedited transfers here: command specifier not valid
-                    (sdo::ABORT, 0x0504_0001)
-                };
-                out.push(cia402::sdo_response(
-                    self.node, reply.0, index, sub, reply.1,
-                ));
-            }
-            Some(Message::Heartbeat { node, .. })
-                if self.consumer.is_some_and(|(n, _)| n == node) =>
-            {
-                self.last_master_heartbeat_ns = Some(now_ns);
-            }
-            Some(Message::Rpdo1 {
-                node,
-                controlword,
-                target,
-            }) if node == self.node && self.nmt == nmt_state::OPERATIONAL => {
-                self.last_master_ns = Some(now_ns);
-                let rising_reset =
-                    controlword & cw::FAULT_RESET != 0 && self.controlword & cw::FAULT_RESET == 0;
-                self.controlword = controlword;
-                self.target_units = target;
-                self.apply_controlword(rising_reset);
-            }
-            Some(Message::Sync) if self.nmt == nmt_state::OPERATIONAL => {
-                self.last_master_ns = Some(now_ns);
-                out.push(cia402::tpdo1(
-                    self.node,
-                    // bit 4: voltage enabled, set while operating
-                    self.state.statusword()
-                        | (u16::from(self.state == State402::OperationEnabled) << 4),
-                    to_drive_units(self.speed_mps, motor),
-                ));
-            }
-            _ => {}
-        }
-    }
-
-    fn apply_controlword(&mut self, rising_reset: bool) {
-        use State402::*;
-        let c = self.controlword;
-        let was = self.state;
-        self.state = match self.state {
-            Fault if rising_reset => {
-                self.timed_out = false;
-                SwitchOnDisabled
-            }
-            Fault | FaultReactionActive => self.state,
-            // disable voltage (bit 1 clear) from anywhere
-            _ if c & 0x0002 == 0 => SwitchOnDisabled,
-            // quick stop (bit 2 clear, bit 1 set) while running; option code 6 stays there
-            OperationEnabled | QuickStopActive if c & 0x0007 == 0x0002 => QuickStopActive,
-            SwitchOnDisabled if c & 0x0087 == cw::SHUTDOWN => ReadyToSwitchOn,
-            ReadyToSwitchOn if c & 0x008F == cw::SWITCH_ON => SwitchedOn,
-            ReadyToSwitchOn | SwitchedOn if c & 0x008F == cw::ENABLE_OPERATION => OperationEnabled,
-            SwitchedOn | OperationEnabled if c & 0x0087 == cw::SHUTDOWN => ReadyToSwitchOn,
-            OperationEnabled if c & 0x008F == cw::SWITCH_ON => SwitchedOn,
-            s => s,
-        };
-        if was == Fault && self.state != Fault {
-            // EMCY "error reset or no error"
-            self.emcy_pending = Some(0);
-        }
-    }
-
-    /// Advances the drive by `dt_s` at `now_ns`; pushes its heartbeat when due.
-    pub fn step(
-        &mut self,
-        dt_s: f64,
-        now_ns: u64,
-        brake_engaged: bool,
-        sim: &SimConfig,
-        motor: &MotorConfig,
-        out: &mut Vec<CanFrame>,
-    ) {
-        let period_ns = if self.producer_ms > 0 {
-            u64::from(self.producer_ms) * 1_000_000
-        } else {
-            HEARTBEAT_PERIOD_NS
-        };
-        if !self.booted {
-            self.booted = true;
-            out.push(cia402::heartbeat(self.node, nmt_state::BOOT_UP));
-            self.next_heartbeat_ns = now_ns + period_ns;
-        } else if now_ns >= self.next_heartbeat_ns {
-            out.push(cia402::heartbeat(self.node, self.nmt));
-            self.next_heartbeat_ns = now_ns + period_ns;
-        }
-        // The drive's own bus timeouts: a silent master while enabled is a fault.
-        let silent = self
-            .last_master_ns
-            .is_some_and(|t| now_ns.saturating_sub(t) as f64 > sim.drive_timeout_ms * 1e6);
-        let heartbeat_lost = match (self.consumer, self.last_master_heartbeat_ns) {
-            (Some((_, ms)), Some(t)) => now_ns.saturating_sub(t) > ms * 1_000_000,
-            _ => false,
-        };
-        if (silent || heartbeat_lost)
-            && matches!(
-                self.state,
-                State402::OperationEnabled | State402::QuickStopActive
-            )
-        {
-            self.state = State402::Fault;
-            self.timed_out = true;
-            self.emcy_pending = Some(EMCY_HEARTBEAT);
-        }
-        if let Some(code) = self.emcy_pending.take() {
-            if self.nmt != nmt_state::STOPPED {
-                let register = if code == 0 { 0 } else { 0x01 };
-                out.push(cia402::emcy(self.node, code, register));
-            }
-        }
-        let quick_stop_mps2 = self
-            .quick_stop_decel_units
-            .map(|u| from_drive_units(u.min(i32::MAX as u32) as i32, motor))
-            .unwrap_or(sim.drive_quick_stop_mps2);
-        // Only a configured velocity mode follows the target.
-        let follows = matches!(self.mode, 3 | 9);
-        self.speed_mps = match self.state {
-            State402::OperationEnabled if !brake_engaged && follows => {
-                let target = from_drive_units(self.target_units, motor);
-                let k = (dt_s / sim.drive_tau_s).min(1.0);
-                self.speed_mps + k * (target - self.speed_mps)
-            }
-            State402::OperationEnabled if !brake_engaged => {
-                approach_zero(self.speed_mps, sim.drive_quick_stop_mps2 * dt_s)
-            }
-            State402::OperationEnabled
-            | State402::SwitchedOn
-            | State402::ReadyToSwitchOn
-            | State402::SwitchOnDisabled
-            | State402::NotReady
-                if brake_engaged =>
-            {
-                approach_zero(self.speed_mps, sim.brake_decel_mps2 * dt_s)
-            }
-            State402::QuickStopActive => approach_zero(
-                self.speed_mps,
-                stop_decel(quick_stop_mps2, brake_engaged, sim) * dt_s,
-            ),
-            State402::Fault | State402::FaultReactionActive => approach_zero(
-                self.speed_mps,
-                stop_decel(sim.drive_quick_stop_mps2, brake_engaged, sim) * dt_s,
-            ),
-            // unpowered and unbraked: rolling friction
-            _ => approach_zero(self.speed_mps, 0.5 * dt_s),
-        };
+/// Qolo's commissioning of a CiA 402 drive, and the plant's parameters of it, from `sim`.
+/// Idempotent: the plant applies it every step, and it survives the drive's reboots.
+pub fn commission(d: &mut Drive, sim: &SimConfig) {
+    d.set_tau_s(sim.drive_tau_s);
+    d.set_brake_decel_mps2(sim.brake_decel_mps2);
+    d.commission_rpdo_deadline_ms(rpdo_deadline_ms(sim.drive_timeout_ms));
+    let units = d.model().mps_to_units(sim.drive_quick_stop_mps2).round();
+    if units >= 1.0 && units <= f64::from(u32::MAX) {
+        let _ = d.commission(object::QUICK_STOP_DECELERATION, 0, units as u32);
     }
 }
 
@@ -455,8 +172,8 @@ impl JwDrive {
 /// A simulated wheel drive of either profile.
 #[derive(Debug, Clone)]
 pub enum WheelDrive {
-    /// CiA 402.
-    Cia402(SimDrive),
+    /// CiA 402 (boxed: a drive with its object dictionary is much larger than a JW drive).
+    Cia402(Box<Drive>),
     /// The original Qolo wheel bus.
     YamahaJw(JwDrive),
 }
@@ -465,11 +182,17 @@ impl WheelDrive {
     /// The drive of wheel `index` (0 left, 1 right) in the configured profile.
     pub fn new(motor: &MotorConfig, index: usize) -> WheelDrive {
         match motor.profile {
-            CanProfile::Cia402 => WheelDrive::Cia402(SimDrive::new(if index == 0 {
-                motor.node_left
-            } else {
-                motor.node_right
-            })),
+            CanProfile::Cia402 => WheelDrive::Cia402(Box::new(
+                Drive::new(
+                    if index == 0 {
+                        motor.node_left
+                    } else {
+                        motor.node_right
+                    },
+                    WheelModel::QOLO,
+                )
+                .with_master_node(motor.master_node),
+            )),
             CanProfile::YamahaJw => WheelDrive::YamahaJw(JwDrive::new(if index == 0 {
                 Side::Left
             } else {
@@ -481,7 +204,7 @@ impl WheelDrive {
     /// Ground speed of the wheel [m/s].
     pub fn speed_mps(&self) -> f64 {
         match self {
-            WheelDrive::Cia402(d) => d.speed_mps,
+            WheelDrive::Cia402(d) => d.speed_mps(),
             WheelDrive::YamahaJw(d) => d.speed_mps,
         }
     }
@@ -489,7 +212,7 @@ impl WheelDrive {
     /// Sets the wheel's ground speed (a stalled wheel) [m/s].
     pub fn set_speed_mps(&mut self, v: f64) {
         match self {
-            WheelDrive::Cia402(d) => d.speed_mps = v,
+            WheelDrive::Cia402(d) => d.set_speed_mps(v),
             WheelDrive::YamahaJw(d) => d.speed_mps = v,
         }
     }
@@ -514,7 +237,7 @@ impl WheelDrive {
     pub fn heartbeat_age_ms(&self, now_ns: u64) -> Option<f64> {
         match self {
             WheelDrive::Cia402(d) => d
-                .last_master_heartbeat_ns
+                .last_master_heartbeat_ns()
                 .map(|t| now_ns.saturating_sub(t) as f64 * 1e-6),
             WheelDrive::YamahaJw(_) => None,
         }
@@ -523,7 +246,7 @@ impl WheelDrive {
     /// The drive stopped by itself because the master fell silent.
     pub fn timed_out(&self) -> bool {
         match self {
-            WheelDrive::Cia402(d) => d.timed_out,
+            WheelDrive::Cia402(d) => d.timed_out(),
             WheelDrive::YamahaJw(d) => d.timed_out,
         }
     }
@@ -531,12 +254,12 @@ impl WheelDrive {
     /// The drive follows a nonzero speed now (enabled and commanded).
     pub fn engaged(&self) -> bool {
         match self {
-            WheelDrive::Cia402(d) => d.state() == State402::OperationEnabled,
+            WheelDrive::Cia402(d) => d.state() == PowerState::OperationEnabled,
             WheelDrive::YamahaJw(d) => !d.timed_out && !d.faulted,
         }
     }
 
-    /// Handles one frame from the master.
+    /// Handles one frame from the master (`motor`: the JW drive's wheel radius).
     pub fn on_frame(
         &mut self,
         f: &CanFrame,
@@ -545,7 +268,7 @@ impl WheelDrive {
         out: &mut Vec<CanFrame>,
     ) {
         match self {
-            WheelDrive::Cia402(d) => d.on_frame(f, now_ns, motor, out),
+            WheelDrive::Cia402(d) => d.on_frame(f, now_ns, out),
             WheelDrive::YamahaJw(d) => d.on_frame(f, now_ns, motor, out),
         }
     }
@@ -561,7 +284,10 @@ impl WheelDrive {
         out: &mut Vec<CanFrame>,
     ) {
         match self {
-            WheelDrive::Cia402(d) => d.step(dt_s, now_ns, brake_engaged, sim, motor, out),
+            WheelDrive::Cia402(d) => {
+                commission(d, sim);
+                d.step(dt_s, now_ns, brake_engaged, out)
+            }
             WheelDrive::YamahaJw(d) => d.step(dt_s, now_ns, brake_engaged, sim, motor),
         }
     }
@@ -572,69 +298,96 @@ mod tests {
     use super::*;
     use qolo_wheelbus::yamaha_jw;
 
-    fn enable(d: &mut SimDrive, m: &MotorConfig, t: u64) {
+    fn booted(d: &mut WheelDrive, s: &SimConfig, m: &MotorConfig) -> Vec<CanFrame> {
         let mut out = Vec::new();
-        d.on_frame(
-            &cia402::sdo_download(1, object::MODE_OF_OPERATION, 0, 9, 1),
-            t,
-            m,
-            &mut out,
+        d.step(0.0025, 1_000_000_000, false, s, m, &mut out);
+        out
+    }
+
+    #[test]
+    fn the_plants_cia402_drives_are_qolo_drives_commissioned_from_the_sim_config() {
+        let m = MotorConfig::default();
+        let s = SimConfig {
+            drive_timeout_ms: 75.0,
+            ..SimConfig::default()
+        };
+        let mut d = WheelDrive::new(&m, 1);
+        assert_eq!(
+            booted(&mut d, &s, &m),
+            [CanFrame::new(0x702, &[0]).unwrap()]
         );
-        d.on_frame(&cia402::nmt(cia402::NMT_START, 0), t, m, &mut out);
-        for c in [cw::SHUTDOWN, cw::SWITCH_ON, cw::ENABLE_OPERATION] {
-            d.on_frame(&cia402::rpdo1(1, c, 0), t, m, &mut out);
-        }
-    }
-
-    #[test]
-    fn follows_the_power_state_machine_to_operation_enabled() {
-        let m = MotorConfig::default();
-        let mut d = SimDrive::new(1);
-        enable(&mut d, &m, 0);
-        assert_eq!(d.state(), State402::OperationEnabled);
-    }
-
-    #[test]
-    fn answers_sync_with_tpdo1_only_when_operational() {
-        let m = MotorConfig::default();
-        let mut d = SimDrive::new(1);
+        let WheelDrive::Cia402(drive) = &mut d else {
+            panic!("cia402 is the default profile")
+        };
+        assert_eq!(drive.model(), WheelModel::QOLO);
+        assert_eq!(drive.read(0x1400, 5), Some(75));
+        // 3 m/s^2 at the ground in motor rpm per s
+        assert_eq!(drive.read(0x6085, 0), Some(2382));
+        // the rest is factory: predefined connection set, no heartbeat, mode 0
+        assert_eq!(drive.read(0x1600, 1), Some(0x6040_0010));
+        assert_eq!(drive.read(0x1017, 0), Some(0));
+        assert_eq!(drive.read(0x6060, 0), Some(0));
+        // the commissioning survives a reboot
+        d.reboot();
         let mut out = Vec::new();
-        d.on_frame(&cia402::sync(), 0, &m, &mut out);
-        assert!(out.is_empty());
-        enable(&mut d, &m, 0);
-        d.on_frame(&cia402::sync(), 0, &m, &mut out);
-        assert_eq!(out.len(), 1);
-        assert_eq!(out[0].id, 0x181);
+        d.step(0.0025, 1_002_500_000, false, &s, &m, &mut out);
+        let WheelDrive::Cia402(drive) = &d else {
+            unreachable!()
+        };
+        assert_eq!(drive.read(0x1400, 5), Some(75));
+        assert_eq!(rpdo_deadline_ms(0.0), 0);
+        assert_eq!(rpdo_deadline_ms(f64::NAN), 0);
+        assert_eq!(rpdo_deadline_ms(0.4), 1);
+        assert_eq!(rpdo_deadline_ms(1e9), u16::MAX);
     }
 
     #[test]
-    fn stops_by_itself_when_the_master_falls_silent() {
+    fn a_cia402_drive_stops_by_itself_when_the_master_falls_silent() {
+        // the master's configuration as CiA 301 lays it out, then enable and drive at 1 m/s
         let m = MotorConfig::default();
         let s = SimConfig::default();
-        let mut d = SimDrive::new(1);
+        let mut d = WheelDrive::new(&m, 0);
+        booted(&mut d, &s, &m);
+        let mut t = 1_000_000_000u64;
         let mut out = Vec::new();
-        enable(&mut d, &m, 0);
+        for (i, sub, v, c) in [
+            (0x6060u16, 0u8, 9u32, 0x2Fu8),
+            (0x60FF, 0, 794, 0x23),
+            (0x1400, 1, 0x8000_0201, 0x23),
+            (0x1600, 0, 0, 0x2F),
+            (0x1600, 1, 0x6040_0010, 0x23),
+            (0x1600, 2, 0x60FF_0020, 0x23),
+            (0x1600, 0, 2, 0x2F),
+            (0x1400, 1, 0x201, 0x23),
+        ] {
+            let i = i.to_le_bytes();
+            let v = v.to_le_bytes();
+            let req = [c, i[0], i[1], sub, v[0], v[1], v[2], v[3]];
+            d.on_frame(&CanFrame::new(0x601, &req).unwrap(), t, &m, &mut out);
+        }
+        assert!(
+            out.iter().all(|f| f.id == 0x581 && f.data[0] == 0x60),
+            "{out:02X?}"
+        );
         d.on_frame(
-            &cia402::rpdo1(1, cw::ENABLE_OPERATION, 794),
-            0,
+            &CanFrame::new(0x000, &[0x01, 0x01]).unwrap(),
+            t,
             &m,
             &mut out,
         );
-        let mut t = 0;
+        let rpdo = |cw: u8| CanFrame::new(0x201, &[cw, 0, 0x1A, 0x03, 0, 0]).unwrap();
+        for c in [0x06, 0x07, 0x0F] {
+            d.on_frame(&rpdo(c), t, &m, &mut out);
+        }
+        assert!(d.engaged());
         for _ in 0..400 {
             t += 2_500_000;
-            d.on_frame(
-                &cia402::rpdo1(1, cw::ENABLE_OPERATION, 794),
-                t,
-                &m,
-                &mut out,
-            );
+            d.on_frame(&rpdo(0x0F), t, &m, &mut out);
             d.step(0.0025, t, false, &s, &m, &mut out);
         }
-        assert!((d.speed_mps - 1.0).abs() < 0.01, "{}", d.speed_mps);
-        // silence from t on
+        assert!((d.speed_mps() - 1.0).abs() < 0.01, "{}", d.speed_mps());
         let silent_from = t;
-        while d.state() != State402::Fault {
+        while !d.timed_out() {
             t += 2_500_000;
             d.step(0.0025, t, false, &s, &m, &mut out);
             assert!(t - silent_from < 100_000_000);
@@ -644,123 +397,41 @@ mod tests {
             detected > 50_000_000 && detected <= 52_500_000,
             "{detected}"
         );
-        assert!(d.timed_out);
-        for _ in 0..200 {
+        assert!(!d.engaged());
+        for _ in 0..400 {
             t += 2_500_000;
             d.step(0.0025, t, false, &s, &m, &mut out);
         }
-        assert_eq!(d.speed_mps, 0.0);
+        assert_eq!(d.speed_mps(), 0.0);
     }
 
     #[test]
-    fn the_sdo_server_takes_the_configuration_and_refuses_what_it_does_not_have() {
-        let m = MotorConfig::default();
-        let mut d = SimDrive::new(1);
-        let mut out = Vec::new();
-        d.on_frame(
-            &cia402::sdo_download(1, object::MODE_OF_OPERATION, 0, 9, 1),
-            0,
-            &m,
-            &mut out,
-        );
-        d.on_frame(
-            &cia402::sdo_download(1, object::CONSUMER_HEARTBEAT, 1, (0x7E << 16) | 50, 4),
-            0,
-            &m,
-            &mut out,
-        );
-        d.on_frame(
-            &cia402::sdo_upload(1, object::MODE_DISPLAY, 0),
-            0,
-            &m,
-            &mut out,
-        );
-        d.on_frame(&cia402::sdo_download(1, 0x2000, 0, 1, 1), 0, &m, &mut out);
-        d.on_frame(
-            &cia402::sdo_download(1, object::MODE_OF_OPERATION, 0, 1, 1),
-            0,
-            &m,
-            &mut out,
-        );
-        // a request to another node is not ours to answer
-        d.on_frame(
-            &cia402::sdo_upload(2, object::MODE_DISPLAY, 0),
-            0,
-            &m,
-            &mut out,
-        );
-        let payloads: Vec<_> = out.iter().map(|f| (f.id, f.payload().to_vec())).collect();
-        assert_eq!(
-            payloads,
-            [
-                (0x581, vec![0x60, 0x60, 0x60, 0, 0, 0, 0, 0]),
-                (0x581, vec![0x60, 0x16, 0x10, 1, 0, 0, 0, 0]),
-                (0x581, vec![0x4F, 0x61, 0x60, 0, 9, 0, 0, 0]),
-                (0x581, vec![0x80, 0x00, 0x20, 0, 0x00, 0x00, 0x02, 0x06]),
-                (0x581, vec![0x80, 0x60, 0x60, 0, 0x30, 0x00, 0x09, 0x06]),
-            ]
-        );
-        assert_eq!((d.mode(), d.consumer_ms()), (9, Some(50)));
-    }
-
-    #[test]
-    fn stops_by_itself_when_the_master_heartbeat_stops() {
-        let m = MotorConfig::default();
-        let s = SimConfig {
-            drive_timeout_ms: 1000.0,
-            ..SimConfig::default()
-        };
-        let mut d = SimDrive::new(1);
-        let mut out = Vec::new();
-        d.on_frame(
-            &cia402::sdo_download(1, object::CONSUMER_HEARTBEAT, 1, (0x7E << 16) | 50, 4),
-            0,
-            &m,
-            &mut out,
-        );
-        enable(&mut d, &m, 0);
-        let mut t = 0;
-        // RPDOs keep coming, our heartbeat stops after t = 100 ms
-        while t < 300_000_000 {
-            t += 2_500_000;
-            if t <= 100_000_000 && t % 20_000_000 == 0 {
-                d.on_frame(&cia402::heartbeat(0x7E, 5), t, &m, &mut out);
-            }
-            d.on_frame(&cia402::rpdo1(1, cw::ENABLE_OPERATION, 0), t, &m, &mut out);
-            d.step(0.0025, t, false, &s, &m, &mut out);
-            if d.state() == State402::Fault {
-                break;
-            }
-        }
-        assert_eq!(d.state(), State402::Fault);
-        assert!((150_000_000..=155_000_000).contains(&t), "{t}");
-        assert!(
-            out.iter()
-                .any(|f| f.id == 0x081 && f.payload()[..2] == [0x30, 0x81]),
-            "EMCY 0x8130"
-        );
-    }
-
-    #[test]
-    fn an_unconfigured_drive_does_not_turn_its_wheel() {
+    fn braked_cia402_wheels_do_not_turn_and_stalled_ones_stay_stalled() {
         let m = MotorConfig::default();
         let s = SimConfig::default();
-        let mut d = SimDrive::new(1);
+        let mut d = WheelDrive::new(&m, 0);
+        booted(&mut d, &s, &m);
+        d.set_speed_mps(0.8);
+        assert_eq!(d.speed_mps(), 0.8);
         let mut out = Vec::new();
-        d.on_frame(&cia402::nmt(cia402::NMT_START, 0), 0, &m, &mut out);
-        for c in [cw::SHUTDOWN, cw::SWITCH_ON, cw::ENABLE_OPERATION] {
-            d.on_frame(&cia402::rpdo1(1, c, 794), 0, &m, &mut out);
-        }
-        for i in 0..100 {
-            d.on_frame(
-                &cia402::rpdo1(1, cw::ENABLE_OPERATION, 794),
-                i * 2_500_000,
+        for k in 1..=100u64 {
+            d.step(
+                0.0025,
+                1_000_000_000 + k * 2_500_000,
+                true,
+                &s,
                 &m,
                 &mut out,
             );
-            d.step(0.0025, i * 2_500_000, false, &s, &m, &mut out);
         }
-        assert_eq!(d.speed_mps, 0.0);
+        // 0.25 s at 4 m/s^2
+        assert_eq!(d.speed_mps(), 0.0);
+        d.inject_fault();
+        d.step(0.0025, 1_300_000_000, false, &s, &m, &mut out);
+        assert_eq!(
+            out.last().map(|f| (f.id, f.data[0], f.data[1])),
+            Some((0x081, 0x00, 0x10))
+        );
     }
 
     #[test]
@@ -803,18 +474,5 @@ mod tests {
         assert_eq!(d.speed_mps, 0.0);
         d.on_frame(&yamaha_jw::command(0, 0), t, &m, &mut out);
         assert!(!d.timed_out);
-    }
-
-    #[test]
-    fn a_fault_clears_only_on_a_rising_reset_edge() {
-        let m = MotorConfig::default();
-        let mut d = SimDrive::new(1);
-        let mut out = Vec::new();
-        enable(&mut d, &m, 0);
-        d.state = State402::Fault;
-        d.on_frame(&cia402::rpdo1(1, cw::ENABLE_OPERATION, 0), 1, &m, &mut out);
-        assert_eq!(d.state(), State402::Fault);
-        d.on_frame(&cia402::rpdo1(1, cw::FAULT_RESET, 0), 2, &m, &mut out);
-        assert_eq!(d.state(), State402::SwitchOnDisabled);
     }
 }

@@ -1,12 +1,17 @@
-//! `qolo-can-drives`: the two simulated wheel drives on a real SocketCAN interface, without
-//! the mesh: the other end of `qolo-can-exercise` in the vcan test (tests/uml/). Steps the
-//! drives in real time at 400 Hz and writes what the bus showed them as JSON lines: every
-//! SYNC interval, targets, state changes, and how long they took to stop once the master
-//! fell silent.
+//! `qolo-can-drives`: simulated wheel drives on a real SocketCAN interface, without the mesh:
+//! the other end of `qolo-can-exercise` in the vcan test (tests/uml/). Steps the drives in
+//! real time at 400 Hz and writes what the bus showed them as JSON lines: every SYNC
+//! interval, targets, state changes, and how long they took to stop once the master fell
+//! silent.
+//!
+//! CiA 402: one [`Drive`] per `--nodes` entry, at factory defaults but for the RPDO1 deadline
+//! (0x1400:5) Qolo's drives are commissioned with (`--timeout-ms`; 0: none, a factory drive).
+//! Yamaha JW: the left and right drive (`--nodes` does not apply).
 
 use clap::Parser;
+use qolo_cia402_drive::{Drive, PowerState, WheelModel};
 use qolo_config::{CanProfile, MotorConfig, SimConfig};
-use qolo_sim::drive::WheelDrive;
+use qolo_sim::drive::{rpdo_deadline_ms, WheelDrive};
 use qolo_wheelbus::socketcan_bus::SocketCanBus;
 use qolo_wheelbus::{cia402, yamaha_jw, CanBus, CanFrame, Received};
 use std::io::Write;
@@ -28,13 +33,115 @@ struct Cli {
     /// Event log (JSON lines).
     #[arg(long)]
     out: std::path::PathBuf,
-    /// When this file appears, the left drive faults (once).
+    /// When this file appears, the first drive (left) faults (once).
     #[arg(long)]
     fault_trigger: Option<std::path::PathBuf>,
-    /// The drives stop when the master's RPDOs and SYNC are silent this long [ms]
-    /// (sim.drive_timeout_ms).
+    /// CiA 402: while enabled, a drive stops when no RPDO1 came for this long [ms]: its RPDO1
+    /// event timer 0x1400:5 (sim.drive_timeout_ms). 0: no deadline, a factory drive.
     #[arg(long, default_value_t = 50.0)]
     timeout_ms: f64,
+    /// CiA 402 node ids of the drives, comma-separated (1..=127).
+    #[arg(long, value_delimiter = ',', default_value = "1,2", value_parser = clap::value_parser!(u8).range(1..=127))]
+    nodes: Vec<u8>,
+    /// CiA 402: SDO downloads to INDEX:SUB (e.g. 0x6085:0) are refused with 0x06090030, to
+    /// test how a master handles a refused configuration.
+    #[arg(long, value_parser = parse_object)]
+    abort: Option<(u16, u8)>,
+    /// Only this node refuses `--abort` (default: every drive).
+    #[arg(long, requires = "abort")]
+    abort_node: Option<u8>,
+}
+
+/// `INDEX:SUB`, each decimal or 0x-hex.
+fn parse_object(s: &str) -> Result<(u16, u8), String> {
+    let num = |t: &str| -> Result<u32, String> {
+        let t = t.trim();
+        match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
+            Some(h) => u32::from_str_radix(h, 16),
+            None => t.parse(),
+        }
+        .map_err(|e| format!("{t:?}: {e}"))
+    };
+    let (i, sub) = s
+        .split_once(':')
+        .ok_or_else(|| format!("{s:?}: expected INDEX:SUB, e.g. 0x6085:0"))?;
+    let index = u16::try_from(num(i)?).map_err(|_| format!("{i:?}: index over 0xFFFF"))?;
+    let sub = u8::try_from(num(sub)?).map_err(|_| format!("{sub:?}: sub-index over 0xFF"))?;
+    Ok((index, sub))
+}
+
+/// One simulated drive of either profile.
+enum Wheel {
+    /// A CiA 402 drive.
+    Cia402(Box<Drive>),
+    /// A Yamaha JW drive (through the plant's wrapper).
+    Jw(WheelDrive),
+}
+
+impl Wheel {
+    fn on_frame(
+        &mut self,
+        f: &CanFrame,
+        now_ns: u64,
+        motor: &MotorConfig,
+        out: &mut Vec<CanFrame>,
+    ) {
+        match self {
+            Wheel::Cia402(d) => d.on_frame(f, now_ns, out),
+            Wheel::Jw(d) => d.on_frame(f, now_ns, motor, out),
+        }
+    }
+
+    fn step(
+        &mut self,
+        dt_s: f64,
+        now_ns: u64,
+        sim: &SimConfig,
+        motor: &MotorConfig,
+        out: &mut Vec<CanFrame>,
+    ) {
+        match self {
+            Wheel::Cia402(d) => d.step(dt_s, now_ns, false, out),
+            Wheel::Jw(d) => d.step(dt_s, now_ns, false, sim, motor, out),
+        }
+    }
+
+    fn engaged(&self) -> bool {
+        match self {
+            Wheel::Cia402(d) => d.state() == PowerState::OperationEnabled,
+            Wheel::Jw(d) => d.engaged(),
+        }
+    }
+
+    fn timed_out(&self) -> bool {
+        match self {
+            Wheel::Cia402(d) => d.timed_out(),
+            Wheel::Jw(d) => d.timed_out(),
+        }
+    }
+
+    fn speed_mps(&self) -> f64 {
+        match self {
+            Wheel::Cia402(d) => d.speed_mps(),
+            Wheel::Jw(d) => d.speed_mps(),
+        }
+    }
+
+    fn heartbeat_age_ms(&self, now_ns: u64) -> Option<f64> {
+        match self {
+            Wheel::Cia402(d) => d
+                .last_master_heartbeat_ns()
+                .map(|t| now_ns.saturating_sub(t) as f64 * 1e-6),
+            Wheel::Jw(d) => d.heartbeat_age_ms(now_ns),
+        }
+    }
+
+    fn inject_fault(&mut self) {
+        match self {
+            Wheel::Cia402(d) => d.inject_fault(),
+            Wheel::Jw(d) => d.inject_fault(),
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -68,7 +175,30 @@ fn run(cli: &Cli) -> Result<(), String> {
     let mut log = |line: String| {
         let _ = writeln!(out, "{line}");
     };
-    let mut drives = [WheelDrive::new(&motor, 0), WheelDrive::new(&motor, 1)];
+    let mut drives: Vec<Wheel> = match cli.profile {
+        CanProfile::Cia402 => cli
+            .nodes
+            .iter()
+            .map(|&node| {
+                let mut d = Drive::new(node, WheelModel::QOLO).with_master_node(motor.master_node);
+                d.set_tau_s(sim.drive_tau_s);
+                d.set_brake_decel_mps2(sim.brake_decel_mps2);
+                d.commission_rpdo_deadline_ms(rpdo_deadline_ms(cli.timeout_ms));
+                if let Some((index, sub)) = cli.abort {
+                    if cli.abort_node.is_none_or(|n| n == node) {
+                        d.refuse_download(index, sub);
+                    }
+                }
+                Wheel::Cia402(Box::new(d))
+            })
+            .collect(),
+        CanProfile::YamahaJw => (0..2)
+            .map(|i| Wheel::Jw(WheelDrive::new(&motor, i)))
+            .collect(),
+    };
+    // CiA 402 targets are logged per node from the drive's own 0x60FF, whatever the PDO
+    // mapping that brought them
+    let mut last_target: Vec<Option<i64>> = vec![None; drives.len()];
     let start = Instant::now();
     let period = Duration::from_micros(2500);
     let mut deadline = start;
@@ -81,10 +211,10 @@ fn run(cli: &Cli) -> Result<(), String> {
     let mut last_master_ns: Option<u64> = None;
     let mut answers: Vec<CanFrame> = Vec::with_capacity(64);
     let mut faulted = false;
-    let mut engaged = [false; 2];
-    let mut timed_out = [false; 2];
-    let mut stopped_after_timeout = [false; 2];
-    let mut last_targets = std::collections::HashMap::new();
+    let mut engaged = vec![false; drives.len()];
+    let mut timed_out = vec![false; drives.len()];
+    let mut stopped_after_timeout = vec![false; drives.len()];
+    let mut last_jw_command = None;
     let mut send_errors = 0u64;
     loop {
         let now = Instant::now();
@@ -125,26 +255,27 @@ fn run(cli: &Cli) -> Result<(), String> {
                 }
                 last_master_heartbeat = stamp.or(last_master_heartbeat);
             }
-            let targets = match (cia402::decode(&f), yamaha_jw::decode(&f)) {
-                (Some(cia402::Message::Rpdo1 { node, target, .. }), _) => {
-                    Some((i64::from(node), i64::from(target)))
-                }
-                (_, Some(yamaha_jw::Message::Command { left, right })) => {
-                    Some((i64::from(left), i64::from(right)))
-                }
-                _ => None,
-            };
-            if let Some((a, b)) = targets {
-                // per node (CiA 402: a is the node) or per command (JW: left, right)
-                let key = if f.extended { 0 } else { a };
-                if last_targets.insert(key, (a, b)) != Some((a, b)) {
+            if let Some(yamaha_jw::Message::Command { left, right }) = yamaha_jw::decode(&f) {
+                // JW: a is the left, b the right command
+                let (a, b) = (i64::from(left), i64::from(right));
+                if last_jw_command.replace((a, b)) != Some((a, b)) {
                     log(format!(
                         r#"{{"t_s":{t_s:.4},"event":"target","a":{a},"b":{b}}}"#
                     ));
                 }
             }
-            for d in drives.iter_mut() {
+            for (d, last) in drives.iter_mut().zip(last_target.iter_mut()) {
                 d.on_frame(&f, now_ns, &motor, &mut answers);
+                if let Wheel::Cia402(d) = d {
+                    // CiA 402: a is the node, b its target velocity
+                    let b = i64::from(d.target_units());
+                    let a = d.node();
+                    if last.replace(b) != Some(b) {
+                        log(format!(
+                            r#"{{"t_s":{t_s:.4},"event":"target","a":{a},"b":{b}}}"#
+                        ));
+                    }
+                }
             }
         }
         if !faulted && cli.fault_trigger.as_ref().is_some_and(|p| p.exists()) {
@@ -163,7 +294,7 @@ fn run(cli: &Cli) -> Result<(), String> {
         };
         last_ns = now_ns;
         for (i, d) in drives.iter_mut().enumerate() {
-            d.step(dt_s.min(0.01), now_ns, false, &sim, &motor, &mut answers);
+            d.step(dt_s.min(0.01), now_ns, &sim, &motor, &mut answers);
             if d.engaged() != engaged[i] {
                 engaged[i] = d.engaged();
                 log(format!(
