@@ -15,6 +15,14 @@
 //! - [`wheel`]: motor velocity units to ground speed.
 //!
 //! Pure: no clock, no I/O. Time comes in as `now_ns`; frames go out into a vector.
+//!
+//! Not implemented (a drive may leave these out; the master must not need them): segmented
+//! and block SDO (aborted 0x05040001), store/restore parameters (0x1010/0x1011; the plant's
+//! [`Drive::commission`] stands for stored values), dummy mapping, RTR, the SYNC counter and
+//! SYNC start value (0x1800:6), the error history (0x1003), LSS, bus-off, the shutdown and
+//! disable operation option codes (0x605B/0x605C: transitions 5, 8 and 9 let the motor coast,
+//! as their option 0 does), and the pv velocity threshold (0x606F: the velocity window 0x606D
+//! serves for both).
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 // The drive runs inside the plant's step: none of this may fail at run time.

@@ -99,8 +99,7 @@ fn signed_value(raw: u32, size: u8, signed: bool) -> i64 {
     }
 }
 
-/// The CiA 402 profile objects are the ones this drive has in the table below, and the
-/// identity it reports.
+/// What the drive reports about itself, and the profile values it is delivered with.
 pub mod identity {
     /// Device type: profile 402 (0x0192), servo drive (0x02 in bits 16-23).
     pub const DEVICE_TYPE: u32 = 0x0002_0192;

@@ -778,8 +778,11 @@ fn rpdos_only_when_operational_synchronous_ones_at_the_sync() {
     assert_eq!(b.d.state(), PowerState::SwitchedOn, "type 1: at the SYNC");
     // the wrong length: ignored, EMCY once; the right one clears it
     assert_eq!(b.tx(0x201, &[0x0F]), [emcy(0x8210, 0x11)]);
-    assert!(b.tx(0x201, &[0x0F]).is_empty());
-    assert_eq!(b.tx(0x201, &[0x0F, 0x00, 0x00]), [emcy(0x8210, 0x11)][..0]);
+    assert!(b.tx(0x201, &[0x0F]).is_empty(), "signalled already");
+    assert!(
+        b.tx(0x201, &[0x0F, 0x00, 0x00]).is_empty(),
+        "signalled already"
+    );
     b.tx(0x080, &[]);
     assert_eq!(b.d.state(), PowerState::SwitchedOn);
     assert_eq!(b.tx(0x201, &[0x07, 0x00]), [emcy(0x0000, 0x00)]);
