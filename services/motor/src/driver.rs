@@ -9,6 +9,8 @@ use qolo_msg::{DriveCommand, WheelState};
 use qolo_wheelbus::errframe::{self, BusLevel};
 use qolo_wheelbus::{BusError, CanFrame, FrameBuf, Received};
 
+/// A wheel measured slower than this is at rest [m/s].
+const AT_REST_MPS: f64 = 0.01;
 /// A frame carrying one of our own ids keeps `spoofing` set this long [ns].
 const SPOOF_HOLD_NS: u64 = 1_000_000_000;
 
@@ -35,6 +37,8 @@ pub struct Driver {
     bus_held: BusLevel,
     made: FrameBuf,
     frames: FrameBuf,
+    /// Leaving: a wheel was still measured turning last cycle.
+    rolling: bool,
 }
 
 impl Driver {
@@ -61,6 +65,7 @@ impl Driver {
             bus_held: BusLevel::Active,
             made: FrameBuf::default(),
             frames: FrameBuf::default(),
+            rolling: false,
         }
     }
 
@@ -149,8 +154,15 @@ impl Driver {
     /// wheels ramp to zero with the drives enabled, then the drives are disabled and let go
     /// of. True once nothing more needs sending.
     pub fn shutdown_step(&mut self, now_ns: u64) -> (&[CanFrame], bool) {
-        let sp = self.motion.shutdown_step(&self.cfg, now_ns);
-        self.cycle(&sp, true, 0, now_ns);
+        let mut sp = self.motion.shutdown_step(&self.cfg, now_ns);
+        // Disabled only once the wheels are seen at rest: a drive disabled while its wheel
+        // still turns lets it coast.
+        sp.enable |= self.rolling;
+        let ws = self.cycle(&sp, true, 0, now_ns);
+        self.rolling = ws
+            .wheel
+            .iter()
+            .any(|w| !w.stale && w.measured_mps.abs() > AT_REST_MPS);
         (self.frames.as_slice(), self.master.released())
     }
 
