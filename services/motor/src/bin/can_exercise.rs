@@ -222,8 +222,8 @@ fn run(cli: &Cli) -> Result<(), String> {
             driver.receive(&rx, now_ns);
         }
         let (frames, done) = driver.shutdown_step(now_ns);
-        for f in frames.to_vec() {
-            let _ = bus.send(&f);
+        for f in frames {
+            let _ = bus.send(f);
         }
         let t_s = start.elapsed().as_secs_f64();
         if done {
