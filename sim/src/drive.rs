@@ -54,6 +54,14 @@ pub fn rpdo_deadline_ms(timeout_ms: f64) -> u16 {
 pub fn commission(d: &mut Drive, sim: &SimConfig) {
     d.set_tau_s(sim.drive_tau_s);
     d.set_brake_decel_mps2(sim.brake_decel_mps2);
+    // A drive that faults or loses its master stops as hard as it can (0x605E 3: on its
+    // current limit), not on the master's gentler quick stop ramp: the plant's
+    // `drive_quick_stop_mps2`.
+    d.set_params(qolo_cia402_drive::Params {
+        current_limit_decel_mps2: sim.drive_quick_stop_mps2,
+        ..*d.params()
+    });
+    let _ = d.commission(qolo_cia402_drive::od::index::FAULT_REACTION_OPTION, 0, 3);
     d.commission_rpdo_deadline_ms(rpdo_deadline_ms(sim.drive_timeout_ms));
     let units = d.model().mps_to_units(sim.drive_quick_stop_mps2).round();
     if units >= 1.0 && units <= f64::from(u32::MAX) {

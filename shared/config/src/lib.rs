@@ -660,7 +660,8 @@ pub struct SimConfig {
     pub drive_tau_s: f64,
     /// A drive stops by itself when the master is silent this long [ms].
     pub drive_timeout_ms: f64,
-    /// Deceleration of a drive's own quick stop [m/s^2].
+    /// Deceleration of a drive's own stop when it faults or loses its master (its fault
+    /// reaction, on its current limit) [m/s^2].
     pub drive_quick_stop_mps2: f64,
     /// Brakes engage when the release line is not refreshed within this time [ms].
     pub brake_hold_ms: f64,
