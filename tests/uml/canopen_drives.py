@@ -255,7 +255,7 @@ class Drive:
         value = od.decode_raw(data)
         name = obj_name(index, subindex)
         if self.refuse == (index, subindex):
-            self.refused.append(self.b.t())
+            self.refused.append(round(self.b.t(), 4))
             raise SdoAbortedError(0x06090030)
         if isinstance(value, int):
             if od.min is not None and value < od.min:

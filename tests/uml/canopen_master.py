@@ -136,6 +136,7 @@ class Conformance:
             self.check(modes & 0x104, "CiA 402: 0x6502 (supported drive modes) lists pv (bit 2) or csv (bit 8)", f"0x{modes:08X}")
         except (SdoAbortedError, SdoCommunicationError) as e:
             self.check(False, "CiA 402: 0x6502 (supported drive modes) lists pv (bit 2) or csv (bit 8)", str(e))
+        self.eds_sweep()
         self.heartbeat()
         self.reset_communication()
         self.pdos()
@@ -145,6 +146,42 @@ class Conformance:
             node.state = "SWITCH ON DISABLED"
         except Exception:
             pass
+
+    def eds_sweep(self):
+        """Every object of the EDS, uploaded from the drive as delivered: there, of its data
+        type's size, and at the EDS default (but for the objects that report live values)."""
+        node = self.node
+        od = node.object_dictionary
+        live = {0x1001, 0x603F, 0x6041, 0x606C}
+        missing, size, value, write_only = [], [], [], []
+        count = 0
+        for index in od:
+            obj = od[index]
+            for v in [obj] if isinstance(obj, canopen.objectdictionary.ODVariable) else list(obj.values()):
+                name = f"0x{v.index:04X}:{v.subindex:02X}"
+                if not v.readable:
+                    write_only.append(v)
+                    continue
+                count += 1
+                try:
+                    data = node.sdo.upload(v.index, v.subindex)
+                except SdoAbortedError as e:
+                    missing.append(f"{name} (abort 0x{e.code:08X})")
+                    continue
+                except SdoCommunicationError as e:
+                    missing.append(f"{name} ({e})")
+                    continue
+                if v.data_type in canopen.objectdictionary.datatypes.NUMBER_TYPES and 8 * len(data) != len(v):
+                    size.append(f"{name}: {len(data)} bytes, the EDS says {len(v) // 8}")
+                elif v.default is not None and v.index not in live and v.decode_raw(data) != v.default:
+                    value.append(f"{name} = {v.decode_raw(data)!r}, the EDS says {v.default!r}")
+        self.check(not missing, f"EDS: every readable object of {os.path.basename(self.args.eds)} answers an SDO upload",
+                   f"{count} objects; missing: {missing}")
+        self.check(not size, "CiA 301: every object uploads with its data type's size (as the EDS declares)", f"{size}")
+        self.check(not value, f"EDS: the drive is delivered with the defaults {os.path.basename(self.args.eds)} declares", f"{value}")
+        for v in write_only[:1]:
+            self.expect_abort(lambda: node.sdo.upload(v.index, v.subindex), 0x06010001,
+                              f"CiA 301: an SDO upload of the write-only 0x{v.index:04X}:{v.subindex:02X} aborts 0x06010001")
 
     def heartbeat(self):
         node, nid = self.node, self.id

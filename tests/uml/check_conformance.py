@@ -16,7 +16,15 @@ SPEED_KEY = re.compile(r"measur|actual|speed|veloc", re.I)
 
 
 def speeds_in(event):
-    return [v for k, v in event.items() if SPEED_KEY.search(k) and isinstance(v, NUMBER) and not isinstance(v, bool)]
+    """The numbers under speed-like keys (a number, or a list of them: one per wheel)."""
+    out = []
+    for k, v in event.items():
+        if not SPEED_KEY.search(k):
+            continue
+        for x in v if isinstance(v, list) else [v]:
+            if isinstance(x, NUMBER) and not isinstance(x, bool):
+                out.append(x)
+    return out
 
 
 def master_side(res, jsonl, stderr, exit_file=None):

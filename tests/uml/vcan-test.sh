@@ -24,6 +24,10 @@ fi
 for b in qolo-can-exercise qolo-can-drives; do
   [[ -x $BIN/$b ]] || { echo "vcan-test: $BIN/$b missing: run cargo build --workspace --bins first" >&2; exit 2; }
 done
+# The conformance phases run the canopen package (python-can under it) in the guest, with the
+# host's interpreter itself: a pyenv shim does not run in the guest's bare environment.
+PY=$(python3 -c 'import sys; print(sys.executable)')
+"$PY" -c "import canopen, can" 2>/dev/null || { echo "vcan-test: $PY has no canopen: python3 -m pip install canopen" >&2; exit 2; }
 rm -rf "$WORK" && mkdir -p "$WORK"
 # The drives' timeouts (RPDO/SYNC silence, and the consumer heartbeat time the master writes
 # into them). 50 ms on the device. In the guest the master itself goes unscheduled for up to
@@ -41,12 +45,13 @@ cat > "$WORK/guestinit" <<GUEST
 #!/bin/sh
 export PATH=/usr/sbin:/usr/bin:/sbin:/bin
 export GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX,-AVX2,-AVX512F,-AVX512VL,-AVX512BW,-AVX512DQ,-AVX512CD,-AVX_Fast_Unaligned_Load,-EVEX,-FMA,-FMA4
+export PYTHONDONTWRITEBYTECODE=1
 W=$WORK
 exec > \$W/guest.log 2>&1
 mount -t proc proc /proc
 mount -t sysfs sys /sys
 M=/usr/lib/uml/modules/\$(uname -r)/kernel
-for m in net/can/can.ko net/can/can-raw.ko drivers/net/can/dev/can-dev.ko drivers/net/can/vcan.ko; do
+for m in net/can/can.ko net/can/can-raw.ko net/can/can-bcm.ko drivers/net/can/dev/can-dev.ko drivers/net/can/vcan.ko; do
   insmod \$M/\$m || echo "insmod \$m failed"
 done
 ip link add dev vcan0 type vcan && ip link set up vcan0 && echo vcan0 up
@@ -72,6 +77,8 @@ $BIN/qolo-can-exercise --consumer-ms $T --profile yamaha-jw --plan cruise --out 
 X=\$!
 sleep 3.5; kill -9 \$X; echo "master killed"
 wait \$D
+# 4-6. CANopen conformance with the canopen package (tests/uml/conformance-phases.sh).
+/bin/bash $ROOT/tests/uml/conformance-phases.sh \$W $BIN $PY $T
 echo done > \$W/guest.done
 halt -f
 GUEST
@@ -85,4 +92,7 @@ if [[ ! -f $WORK/guest.done ]]; then
   tail -20 "$WORK/guest.log" "$WORK/uml.log" >&2 || true
   exit 1
 fi
-python3 tests/uml/check.py "$WORK" "$T"
+rc=0
+python3 tests/uml/check.py "$WORK" "$T" || rc=1
+python3 tests/uml/check_conformance.py "$WORK" || rc=1
+exit $rc
