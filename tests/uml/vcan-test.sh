@@ -3,8 +3,13 @@
 # boots User-Mode Linux (the build machines' kernel has no CAN), brings up vcan0, runs
 # qolo-can-exercise (the Driver core on SocketCAN) and qolo-can-drives (the sim's drives),
 # then checks the exchange on the host with check.py. DESIGN.md section 9 has the recipe.
+# Then the CANopen conformance phases (conformance-phases.sh, checked by check_conformance.py):
+# qolo-can-exercise against drives emulated with the canopen package (canopen_drives.py), and
+# qolo-can-drives against canopen's master (canopen_master.py): code this project did not write
+# checking CiA 301/402 on both sides. conformance_selftest.py tests those scripts on the host.
 #
-#   tests/uml/vcan-test.sh [--no-install]      (needs the workspace binaries built: debug)
+#   tests/uml/vcan-test.sh [--no-install]      (needs the workspace binaries built: debug,
+#                                                and python3 with the canopen package)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 ROOT=$PWD
