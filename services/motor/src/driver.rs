@@ -2,15 +2,14 @@
 //! Frames received and `now` in, frames to send and wheel state out.
 
 use crate::gate::{Gate, Heard, Refused};
-use crate::master::{cia402::Cia402Master, yamaha_jw::JwMaster, Master};
+use crate::master::cia402::{Cia402Master, AT_REST_MPS};
+use crate::master::{yamaha_jw::JwMaster, Master};
 use crate::motion::{self, Motion, Setpoint};
 use qolo_config::{CanProfile, MotorConfig};
 use qolo_msg::{DriveCommand, WheelState};
 use qolo_wheelbus::errframe::{self, BusLevel};
 use qolo_wheelbus::{BusError, CanFrame, FrameBuf, Received};
 
-/// A wheel measured slower than this is at rest [m/s].
-const AT_REST_MPS: f64 = 0.01;
 /// A frame carrying one of our own ids keeps `spoofing` set this long [ns].
 const SPOOF_HOLD_NS: u64 = 1_000_000_000;
 
@@ -414,7 +413,7 @@ mod tests {
             assert!(lefts.len() < 1000);
         }
         assert!(
-            lefts.len() > 150,
+            lefts.len() > 120,
             "a ramp, not a jump: {} frames",
             lefts.len()
         );

@@ -125,6 +125,7 @@ fn run(
     let mut last_flush = now_ns();
     let mut refused_logged = (0u32, 0u32);
     let mut refused_logged_at = 0u64;
+    let mut failure = None;
     tracing::info!(profile = ?cfg.motor.profile, "motor running");
     while mesh.running() {
         let now = now_ns();
@@ -213,7 +214,12 @@ fn run(
             tracing::error!("{report}");
         }
         let sent = now_ns();
-        wheels_tx.publish_quiet(state, sent)?;
+        // A failed publish ends the loop, not the process: the wheels are still brought to
+        // rest and the drives disabled below.
+        if let Err(e) = wheels_tx.publish_quiet(state, sent) {
+            failure = Some(e);
+            break;
+        }
         if let Some(c) =
             cmd.filter(|c| c.header.origin_ns != 0 && c.header.origin_ns != measured_origin)
         {
@@ -238,18 +244,23 @@ fn run(
         }
         heartbeat.maybe_send(now_ns(), 1, &mut stats);
     }
-    leave(&mut driver, bus.as_mut(), candump.as_mut(), period);
+    let limit_ns = (qolo_motor::motion::leave_limit_s(&cfg.motor) * 1e9) as u64;
+    leave(
+        &mut driver,
+        bus.as_mut(),
+        candump.as_mut(),
+        period,
+        limit_ns,
+    );
     if let Some(e) = candump.as_mut().and_then(|d| d.flush()) {
         tracing::error!("candump trace incomplete: {e}");
     }
     tracing::info!("motor stopped");
-    Ok(())
+    match failure {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
 }
-
-/// The longest a clean exit waits for the wheels to stop and the drives to be let go of [ns]:
-/// the ramp from the top speed (1.5 m/s at 1 m/s^2), and some; within the 3 s that `qolo up`
-/// and systemd (TimeoutStopSec) give before they kill.
-const LEAVE_LIMIT_NS: u64 = 2_500_000_000;
 
 /// Leaving: the wheels ramp to zero in real time with the drives enabled, then the drives are
 /// disabled and let go of, so that none waits for its own timeout to stop.
@@ -258,6 +269,7 @@ fn leave<W: std::io::Write>(
     bus: &mut dyn CanBus,
     mut candump: Option<&mut Candump<W>>,
     period: u64,
+    limit_ns: u64,
 ) {
     let start = now_ns();
     let mut next = start;
@@ -290,7 +302,7 @@ fn leave<W: std::io::Write>(
             tracing::info!("wheels stopped and drives disabled");
             return;
         }
-        if now.saturating_sub(start) > LEAVE_LIMIT_NS {
+        if now.saturating_sub(start) > limit_ns {
             tracing::warn!("leaving before the drives confirmed they are disabled: they stop on their own timeout");
             return;
         }

@@ -5,6 +5,13 @@ use crate::kinematics::wheel_speeds;
 use qolo_config::MotorConfig;
 use qolo_msg::{DriveCommand, DriveMode};
 
+/// How long leaving takes at most [s]: the ramp from `v_max_mps` on the quick stop
+/// deceleration, and the drives' release; the config keeps it within the 3 s that `qolo up`
+/// and systemd (TimeoutStopSec) give a process to stop.
+pub fn leave_limit_s(cfg: &MotorConfig) -> f64 {
+    cfg.v_max_mps / cfg.quick_stop_decel_mps2 + 0.5
+}
+
 /// Longest time step a ramp takes at once [s]: a stalled process does not jump the wheels.
 const MAX_DT_S: f64 = 0.01;
 
@@ -127,11 +134,12 @@ impl Motion {
         }
     }
 
-    /// One cycle of leaving: ramp to zero on the watchdog's deceleration with the drives
-    /// enabled, then disable them. Real time passes between calls: nothing is faked.
+    /// One cycle of leaving: ramp to zero on the quick stop deceleration (the drives' own
+    /// ramp, as if they had lost us) with the drives enabled, then disable them. Real time
+    /// passes between calls: nothing is faked.
     pub fn shutdown_step(&mut self, cfg: &MotorConfig, now_ns: u64) -> Setpoint {
         let dt_s = self.dt_s(now_ns);
-        let d = cfg.watchdog_decel_mps2;
+        let d = cfg.quick_stop_decel_mps2;
         self.ramp((0.0, 0.0, d, d / cfg.half_track_m), dt_s);
         Setpoint {
             wheel_mps: self.wheels(cfg),
@@ -229,7 +237,12 @@ mod tests {
             t += P;
         }
         assert!(speeds.windows(2).all(|w| w[1] <= w[0]));
-        assert!(speeds.len() >= 200, "{} cycles", speeds.len());
+        // 0.5 m/s at 1.5 m/s^2: 0.33 s, 133 cycles
+        assert!(
+            (133..=135).contains(&speeds.len()),
+            "{} cycles",
+            speeds.len()
+        );
         assert_eq!(speeds.last(), Some(&0.0));
     }
 

@@ -445,8 +445,8 @@ fn leaving_ramps_the_wheels_to_zero_in_real_time_disables_and_releases_the_drive
         cycles += 1;
         assert!(cycles < 1000, "never done");
     }
-    // 0.5 m/s at the watchdog's 1 m/s^2: 0.5 s of frames, each a little slower
-    assert!(targets.len() >= 195, "{} frames", targets.len());
+    // 0.5 m/s at the quick stop's 1.5 m/s^2: 0.33 s of frames, each a little slower
+    assert!(targets.len() >= 130, "{} frames", targets.len());
     assert!(targets.windows(2).all(|w| w[1] <= w[0]), "{targets:?}");
     assert_eq!(targets.last(), Some(&0));
     assert!(b.drives[0].speed_mps().abs() < 0.01);
@@ -508,4 +508,34 @@ fn a_refused_configuration_is_named_and_the_drive_is_neither_enabled_nor_reset_i
     let ws = b.drive(0.0, DriveMode::Drive, 800);
     assert_eq!(b.state(1), State402::OperationEnabled);
     assert!(!ws.wheel[1].fault);
+}
+
+#[test]
+fn a_quick_stop_is_held_until_the_wheels_are_at_rest_whatever_comes_next() {
+    let mut b = Bench::new(MotorConfig::default());
+    b.drive(1.2, DriveMode::Drive, 1200);
+    b.drive(0.0, DriveMode::QuickStop, 3);
+    assert_eq!(b.states(), [State402::QuickStopActive; 2]);
+    // motion off at once, the wheels still at speed: no disable voltage (power off, coasting)
+    // before they are at rest
+    let mut cycles = 0;
+    while b.state(0) == State402::QuickStopActive {
+        let rolling = b.drives[0].speed_mps().abs() > 0.02;
+        b.drive(0.0, DriveMode::Disabled, 1);
+        if rolling {
+            assert_eq!(
+                b.controlwords(),
+                [cw::QUICK_STOP; 2],
+                "at {:.3} m/s",
+                b.drives[0].speed_mps()
+            );
+        }
+        cycles += 1;
+        assert!(cycles < 1000, "never left quick stop");
+    }
+    // 1.2 m/s at 1.5 m/s^2 is 0.8 s
+    assert!(cycles > 250, "{cycles} cycles");
+    assert!(b.drives[0].speed_mps().abs() <= 0.011);
+    // RPDO2 of the factory set (controlword and mode) is off: no second way in
+    assert_eq!(b.od(0, object::RPDO_COMM + 1, 1).map(|v| v >> 31), Some(1));
 }

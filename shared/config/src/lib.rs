@@ -1107,6 +1107,18 @@ impl Config {
             5.0,
         );
         c.range("motor.v_max_mps", o.v_max_mps, 0.1, 3.0);
+        // Leaving ramps from the top speed on the quick stop ramp, within the 3 s a process is
+        // given to stop (qolo up, systemd TimeoutStopSec).
+        let leave_s = o.v_max_mps / o.quick_stop_decel_mps2;
+        if leave_s.is_finite() && leave_s > 2.0 {
+            c.fail(
+                "motor.v_max_mps",
+                format!(
+                    "= {} at motor.quick_stop_decel_mps2 = {} takes {leave_s:.1} s to stop; at most 2 s, or a stopping motor process is killed before its wheels are at rest",
+                    o.v_max_mps, o.quick_stop_decel_mps2
+                ),
+            );
+        }
         if o.v_max_mps.is_finite() && f.v_max_mps.is_finite() && o.v_max_mps < f.v_max_mps {
             c.fail(
                 "motor.v_max_mps",

@@ -27,14 +27,15 @@ const NMT_RETRY_NS: u64 = 500_000_000;
 /// A drive unheard this long while we leave is gone already (its bus or the sim stopped)
 /// [ns].
 const SILENT_ON_LEAVING_NS: u64 = 100_000_000;
+/// A wheel measured slower than this is at rest [m/s].
+pub const AT_REST_MPS: f64 = 0.01;
 /// Bytes of the TPDO1 the plan maps: statusword (16 bits) and velocity actual (32 bits).
 const TPDO1_LEN: u8 = 6;
 
 /// One step of the start-up configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Step {
-    /// SDO download of `size` bytes. `optional`: an abort saying the object or sub-index does
-    /// not exist is fine (a drive with fewer TPDOs has none of it to switch off).
+    /// SDO download of `size` bytes.
     Write {
         /// Object index.
         index: u16,
@@ -44,10 +45,10 @@ pub enum Step {
         value: u32,
         /// Bytes (1, 2 or 4).
         size: u8,
-        /// A missing object is no refusal.
-        optional: bool,
+        /// Which aborts are no refusal.
+        tolerate: Tolerate,
     },
-    /// SDO upload whose value must be `value`.
+    /// SDO upload whose value, of the bits in `mask`, must be `value`.
     Verify {
         /// Object index.
         index: u16,
@@ -55,7 +56,21 @@ pub enum Step {
         sub: u8,
         /// The value expected.
         value: u32,
+        /// The bits compared.
+        mask: u32,
     },
+}
+
+/// Which aborts of a write are no refusal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tolerate {
+    /// None: the drive must take the value.
+    Nothing,
+    /// The object or sub-index does not exist: a drive with fewer PDOs has none to switch off.
+    Missing,
+    /// Missing, or the value refused: a TPDO we cannot switch off only costs bus load (its
+    /// frames are rejected), where an RPDO left on would be a way in.
+    MissingOrRefused,
 }
 
 impl Step {
@@ -67,7 +82,11 @@ impl Step {
 }
 
 /// Steps of the start-up configuration.
-pub const PLAN_LEN: usize = 34;
+pub const PLAN_LEN: usize = 38;
+
+/// COB-ID bit 30: no RTR allowed on this PDO; many drives keep it fixed at 1, so read-backs
+/// of a COB-ID ignore it.
+const COB_ID_NO_RTR: u32 = 0x4000_0000;
 
 /// The start-up configuration of drive `node`, from the config.
 pub fn plan(c: &MotorConfig, node: u8) -> [Step; PLAN_LEN] {
@@ -77,16 +96,28 @@ pub fn plan(c: &MotorConfig, node: u8) -> [Step; PLAN_LEN] {
         sub,
         value,
         size,
-        optional: false,
+        tolerate: Tolerate::Nothing,
     };
-    let off = |index, value| Step::Write {
+    let off = |index, value, tolerate| Step::Write {
         index,
         sub: 1,
         value,
         size: 4,
-        optional: true,
+        tolerate,
     };
-    let v = |index, sub, value| Step::Verify { index, sub, value };
+    let v = |index, sub, value| Step::Verify {
+        index,
+        sub,
+        value,
+        mask: u32::MAX,
+    };
+    let v_cob_id = |index, value| Step::Verify {
+        index,
+        sub: 1,
+        value,
+        mask: !COB_ID_NO_RTR,
+    };
+    let (missing, refused) = (Tolerate::Missing, Tolerate::MissingOrRefused);
     let per_s = |a_mps2: f64| to_drive_units(a_mps2, c).unsigned_abs();
     let max_rpm = (f64::from(to_drive_units(c.v_max_mps, c)) * c.rpm_per_unit)
         .abs()
@@ -121,10 +152,15 @@ pub fn plan(c: &MotorConfig, node: u8) -> [Step; PLAN_LEN] {
         w(tm, 0, 2, 1),
         w(tc, 2, u32::from(pdo::SYNC_EVERY), 1),
         w(tc, 1, tpdo1_id, 4),
-        // TPDO2-4 of the predefined connection set: off, the bus carries only what we read
-        off(tc + 1, invalid | (0x280 + n)),
-        off(tc + 2, invalid | (0x380 + n)),
-        off(tc + 3, invalid | (0x480 + n)),
+        // RPDO2-4 of the predefined connection set off: no other way into the drive (RPDO2
+        // carries controlword and mode)
+        off(rc + 1, invalid | (0x300 + n), missing),
+        off(rc + 2, invalid | (0x400 + n), missing),
+        off(rc + 3, invalid | (0x500 + n), missing),
+        // TPDO2-4 off: the bus carries only what we read
+        off(tc + 1, invalid | (0x280 + n), refused),
+        off(tc + 2, invalid | (0x380 + n), refused),
+        off(tc + 3, invalid | (0x480 + n), refused),
         w(
             object::MODE_OF_OPERATION,
             0,
@@ -154,12 +190,15 @@ pub fn plan(c: &MotorConfig, node: u8) -> [Step; PLAN_LEN] {
         ),
         // 6: stop on the quick stop ramp and stay in QUICK STOP ACTIVE
         w(object::QUICK_STOP_OPTION, 0, 6, 2),
+        // 1: a lost master (our heartbeat gone) is a fault, and the drive stops on its fault
+        // reaction; CiA 402 allows "no action" here, which no Qolo drive may have
+        w(object::ABORT_CONNECTION_OPTION, 0, 1, 2),
         w(object::MAX_MOTOR_SPEED, 0, max_rpm, 4),
-        v(rc, 1, rpdo1_id),
+        v_cob_id(rc, rpdo1_id),
         v(rm, 0, 2),
         v(rm, 1, control),
         v(rm, 2, target),
-        v(tc, 1, tpdo1_id),
+        v_cob_id(tc, tpdo1_id),
         v(tm, 0, 2),
         v(tm, 1, status),
         v(tm, 2, actual),
@@ -354,17 +393,23 @@ impl Link {
         };
         let outcome = match (s, command) {
             (Step::Write { .. }, sdo::DOWNLOAD_OK) => Ok(()),
-            (Step::Write { optional: true, .. }, sdo::ABORT)
-                if matches!(data, sdo::ABORT_NO_OBJECT | sdo::ABORT_NO_SUB) =>
+            (Step::Write { tolerate, .. }, sdo::ABORT)
+                if matches!(
+                    (tolerate, data),
+                    (
+                        Tolerate::Missing | Tolerate::MissingOrRefused,
+                        sdo::ABORT_NO_OBJECT | sdo::ABORT_NO_SUB
+                    ) | (Tolerate::MissingOrRefused, _)
+                ) =>
             {
                 Ok(())
             }
             (Step::Write { value, .. } | Step::Verify { value, .. }, sdo::ABORT) => {
                 Err(refusal(value, None, Some(data)))
             }
-            (Step::Verify { value, .. }, c) if sdo::is_expedited_upload(c) => {
+            (Step::Verify { value, mask, .. }, c) if sdo::is_expedited_upload(c) => {
                 let read = sdo::expedited_value(c, data);
-                if read == value {
+                if read & mask == value & mask {
                     Ok(())
                 } else {
                     Err(refusal(value, Some(read), None))
@@ -393,7 +438,7 @@ impl Link {
 
     /// The controlword that moves this drive toward enabled (or toward disabled, or into
     /// quick stop), by the transitions of the CiA 402 power state machine.
-    fn controlword(&mut self, enable: bool, quick_stop: bool) -> u16 {
+    fn controlword(&mut self, enable: bool, quick_stop: bool, at_rest: bool) -> u16 {
         let reset_was = self.reset_bit;
         self.reset_bit = false;
         match self.state {
@@ -411,8 +456,10 @@ impl Link {
             Some(State402::OperationEnabled | State402::QuickStopActive) if quick_stop => {
                 cw::QUICK_STOP
             }
-            // Out of QUICK STOP ACTIVE only by disable voltage (transition 12); enabling again
-            // goes the whole way round.
+            // Out of QUICK STOP ACTIVE only by disable voltage (transition 12), and only with
+            // the wheel at rest: it switches the power off, and a turning wheel would coast.
+            // Enabling again goes the whole way round.
+            Some(State402::QuickStopActive) if !at_rest => cw::QUICK_STOP,
             Some(State402::QuickStopActive) => cw::DISABLE_VOLTAGE,
             _ if !enable || quick_stop => cw::SHUTDOWN,
             Some(State402::SwitchOnDisabled) => cw::SHUTDOWN,
@@ -442,14 +489,18 @@ impl Link {
                 };
                 if self.sent_ns.is_some() && tries + 1 >= SDO_TRIES {
                     let (index, sub) = s.object();
-                    self.failed = Some(Refusal {
+                    let r = Refusal {
                         index,
                         sub,
                         value: 0,
                         read: None,
                         code: Some(sdo::ABORT_TIMEOUT),
-                    });
-                    self.reported = false;
+                    };
+                    // told once, not at every reset that follows
+                    if self.failed != Some(r) {
+                        self.failed = Some(r);
+                        self.reported = false;
+                    }
                     self.restart(now_ns);
                     return;
                 }
@@ -598,7 +649,8 @@ impl Master for Cia402Master {
         if f.len != TPDO1_LEN {
             let tpdo1_of = |l: &&mut Link| f.id == cia402::TPDO1_BASE + u32::from(l.node);
             if let Some(l) = self.links.iter_mut().find(tpdo1_of) {
-                if l.tpdo1_len.is_none() {
+                // a drive not yet configured sends its factory TPDO1: no news
+                if l.running() && l.tpdo1_len.is_none() {
                     l.tpdo1_len = Some(f.len);
                 }
                 return false;
@@ -690,14 +742,19 @@ impl Master for Cia402Master {
                 link.leave(now_ns);
             }
             link.supervise(frames, now_ns, lost_ns);
-            let control = link.controlword(sp.enable, sp.quick_stop);
+            let at_rest = link
+                .last_feedback_ns
+                .is_some_and(|t| now_ns.saturating_sub(t) <= stale_ns)
+                && from_drive_units(link.actual_units, c).abs() <= AT_REST_MPS;
+            let control = link.controlword(sp.enable, sp.quick_stop, at_rest);
             let target =
                 if link.state == Some(State402::OperationEnabled) && sp.enable && !sp.quick_stop {
                     to_drive_units(speed, c)
                 } else {
                     0
                 };
-            if link.phase == Phase::Run {
+            // and while it is released: a drive watching its RPDO deadline keeps hearing us
+            if link.running() {
                 frames.push(cia402::rpdo1(link.node, control, target));
             }
             let stale = link
@@ -798,7 +855,9 @@ mod tests {
                         }
                     }
                 }
-                Step::Verify { index, sub, value } => {
+                Step::Verify {
+                    index, sub, value, ..
+                } => {
                     if let Some(w) = written.get(&(index, sub)) {
                         assert_eq!(*w, value, "{index:#x}:{sub} read back");
                     }
@@ -815,6 +874,13 @@ mod tests {
         assert_eq!(written[&(0x1400, 1)], 0x202);
         assert_eq!(written[&(0x1800, 1)], 0x182);
         assert_eq!(written[&(0x1801, 1)], 0x8000_0282);
+        assert_eq!(
+            written[&(0x1401, 1)],
+            0x8000_0302,
+            "RPDO2 (controlword, mode) off"
+        );
+        assert_eq!(written[&(0x1403, 1)], 0x8000_0502);
+        assert_eq!(written[&(object::ABORT_CONNECTION_OPTION, 0)], 1);
         // max motor speed: 1.5 m/s on the original wheels is 1191 motor rpm
         assert_eq!(written[&(object::MAX_MOTOR_SPEED, 0)], 1191);
     }
