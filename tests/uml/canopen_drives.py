@@ -827,12 +827,14 @@ class Bench:
         for n, d in self.drives.items():
             # consumer heartbeat: a timeout while the master was still sending, or while the
             # drive was enabled, is the master's (or the bus's) failure
+            bad = []
             for to in d.consumer_timeouts:
-                alive = t_last is not None and t_last > to["t"] + 0.01
-                to["master_alive_after"] = alive
-                bad = alive or to["state"] in (OE, QSA)
-                check(not bad, f"CiA 301 heartbeat (d): drive {n}'s consumer-heartbeat timeout did not fire while the master ran or the drive was enabled",
-                      f"fired at {to['t']:.3f} s after {to['gap_ms']} ms, drive in {to['state']}, master {'still sending' if alive else 'gone'}")
+                to["master_alive_after"] = t_last is not None and t_last > to["t"] + 0.01
+                if to["master_alive_after"] or to["state"] in (OE, QSA):
+                    bad.append(to)
+            check(not bad, f"CiA 301 heartbeat (d): drive {n}'s consumer-heartbeat timeout did not fire while the master ran or the drive was enabled",
+                  "; ".join(f"fired at {to['t']:.3f} s after {to['gap_ms']} ms, drive in {to['state']}, master "
+                            f"{'still sending' if to['master_alive_after'] else 'gone'}" for to in d.consumer_timeouts) or "never fired")
             if scenario == "full":
                 started = [s for s in d.states if s[1] == OE]
                 check(started, f"CiA 402 (b): drive {n} reached OPERATION ENABLED",
@@ -852,14 +854,16 @@ class Bench:
                           f"state at the master's last frame: {end_state}, at the end: {d.s402}")
                     before = [v for t, v in d.targets if t <= self.t_term]
                     v0 = before[-1] if before else 0
-                    t_off = next((s[0] for s in d.states if s[0] > self.t_term and s[1] != OE), None)
+                    enabled_at_term = d.state_at(self.t_term) == OE
+                    t_off = next((s[0] for s in d.states if s[0] > self.t_term and s[1] != OE), None) if enabled_at_term else None
                     after = [v for t, v in d.targets if t > self.t_term and (t_off is None or t <= t_off)]
                     seq = [v0] + after
                     steps = [abs(b - a) for a, b in zip(seq, seq[1:])]
                     ok = v0 != 0 and seq[-1] == 0 and len(after) >= 3 and max(steps, default=0) <= 0.25 * abs(v0)
                     check(ok, f"CiA 402 (d): after SIGTERM the targets to drive {n} ramp down to 0 before it is disabled",
                           f"target at SIGTERM {v0}, then {len(after)} changes, largest step {max(steps, default=0)}, last {seq[-1]}"
-                          + (f"; left OPERATION ENABLED at {t_off:.3f} s" if t_off else ""))
+                          + (f"; left OPERATION ENABLED at {t_off:.3f} s" if t_off else "")
+                          + ("" if enabled_at_term else f"; in {d.state_at(self.t_term)} at SIGTERM"))
             if scenario == "abort" and d.refuse:
                 check(d.refused, f"(f) setup: the master wrote {obj_name(*d.refuse)} to drive {n}, which refused it (abort 0x06090030)",
                       f"refused at {d.refused[:5]}")
