@@ -7,10 +7,10 @@ qolo_mesh::count_allocations!();
 use clap::Parser;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub, Sub};
-use qolo_motor::candump::Candump;
-use qolo_motor::socketcan_bus::SocketCanBus;
 use qolo_motor::{BusError, CanBus, CanFrame, Driver, Received};
 use qolo_msg::{node, CanToDrives, CanToMaster, DriveCommand, Header, SimCanFrame, WheelState};
+use qolo_wheelbus::candump::Candump;
+use qolo_wheelbus::socketcan_bus::SocketCanBus;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -125,6 +125,7 @@ fn run(
     let mut last_flush = now_ns();
     let mut refused_logged = (0u32, 0u32);
     let mut refused_logged_at = 0u64;
+    let mut failure = None;
     tracing::info!(profile = ?cfg.motor.profile, "motor running");
     while mesh.running() {
         let now = now_ns();
@@ -190,6 +191,7 @@ fn run(
             }
         }
         let (frames, mut state) = driver.step(cmd.as_ref(), start);
+        // `frames` borrows the driver: its reports are read after the sends below.
         state.refused_commands = forged.saturating_add(replayed);
         let mut results = [const { Ok::<(), BusError>(()) }; 12];
         for (f, r) in frames.iter().zip(results.iter_mut()) {
@@ -208,8 +210,16 @@ fn run(
             }
             driver.sent(r);
         }
+        while let Some(report) = driver.take_report() {
+            tracing::error!("{report}");
+        }
         let sent = now_ns();
-        wheels_tx.publish_quiet(state, sent)?;
+        // A failed publish ends the loop, not the process: the wheels are still brought to
+        // rest and the drives disabled below.
+        if let Err(e) = wheels_tx.publish_quiet(state, sent) {
+            failure = Some(e);
+            break;
+        }
         if let Some(c) =
             cmd.filter(|c| c.header.origin_ns != 0 && c.header.origin_ns != measured_origin)
         {
@@ -234,14 +244,69 @@ fn run(
         }
         heartbeat.maybe_send(now_ns(), 1, &mut stats);
     }
-    // Leaving: command zero and disable, so the drives do not wait for their bus timeout.
-    let (frames, _) = driver.step(None, now_ns() + 1_000_000_000);
-    for f in frames {
-        let _ = bus.send(f);
-    }
+    let limit_ns = (qolo_motor::motion::leave_limit_s(&cfg.motor) * 1e9) as u64;
+    leave(
+        &mut driver,
+        bus.as_mut(),
+        candump.as_mut(),
+        period,
+        limit_ns,
+    );
     if let Some(e) = candump.as_mut().and_then(|d| d.flush()) {
         tracing::error!("candump trace incomplete: {e}");
     }
     tracing::info!("motor stopped");
-    Ok(())
+    match failure {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
+}
+
+/// Leaving: the wheels ramp to zero in real time with the drives enabled, then the drives are
+/// disabled and let go of, so that none waits for its own timeout to stop.
+fn leave<W: std::io::Write>(
+    driver: &mut Driver,
+    bus: &mut dyn CanBus,
+    mut candump: Option<&mut Candump<W>>,
+    period: u64,
+    limit_ns: u64,
+) {
+    let start = now_ns();
+    let mut next = start;
+    loop {
+        let now = now_ns();
+        let wall = candump.as_ref().map(|_| wall_ns()).unwrap_or(0);
+        for _ in 0..256 {
+            match bus.try_recv() {
+                Ok(Some(rx)) => {
+                    if let Some(d) = candump.as_deref_mut() {
+                        d.record(wall, &rx);
+                    }
+                    driver.receive(&rx, now);
+                }
+                _ => break,
+            }
+        }
+        let (frames, done) = driver.shutdown_step(now);
+        for f in frames {
+            if bus.send(f).is_ok() {
+                if let Some(d) = candump.as_deref_mut() {
+                    d.sent(wall, f);
+                }
+            }
+        }
+        while let Some(report) = driver.take_report() {
+            tracing::error!("{report}");
+        }
+        if done {
+            tracing::info!("wheels stopped and drives disabled");
+            return;
+        }
+        if now.saturating_sub(start) > limit_ns {
+            tracing::warn!("leaving before the drives confirmed they are disabled: they stop on their own timeout");
+            return;
+        }
+        next += period;
+        std::thread::sleep(Duration::from_nanos(next.saturating_sub(now_ns())));
+    }
 }

@@ -599,6 +599,9 @@ pub struct MotorConfig {
     pub velocity_mode: VelocityMode,
     /// Deceleration of the drives' own quick stop (0x6085) [m/s^2].
     pub quick_stop_decel_mps2: f64,
+    /// Top ground speed of either wheel [m/s]: the motor clamps every target to it and writes
+    /// it into the drives as their max motor speed (0x6080), so neither side exceeds it.
+    pub v_max_mps: f64,
     /// Period of the heartbeat we produce [ms].
     pub heartbeat_ms: f64,
     /// Consumer heartbeat time written into the drives (0x1016): they stop by themselves when
@@ -637,6 +640,7 @@ impl Default for MotorConfig {
             feedback_stale_ms: 10.0,
             velocity_mode: VelocityMode::CyclicSyncVelocity,
             quick_stop_decel_mps2: 1.5,
+            v_max_mps: 1.5,
             heartbeat_ms: 10.0,
             drive_consumer_ms: 50.0,
             drive_heartbeat_ms: 100.0,
@@ -656,7 +660,8 @@ pub struct SimConfig {
     pub drive_tau_s: f64,
     /// A drive stops by itself when the master is silent this long [ms].
     pub drive_timeout_ms: f64,
-    /// Deceleration of a drive's own quick stop [m/s^2].
+    /// Deceleration of a drive's own stop when it faults or loses its master (its fault
+    /// reaction, on its current limit) [m/s^2].
     pub drive_quick_stop_mps2: f64,
     /// Brakes engage when the release line is not refreshed within this time [ms].
     pub brake_hold_ms: f64,
@@ -1101,6 +1106,28 @@ impl Config {
             0.1,
             5.0,
         );
+        c.range("motor.v_max_mps", o.v_max_mps, 0.1, 3.0);
+        // Leaving ramps from the top speed on the quick stop ramp, within the 3 s a process is
+        // given to stop (qolo up, systemd TimeoutStopSec).
+        let leave_s = o.v_max_mps / o.quick_stop_decel_mps2;
+        if leave_s.is_finite() && leave_s > 2.0 {
+            c.fail(
+                "motor.v_max_mps",
+                format!(
+                    "= {} at motor.quick_stop_decel_mps2 = {} takes {leave_s:.1} s to stop; at most 2 s, or a stopping motor process is killed before its wheels are at rest",
+                    o.v_max_mps, o.quick_stop_decel_mps2
+                ),
+            );
+        }
+        if o.v_max_mps.is_finite() && f.v_max_mps.is_finite() && o.v_max_mps < f.v_max_mps {
+            c.fail(
+                "motor.v_max_mps",
+                format!(
+                    "= {} must be at least safety.v_max_mps = {}, or the motor would clip a speed the supervisor allows",
+                    o.v_max_mps, f.v_max_mps
+                ),
+            );
+        }
         c.range("motor.heartbeat_ms", o.heartbeat_ms, 5.0, 1000.0);
         c.range("motor.drive_consumer_ms", o.drive_consumer_ms, 10.0, 1000.0);
         c.range(
