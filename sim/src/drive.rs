@@ -10,8 +10,12 @@
 //! - [`JwDrive`] (the original Qolo wheel bus): follows the command frame, answers each with
 //!   its feedback, and stops when the master falls silent for `sim.drive_timeout_ms`.
 //!
-//! Both have a first-order speed response and brakes.
+//! Both have a first-order speed response and brakes, and carry the load the plant hands
+//! them ([`WheelDrive::set_load`]: half the total mass on each wheel, the motors' torque
+//! limit, the slope; [`qolo_cia402_drive::load`] has the model and what it leaves out).
+//! Without a load (the default) the wheels are massless and follow their drives exactly.
 
+use qolo_cia402_drive::load::{self, Load};
 use qolo_cia402_drive::{Drive, PowerState, WheelModel};
 use qolo_config::{CanProfile, MotorConfig, SimConfig};
 use qolo_wheelbus::cia402::object;
@@ -55,8 +59,9 @@ pub fn commission(d: &mut Drive, sim: &SimConfig) {
     d.set_tau_s(sim.drive_tau_s);
     d.set_brake_decel_mps2(sim.brake_decel_mps2);
     // A drive that faults or loses its master stops as hard as it can (0x605E 3: on its
-    // current limit), not on the master's gentler quick stop ramp: the plant's
-    // `drive_quick_stop_mps2`.
+    // current limit), not on the master's gentler quick stop ramp: without a load at the
+    // plant's `drive_quick_stop_mps2`; with one (`WheelDrive::set_load`) at what the torque
+    // limit gives the mass, against the slope.
     d.set_params(qolo_cia402_drive::Params {
         current_limit_decel_mps2: sim.drive_quick_stop_mps2,
         ..*d.params()
@@ -85,6 +90,8 @@ pub struct JwDrive {
     /// Rebooting until then: silent.
     boot_until_ns: Option<u64>,
     reboot_requested: bool,
+    load: Load,
+    torque_limited: bool,
 }
 
 impl JwDrive {
@@ -100,7 +107,24 @@ impl JwDrive {
             faulted: false,
             boot_until_ns: None,
             reboot_requested: false,
+            load: Load::NONE,
+            torque_limited: false,
         }
+    }
+
+    /// The wheel's load from the next step on (default [`Load::NONE`]: a massless wheel).
+    pub fn set_load(&mut self, load: Load) {
+        self.load = load;
+    }
+
+    /// The wheel's load.
+    pub fn load(&self) -> &Load {
+        &self.load
+    }
+
+    /// The motor was at its torque limit in the last step.
+    pub fn torque_limited(&self) -> bool {
+        self.torque_limited
     }
 
     fn silent(&self, now_ns: u64) -> bool {
@@ -137,7 +161,11 @@ impl JwDrive {
         }
     }
 
-    /// Advances by `dt_s` at `now_ns`.
+    /// Advances by `dt_s` at `now_ns`: the drive's own stop at `sim.drive_quick_stop_mps2`
+    /// (faulted, timed out, rebooting; an engaged brake stops at least as hard), the brake
+    /// alone, or the first-order response to the command; with a load, the motor's torque
+    /// limits what it gets (wheel radius: `motor.wheel_radius_m`) and the brake holds
+    /// against the slope.
     pub fn step(
         &mut self,
         dt_s: f64,
@@ -162,18 +190,31 @@ impl JwDrive {
             self.timed_out = true;
             self.target_raw = 0;
         }
-        self.speed_mps = if self.faulted || self.timed_out || self.silent(now_ns) {
-            approach_zero(
-                self.speed_mps,
-                stop_decel(sim.drive_quick_stop_mps2, brake_engaged, sim) * dt_s,
-            )
+        let v = self.speed_mps;
+        let r = motor.wheel_radius_m;
+        let (v1, limited) = if self.faulted || self.timed_out || self.silent(now_ns) {
+            if self.load.carries() {
+                let own = approach_zero(v, sim.drive_quick_stop_mps2.max(0.0) * dt_s);
+                let (own, limited) = self.load.powered(v, own, dt_s, r);
+                if brake_engaged {
+                    let held = self.load.unpowered(v, sim.brake_decel_mps2, dt_s);
+                    (load::braked(own, held), limited)
+                } else {
+                    (own, limited)
+                }
+            } else {
+                let a = stop_decel(sim.drive_quick_stop_mps2, brake_engaged, sim);
+                (approach_zero(v, a * dt_s), false)
+            }
         } else if brake_engaged {
-            approach_zero(self.speed_mps, sim.brake_decel_mps2 * dt_s)
+            (self.load.unpowered(v, sim.brake_decel_mps2, dt_s), false)
         } else {
-            let target = yamaha_jw::from_raw(self.target_raw, motor.wheel_radius_m);
+            let target = yamaha_jw::from_raw(self.target_raw, r);
             let k = (dt_s / sim.drive_tau_s).min(1.0);
-            self.speed_mps + k * (target - self.speed_mps)
+            self.load.powered(v, v + k * (target - v), dt_s, r)
         };
+        self.torque_limited = limited;
+        self.speed_mps = if v1.is_finite() { v1 } else { 0.0 };
     }
 }
 
@@ -214,6 +255,35 @@ impl WheelDrive {
         match self {
             WheelDrive::Cia402(d) => d.speed_mps(),
             WheelDrive::YamahaJw(d) => d.speed_mps,
+        }
+    }
+
+    /// The load from the next step on: `total_mass_kg` of device and user on the base, each
+    /// wheel carrying half of it ([`Load::half_of`]), each motor giving at most
+    /// `torque_max_nm` at its wheel, on `slope_rad` along the wheels' forward direction
+    /// (uphill ahead positive). Cheap: the plant may call it every step. A mass that is not
+    /// positive and finite is no load (massless wheels, as by default).
+    pub fn set_load(&mut self, total_mass_kg: f64, torque_max_nm: f64, slope_rad: f64) {
+        let l = Load::half_of(total_mass_kg, torque_max_nm, slope_rad);
+        match self {
+            WheelDrive::Cia402(d) => d.set_load(l),
+            WheelDrive::YamahaJw(d) => d.set_load(l),
+        }
+    }
+
+    /// The wheel's load.
+    pub fn load(&self) -> Load {
+        match self {
+            WheelDrive::Cia402(d) => *d.load(),
+            WheelDrive::YamahaJw(d) => *d.load(),
+        }
+    }
+
+    /// The wheel's motor was at its torque limit in the last step (a heavy user uphill).
+    pub fn torque_limited(&self) -> bool {
+        match self {
+            WheelDrive::Cia402(d) => d.torque_limited(),
+            WheelDrive::YamahaJw(d) => d.torque_limited(),
         }
     }
 
@@ -440,6 +510,109 @@ mod tests {
             out.last().map(|f| (f.id, f.data[0], f.data[1])),
             Some((0x081, 0x00, 0x10))
         );
+    }
+
+    /// Device 36 kg and the paper's mean user 68 kg, 40 Nm per motor.
+    const TOTAL_KG: f64 = 104.0;
+
+    #[test]
+    fn both_profiles_carry_half_the_mass_against_the_torque_limit() {
+        let s = SimConfig::default();
+        let mut out = Vec::new();
+        for profile in [CanProfile::Cia402, CanProfile::YamahaJw] {
+            let m = MotorConfig {
+                profile,
+                ..MotorConfig::default()
+            };
+            let mut d = WheelDrive::new(&m, 0);
+            booted(&mut d, &s, &m);
+            d.set_load(TOTAL_KG, 40.0, 0.0);
+            assert_eq!(d.load().mass_kg, 52.0);
+            let cap = 40.0 / (m.wheel_radius_m * 52.0);
+            let l = d.load();
+            let roll = l.rolling_mps2();
+            // a wheel spinning at 1 m/s that its drive stops (the JW drive with its master
+            // silent, the CiA 402 one disabled and coasting): no faster than the physics
+            d.set_speed_mps(1.0);
+            let mut v0 = d.speed_mps();
+            let mut peak = 0.0f64;
+            for k in 1..=400u64 {
+                d.step(
+                    0.0025,
+                    1_000_000_000 + k * 2_500_000,
+                    false,
+                    &s,
+                    &m,
+                    &mut out,
+                );
+                peak = peak.max((v0 - d.speed_mps()) / 0.0025);
+                v0 = d.speed_mps();
+            }
+            assert!(peak <= cap + roll + 1e-9, "{profile:?} {peak}");
+            // braked on 6 deg: held
+            d.set_load(TOTAL_KG, 40.0, 6f64.to_radians());
+            d.set_speed_mps(0.0);
+            for k in 1..=400u64 {
+                d.step(
+                    0.0025,
+                    2_000_000_000 + k * 2_500_000,
+                    true,
+                    &s,
+                    &m,
+                    &mut out,
+                );
+            }
+            assert_eq!(d.speed_mps(), 0.0, "{profile:?}");
+            // a load out of range is none
+            d.set_load(f64::NAN, 40.0, 0.1);
+            assert!(!d.load().carries());
+            assert!(!d.torque_limited());
+        }
+    }
+
+    #[test]
+    fn a_jw_drive_accelerates_no_faster_than_its_torque_limit_gives() {
+        let m = MotorConfig {
+            profile: CanProfile::YamahaJw,
+            ..MotorConfig::default()
+        };
+        let s = SimConfig::default();
+        let raw = yamaha_jw::to_raw(1.0, m.wheel_radius_m);
+        let run = |load: Option<(f64, f64, f64)>| {
+            let mut d = WheelDrive::new(&m, 1);
+            if let Some((kg, nm, slope)) = load {
+                d.set_load(kg, nm, slope);
+            }
+            let mut out = Vec::new();
+            let mut v = Vec::new();
+            let mut limited = false;
+            for k in 1..=400u64 {
+                let t = k * 2_500_000;
+                d.on_frame(&yamaha_jw::command(0, raw), t, &m, &mut out);
+                d.step(0.0025, t, false, &s, &m, &mut out);
+                v.push(d.speed_mps());
+                limited |= d.torque_limited();
+            }
+            (v, limited)
+        };
+        let (free, free_limited) = run(None);
+        let (loaded, limited) = run(Some((TOTAL_KG, 40.0, 0.0)));
+        let cap = 40.0 / (m.wheel_radius_m * 52.0);
+        let peak = |v: &[f64]| {
+            v.windows(2)
+                .map(|w| (w[1] - w[0]) / 0.0025)
+                .fold(v[0] / 0.0025, f64::max)
+        };
+        assert!(peak(&loaded) <= cap + 1e-9, "{}", peak(&loaded));
+        assert!(peak(&free) > 2.0 * cap, "{}", peak(&free));
+        assert!(limited && !free_limited);
+        assert!(
+            (loaded[399] - free[399]).abs() < 1e-3,
+            "the same speed in the end"
+        );
+        // 6 deg uphill with 5 Nm: it does not get there
+        let (weak, _) = run(Some((TOTAL_KG, 5.0, 6f64.to_radians())));
+        assert!(weak[399] < 0.0, "{}", weak[399]);
     }
 
     #[test]

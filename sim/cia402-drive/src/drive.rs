@@ -1,6 +1,7 @@
 //! One simulated drive: NMT slave, SDO server, PDOs, EMCY and heartbeat producer and
 //! consumer (CiA 301), power state machine and velocity modes (CiA 402), gearbox and wheel.
 
+use crate::load::{self, Load};
 use crate::od::{self, index as idx, Entry, ObjectDictionary};
 use crate::pdo::{self, Data, Mapping};
 use crate::power::{transition, Command, PowerState};
@@ -50,7 +51,9 @@ pub struct Params {
     /// Deceleration of an unpowered, unbraked wheel (rolling friction) [m/s^2].
     pub coast_decel_mps2: f64,
     /// Deceleration the motor reaches at its current limit [m/s^2]: the stops on the current
-    /// or voltage limit (0x605A 3, 4, 7, 8; 0x605E 3, 4) and the stop ramps set to 0.
+    /// or voltage limit (0x605A 3, 4, 7, 8; 0x605E 3, 4) and the stop ramps set to 0. Used
+    /// without a load or without a torque limit in it; with both, the torque limit per mass
+    /// gives it ([`Drive::current_limit_decel_mps2`]).
     pub current_limit_decel_mps2: f64,
 }
 
@@ -103,6 +106,8 @@ pub struct Drive {
     boot_pending: bool,
     next_heartbeat_ns: Option<u64>,
     speed_mps: f64,
+    load: Load,
+    torque_limited: bool,
     ramp_units: f64,
     fault_ramp: bool,
     last_controlword: u16,
@@ -138,6 +143,8 @@ impl Drive {
             boot_pending: true,
             next_heartbeat_ns: None,
             speed_mps: 0.0,
+            load: Load::NONE,
+            torque_limited: false,
             ramp_units: 0.0,
             fault_ramp: false,
             last_controlword: 0,
@@ -175,6 +182,40 @@ impl Drive {
     /// Replaces the plant parameters.
     pub fn set_params(&mut self, params: Params) {
         self.params = params;
+    }
+
+    /// Replaces the wheel's load (see [`Load`]; [`Load::NONE`], the default: a massless
+    /// wheel).
+    pub fn with_load(mut self, load: Load) -> Drive {
+        self.load = load;
+        self
+    }
+
+    /// The wheel's load: the mass on it, the motor's torque limit, the slope. The plant sets
+    /// it every step; it applies from the next [`Drive::step`] and survives reboots (it is
+    /// the world, not the drive).
+    pub fn set_load(&mut self, load: Load) {
+        self.load = load;
+    }
+
+    /// The wheel's load.
+    pub fn load(&self) -> &Load {
+        &self.load
+    }
+
+    /// Deceleration the motor reaches at its current limit [m/s^2], on level ground: with a
+    /// load that has a torque limit, torque limit / (wheel radius * mass); else
+    /// [`Params::current_limit_decel_mps2`].
+    pub fn current_limit_decel_mps2(&self) -> f64 {
+        self.load
+            .max_motor_mps2(self.model.wheel_radius_m)
+            .unwrap_or(self.params.current_limit_decel_mps2)
+    }
+
+    /// The motor was at its torque limit in the last step (statusword bit 11, internal limit
+    /// active, while powered): it could not give the velocity loop what it wanted.
+    pub fn torque_limited(&self) -> bool {
+        self.torque_limited && self.state.powered()
     }
 
     /// Time constant of the velocity loop [s].
@@ -801,7 +842,8 @@ impl Drive {
     /// Advances the drive by `dt_s` to `now_ns`: boot-up after power-on, the consumer
     /// heartbeat and RPDO deadlines, the motor and wheel, the automatic transitions, then
     /// EMCY, heartbeat and event-driven TPDOs as due. `brake_engaged`: the wheel's brake
-    /// decelerates it at least at [`Params::brake_decel_mps2`].
+    /// decelerates it at least at [`Params::brake_decel_mps2`] (with a load: holds it up to
+    /// that against the slope). The wheel moves under its [`Load`].
     pub fn step(&mut self, dt_s: f64, now_ns: u64, brake_engaged: bool, out: &mut Vec<CanFrame>) {
         self.now_ns = now_ns;
         let dt = if dt_s.is_finite() && dt_s > 0.0 {
@@ -860,7 +902,7 @@ impl Drive {
         if units > 0.0 {
             self.model.units_to_mps(units)
         } else {
-            self.params.current_limit_decel_mps2
+            self.current_limit_decel_mps2()
         }
     }
 
@@ -871,7 +913,7 @@ impl Drive {
             0 => None,
             1 | 5 => Some(self.ramp_decel(object::PROFILE_DECELERATION)),
             2 | 6 => Some(self.ramp_decel(object::QUICK_STOP_DECELERATION)),
-            _ => Some(self.params.current_limit_decel_mps2),
+            _ => Some(self.current_limit_decel_mps2()),
         }
     }
 
@@ -881,7 +923,7 @@ impl Drive {
             0 => None,
             1 => Some(self.ramp_decel(object::PROFILE_DECELERATION)),
             2 => Some(self.ramp_decel(object::QUICK_STOP_DECELERATION)),
-            _ => Some(self.params.current_limit_decel_mps2),
+            _ => Some(self.current_limit_decel_mps2()),
         }
     }
 
@@ -907,28 +949,32 @@ impl Drive {
         (self.od.get_i64(object::TARGET_VELOCITY, 0) as f64).clamp(-limit, limit)
     }
 
+    /// The wheel over `dt`: the velocity loop (OPERATION ENABLED) or the stop ramp (QUICK
+    /// STOP ACTIVE, the fault reaction) says what speed the motor wants, the load limits
+    /// what it gets (torque against mass and slope); unpowered, the wheel coasts on its
+    /// friction and rolls under the slope; an engaged brake holds it back.
     fn move_wheel(&mut self, dt: f64, brake_engaged: bool) {
         let v = self.speed_mps;
-        let coast = approach_zero(v, self.params.coast_decel_mps2.max(0.0) * dt);
-        let stop = |a: Option<f64>| match a {
-            Some(a) => approach_zero(v, a.max(0.0) * dt),
-            None => coast,
-        };
-        let driven = match self.state {
-            PowerState::OperationEnabled => self.follow(dt),
+        let stop = |a: Option<f64>| a.map(|a| approach_zero(v, a.max(0.0) * dt));
+        let wanted = match self.state {
+            PowerState::OperationEnabled => Some(self.follow(dt)),
             PowerState::QuickStopActive => stop(self.quick_stop_decel()),
             PowerState::FaultReactionActive if self.fault_ramp => stop(self.fault_decel()),
-            _ => coast,
+            _ => None,
         };
+        let (driven, limited) = match wanted {
+            Some(w) => self.load.powered(v, w, dt, self.model.wheel_radius_m),
+            None => (
+                self.load.unpowered(v, self.params.coast_decel_mps2, dt),
+                false,
+            ),
+        };
+        self.torque_limited = limited;
         let v1 = if brake_engaged {
-            let held = approach_zero(v, self.params.brake_decel_mps2.max(0.0) * dt);
-            if driven * v < 0.0 {
-                0.0
-            } else if driven.abs() <= held.abs() {
-                driven
-            } else {
-                held
-            }
+            load::braked(
+                driven,
+                self.load.unpowered(v, self.params.brake_decel_mps2, dt),
+            )
         } else {
             driven
         };
@@ -996,7 +1042,8 @@ impl Drive {
     }
 
     /// The statusword: the state's bits, 4 voltage enabled, 9 remote, 10 target reached, 11
-    /// internal limit active, 12 (pv: speed zero; csv: target velocity followed).
+    /// internal limit active (the target beyond the velocity limit, or the motor at its
+    /// torque limit), 12 (pv: speed zero; csv: target velocity followed).
     fn compute_statusword(&self) -> u16 {
         let mut sw = self.state.state_bits();
         let voltage = match self.state {
@@ -1019,6 +1066,9 @@ impl Drive {
         }
         let raw_target = self.od.get_i64(object::TARGET_VELOCITY, 0) as f64;
         if enabled && matches!(self.mode(), 3 | 9) && raw_target.abs() > self.limit_units() {
+            sw |= 1 << 11;
+        }
+        if self.torque_limited() {
             sw |= 1 << 11;
         }
         match self.mode() {

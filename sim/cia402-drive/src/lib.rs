@@ -13,6 +13,9 @@
 //!   EMCY producer, RPDOs and TPDOs from the mapping objects ([`Drive`]).
 //! - [`power`]: the power state machine.
 //! - [`wheel`]: motor velocity units to ground speed.
+//! - [`load`]: what the wheel carries and pushes against (mass, the motor's torque limit,
+//!   slope, rolling resistance), handed in by the plant ([`Drive::set_load`]); without one
+//!   the wheel is massless and follows the velocity loop exactly.
 //!
 //! Pure: no clock, no I/O. Time comes in as `now_ns`; frames go out into a vector.
 //!
@@ -37,6 +40,7 @@
 )]
 
 mod drive;
+pub mod load;
 pub mod od;
 pub mod pdo;
 pub mod power;
@@ -46,6 +50,7 @@ pub use drive::{
     Drive, Params, EMCY_COMMUNICATION, EMCY_GENERIC, EMCY_HEARTBEAT, EMCY_NO_ERROR,
     EMCY_PDO_LENGTH, EMCY_PDO_LENGTH_EXCEEDED, EMCY_RPDO_TIMEOUT,
 };
+pub use load::Load;
 pub use power::PowerState;
 pub use wheel::{WheelModel, QOLO_MAX_MOTOR_RPM};
 

@@ -1344,6 +1344,306 @@ fn commissioning_is_idempotent_and_range_checked() {
     assert_eq!(b.d.commission(0x1234, 0, 4), Err(0x0602_0000));
 }
 
+// ------------------------------------------------------------------ load: mass, torque, slope
+
+/// Device 36 kg and the paper's mean user 68 kg.
+const TOTAL_KG: f64 = 36.0 + 68.0;
+const DEG6: f64 = 6.0 * std::f64::consts::PI / 180.0;
+
+/// Torque limit / (radius * half the mass) [m/s^2].
+fn a_max(total_kg: f64, torque_nm: f64) -> f64 {
+    torque_nm / (WheelModel::QOLO.wheel_radius_m * total_kg / 2.0)
+}
+
+/// The rolling resistance's deceleration at `slope` [m/s^2].
+fn a_roll(slope: f64) -> f64 {
+    load::ROLLING_RESISTANCE * load::G_MPS2 * slope.cos()
+}
+
+/// `ms` of steps (brake released): the speed after each.
+fn trace(b: &mut Bench, ms: u64) -> Vec<f64> {
+    (0..ms * MS / P)
+        .map(|_| {
+            b.step();
+            b.d.speed_mps()
+        })
+        .collect()
+}
+
+/// The largest change of speed between steps of `v` (from `v0`), per second.
+fn peak_accel(v0: f64, v: &[f64]) -> f64 {
+    let mut last = v0;
+    let mut peak = 0.0f64;
+    for &x in v {
+        peak = peak.max((x - last).abs() / 0.0025);
+        last = x;
+    }
+    peak
+}
+
+/// The first time [s] the speed is within 1 % of `target` in `v`.
+fn reached_s(v: &[f64], target: f64) -> Option<f64> {
+    v.iter()
+        .position(|x| (x - target).abs() <= 0.01 * target.abs())
+        .map(|i| (i + 1) as f64 * 0.0025)
+}
+
+/// From rest to 1 m/s in csv with the factory ramp (12.6 m/s^2) under `load`.
+fn start_to_1mps(load: Load) -> (Vec<f64>, Vec<bool>) {
+    let mut b = Bench::new();
+    b.d.set_load(load);
+    b.enable(9);
+    b.ok(0x60FF, 0, 794, 4);
+    let mut v = Vec::new();
+    let mut limit = Vec::new();
+    for _ in 0..600 {
+        b.step();
+        v.push(b.d.speed_mps());
+        limit.push(b.d.statusword() & 0x0800 != 0);
+    }
+    (v, limit)
+}
+
+#[test]
+fn a_load_accelerates_no_faster_than_the_torque_limit_gives() {
+    let (free, free_limit) = start_to_1mps(Load::NONE);
+    let (loaded, limit) = start_to_1mps(Load::half_of(TOTAL_KG, 40.0, 0.0));
+    let cap = a_max(TOTAL_KG, 40.0);
+    assert!((cap - 5.061).abs() < 1e-3, "{cap}");
+    let peak = peak_accel(0.0, &loaded);
+    // the motor at its limit less the rolling resistance (0.147 m/s^2)
+    assert!(peak <= cap + 1e-9, "{peak}");
+    assert!((peak - (cap - a_roll(0.0))).abs() < 0.01, "{peak}");
+    let t_free = reached_s(&free, 1.0).unwrap();
+    let t_loaded = reached_s(&loaded, 1.0).unwrap();
+    eprintln!(
+        "flat, 40 Nm, {TOTAL_KG} kg: peak {peak:.3} m/s^2 (cap {cap:.3}), 1 m/s within 1 % \
+         after {t_loaded:.4} s, unloaded {t_free:.4} s (peak {:.2})",
+        peak_accel(0.0, &free)
+    );
+    assert!(t_loaded > t_free + 0.05, "{t_loaded} {t_free}");
+    assert!(t_loaded >= 0.99 / (cap - a_roll(0.0)), "{t_loaded}");
+    // internal limit active while the torque limits, not once it cruises
+    assert!(limit[10] && !free_limit[10]);
+    assert!(
+        !limit[599] && (loaded[599] - 1.0).abs() < 1e-3,
+        "{}",
+        loaded[599]
+    );
+}
+
+#[test]
+fn a_heavier_user_accelerates_less() {
+    let (mean, _) = start_to_1mps(Load::half_of(TOTAL_KG, 40.0, 0.0));
+    let (heavy, _) = start_to_1mps(Load::half_of(36.0 + 120.0, 40.0, 0.0));
+    let (a_mean, a_heavy) = (peak_accel(0.0, &mean), peak_accel(0.0, &heavy));
+    eprintln!("peak acceleration: 104 kg {a_mean:.3}, 156 kg {a_heavy:.3} m/s^2");
+    assert!(a_heavy < a_mean * 0.7, "{a_heavy} {a_mean}");
+    assert!((a_heavy - (a_max(156.0, 40.0) - a_roll(0.0))).abs() < 0.01);
+    assert!(reached_s(&heavy, 1.0).unwrap() > reached_s(&mean, 1.0).unwrap());
+}
+
+#[test]
+fn uphill_the_speed_holds_while_the_torque_suffices_and_drops_at_the_limit() {
+    let mut b = Bench::new();
+    b.cruise(1.0);
+    // 6 deg uphill: gravity 1.025 and rolling 0.146 m/s^2 against 5.06 of the motor
+    b.d.set_load(Load::half_of(TOTAL_KG, 40.0, DEG6));
+    let v = trace(&mut b, 1000);
+    assert!(v.iter().all(|x| (x - 1.0).abs() < 1e-3), "{:?}", v.last());
+    assert_eq!(b.d.statusword() & 0x0800, 0);
+    assert!(!b.d.torque_limited());
+    // 5 Nm: 0.63 m/s^2, not enough
+    b.d.set_load(Load::half_of(TOTAL_KG, 5.0, DEG6));
+    let v = trace(&mut b, 1000);
+    let lost = 1.0 - v[399];
+    let expected = load::G_MPS2 * DEG6.sin() + a_roll(DEG6) - a_max(TOTAL_KG, 5.0);
+    eprintln!("6 deg uphill, 5 Nm: loses {lost:.3} m/s in 1 s (expected {expected:.3})");
+    assert!((lost - expected).abs() < 0.01, "{lost} {expected}");
+    assert_ne!(b.d.statusword() & 0x0800, 0, "internal limit active");
+    assert!(b.d.torque_limited());
+    assert_eq!(b.d.state(), PowerState::OperationEnabled);
+    // and then it rolls back
+    b.run_ms(2000);
+    assert!(b.d.speed_mps() < 0.0, "{}", b.d.speed_mps());
+}
+
+#[test]
+fn a_powered_wheel_holds_still_on_a_slope_and_a_disabled_one_rolls_downhill() {
+    let l = Load::half_of(TOTAL_KG, 40.0, DEG6);
+    // enabled, target 0: the motor holds against the slope
+    let mut b = Bench::new();
+    b.d.set_load(l);
+    b.enable(9);
+    b.run_ms(1000);
+    assert_eq!(b.d.speed_mps(), 0.0);
+    // disabled (SWITCH ON DISABLED), unbraked: gravity beats the wheel's own friction
+    let mut b = Bench::new();
+    b.d.set_load(l);
+    let v = trace(&mut b, 1000);
+    let expected = -(load::G_MPS2 * DEG6.sin() - b.d.params().coast_decel_mps2);
+    eprintln!(
+        "6 deg, disabled: {:.3} m/s after 1 s (expected {expected:.3})",
+        v[399]
+    );
+    assert!((v[399] - expected).abs() < 1e-3, "{}", v[399]);
+    assert!(v.windows(2).all(|w| w[1] <= w[0]), "downhill and faster");
+    // 2 deg is within the wheel's friction (0.34 < 0.5 m/s^2): it stays
+    let mut b = Bench::new();
+    b.d.set_load(Load::half_of(TOTAL_KG, 40.0, 2f64.to_radians()));
+    b.run_ms(1000);
+    assert_eq!(b.d.speed_mps(), 0.0);
+}
+
+#[test]
+fn the_brake_holds_on_a_slope_within_its_deceleration_and_slides_beyond() {
+    let mut b = Bench::new();
+    b.d.set_load(Load::half_of(TOTAL_KG, 40.0, DEG6));
+    for _ in 0..400 {
+        b.step_braked(true);
+    }
+    assert_eq!(b.d.speed_mps(), 0.0);
+    // rolling downhill, the brake stops it
+    b.d.set_speed_mps(-0.5);
+    for _ in 0..100 {
+        b.step_braked(true);
+    }
+    assert_eq!(b.d.speed_mps(), 0.0);
+    // enabled and braked, the motor pushing uphill: still
+    b.enable(9);
+    b.ok(0x60FF, 0, 794, 4);
+    for _ in 0..200 {
+        b.step_braked(true);
+    }
+    assert_eq!(b.d.speed_mps(), 0.0);
+    // 30 deg (4.9 m/s^2) is beyond a 4 m/s^2 brake: it slides slowly, the motor disabled
+    let mut b = Bench::new();
+    b.d.set_load(Load::half_of(TOTAL_KG, 40.0, 30f64.to_radians()));
+    for _ in 0..400 {
+        b.step_braked(true);
+    }
+    let expected = -(load::G_MPS2 * 0.5 - 4.0);
+    assert!(
+        (b.d.speed_mps() - expected).abs() < 1e-3,
+        "{}",
+        b.d.speed_mps()
+    );
+}
+
+#[test]
+fn a_quick_stop_with_a_load_decelerates_no_faster_than_the_torque_allows() {
+    let l = Load::half_of(TOTAL_KG, 40.0, 0.0);
+    let cap = a_max(TOTAL_KG, 40.0);
+    // the ramp asks for 10 m/s^2; the motor gives 5.06 and the rolling resistance helps
+    let mut b = Bench::new();
+    b.cruise(1.0);
+    b.d.set_load(l);
+    b.ok(0x6085, 0, 7940, 4);
+    b.cw(0x02);
+    let v0 = b.d.speed_mps();
+    let v = trace(&mut b, 500);
+    let peak = peak_accel(v0, &v);
+    let t_stop = v
+        .iter()
+        .position(|x| *x == 0.0)
+        .map(|i| (i + 1) as f64 * 0.0025);
+    eprintln!(
+        "quick stop at 10 m/s^2 asked, loaded: peak {peak:.3} m/s^2, stopped after {t_stop:?} s"
+    );
+    assert!(peak <= cap + a_roll(0.0) + 1e-9, "{peak}");
+    assert!((peak - (cap + a_roll(0.0))).abs() < 0.01, "{peak}");
+    assert!(t_stop.unwrap() > 0.18, "{t_stop:?}");
+    assert_eq!(b.d.state(), PowerState::SwitchOnDisabled);
+    // on its current limit (0x605A 3): the torque per mass, not the plant's parameter
+    let mut b = Bench::new();
+    b.d.set_load(l);
+    assert!((b.d.current_limit_decel_mps2() - cap).abs() < 1e-12);
+    b.ok(0x605A, 0, 3, 2);
+    b.cruise(1.0);
+    b.cw(0x02);
+    let v0 = b.d.speed_mps();
+    let v = trace(&mut b, 500);
+    assert!(
+        (peak_accel(v0, &v) - cap).abs() < 1e-6,
+        "{}",
+        peak_accel(v0, &v)
+    );
+    // downhill 6 deg the same stop is gravity's 1.025 m/s^2 slower
+    let mut b = Bench::new();
+    b.ok(0x605A, 0, 3, 2);
+    b.cruise(1.0);
+    b.d.set_load(Load::half_of(TOTAL_KG, 40.0, -DEG6));
+    b.cw(0x02);
+    let v0 = b.d.speed_mps();
+    let mut v = trace(&mut b, 50);
+    assert_ne!(b.d.statusword() & 0x0800, 0, "at the limit while stopping");
+    v.extend(trace(&mut b, 450));
+    let down = peak_accel(v0, &v);
+    let expected = cap + a_roll(DEG6) - load::G_MPS2 * DEG6.sin();
+    let t_stop = v
+        .iter()
+        .position(|x| *x == 0.0)
+        .map(|i| (i + 1) as f64 * 0.0025);
+    eprintln!(
+        "current-limit stop 6 deg downhill: {down:.3} m/s^2 (flat {cap:.3}), stopped after \
+         {t_stop:?} s"
+    );
+    assert!((down - expected).abs() < 1e-6, "{down} {expected}");
+    // stopped, the drive disables (option 3): unbraked, the wheel rolls downhill again
+    assert_eq!(b.d.state(), PowerState::SwitchOnDisabled);
+    assert!(b.d.speed_mps() > 0.0);
+    // the fault reaction on the current limit likewise
+    let mut b = Bench::new();
+    b.ok(0x605E, 0, 3, 2);
+    b.cruise(1.0);
+    b.d.set_load(l);
+    b.d.inject_fault();
+    let v0 = b.d.speed_mps();
+    let v = trace(&mut b, 500);
+    assert!((peak_accel(v0, &v) - cap).abs() < 1e-6);
+    assert_eq!((b.d.state(), b.d.speed_mps()), (PowerState::Fault, 0.0));
+    // without a load the parameter stays
+    assert_eq!(
+        Bench::new().d.current_limit_decel_mps2(),
+        Params::default().current_limit_decel_mps2
+    );
+}
+
+#[test]
+fn a_load_out_of_range_is_no_load_or_level_ground() {
+    let (free, _) = start_to_1mps(Load::NONE);
+    for l in [
+        Load::half_of(f64::NAN, 40.0, DEG6),
+        Load::half_of(-104.0, 40.0, DEG6),
+        Load::half_of(f64::INFINITY, 40.0, DEG6),
+        Load::half_of(0.0, 40.0, DEG6),
+        // a torque limit that is none: the massless wheel's speeds
+        Load::half_of(TOTAL_KG, f64::NAN, 0.0),
+        Load::half_of(TOTAL_KG, -40.0, 0.0),
+        Load {
+            rolling_resistance: 0.0,
+            ..Load::half_of(TOTAL_KG, f64::INFINITY, 0.0)
+        },
+    ] {
+        assert_eq!(start_to_1mps(l).0, free, "{l:?}");
+    }
+    let (flat, _) = start_to_1mps(Load::half_of(TOTAL_KG, 40.0, 0.0));
+    assert_eq!(
+        start_to_1mps(Load::half_of(TOTAL_KG, 40.0, f64::NAN)).0,
+        flat
+    );
+    let (nan_rr, _) = start_to_1mps(Load {
+        rolling_resistance: f64::NAN,
+        ..Load::half_of(TOTAL_KG, 40.0, 0.0)
+    });
+    assert!(nan_rr.iter().all(|v| v.is_finite()));
+    // beyond vertical is vertical: it falls, but finitely
+    let mut b = Bench::new();
+    b.d.set_load(Load::half_of(TOTAL_KG, 40.0, 1e300));
+    let v = trace(&mut b, 100);
+    assert!(v.iter().all(|x| x.is_finite()) && v[39] < -0.9, "{}", v[39]);
+}
+
 // ------------------------------------------------------------------ properties
 
 #[derive(Debug, Clone)]
