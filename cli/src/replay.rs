@@ -232,7 +232,7 @@ pub fn check_intent(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
         out.total += 1;
         let (mapper, epochs) = runs
             .entry(i.header.epoch)
-            .or_insert_with(|| (qolo_intent::Mapper::new(&cfg.intent), Epochs::new()));
+            .or_insert_with(|| (qolo_intent::Mapper::for_mesh(cfg), Epochs::new()));
         epochs.follow(&i.header, t_s, &mut out);
         let Some(t) = t else {
             epochs.stop(format!(

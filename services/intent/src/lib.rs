@@ -69,11 +69,23 @@ pub enum Mapper {
 }
 
 impl Mapper {
-    /// A mapper for the configured profile.
+    /// A mapper for the configured profile, on a bench: no base follows it, so no braking
+    /// pressure is taken out.
     pub fn new(cfg: &IntentConfig) -> Mapper {
+        Mapper::with_base_ramp(cfg, 0.0)
+    }
+
+    /// The mapper of the mesh: the base follows its output through the supervisor's
+    /// acceleration limit (`safety.a_max_mps2`), and the smooth profile takes the braking
+    /// pressure that slowing down presses into the band out of it.
+    pub fn for_mesh(cfg: &qolo_config::Config) -> Mapper {
+        Mapper::with_base_ramp(&cfg.intent, cfg.safety.a_max_mps2)
+    }
+
+    fn with_base_ramp(cfg: &IntentConfig, ramp_mps2: f64) -> Mapper {
         match cfg.profile {
             Profile::Lasa2019 => Mapper::Lasa2019,
-            Profile::Smooth => Mapper::Smooth(smooth::Smooth::new(cfg.clone())),
+            Profile::Smooth => Mapper::Smooth(smooth::Smooth::new(cfg.clone(), ramp_mps2)),
         }
     }
 

@@ -129,7 +129,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mut torso = mesh.sealed_subscriber::<TorsoSample>(4, true, &key)?;
     let mut intent = mesh.sealed_publisher::<Intent>(&key)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
-    let mut mapper = Mapper::new(&cfg.intent);
+    let mut mapper = Mapper::for_mesh(cfg);
     let mut stats = LoopStats::default();
     tracing::info!(profile = ?cfg.intent.profile, "intent running");
     while mesh.running() {

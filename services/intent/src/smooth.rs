@@ -16,11 +16,23 @@ pub struct Smooth {
     v_mps: f64,
     omega_radps: f64,
     last_ns: Option<u64>,
+    /// The supervisor's acceleration limit the base follows our output with [m/s^2] (0: no
+    /// base, nothing taken out).
+    ramp_mps2: f64,
+    /// Where the base is by now, following our output through the ramp [m/s].
+    base_mps: f64,
+    /// How hard the base slows down now [m/s^2], and as the torso feels it (a short lag).
+    braking_mps2: f64,
+    felt_braking_mps2: f64,
 }
 
+/// The torso feels a change of the base's acceleration within tens of ms: the braking
+/// pressure is taken out that much longer [s].
+const FELT_TAU_S: f64 = 0.05;
+
 impl Smooth {
-    /// A mapper at rest.
-    pub fn new(cfg: IntentConfig) -> Smooth {
+    /// A mapper at rest; the base follows its output through `ramp_mps2` (0: no base).
+    pub fn new(cfg: IntentConfig, ramp_mps2: f64) -> Smooth {
         let positions = used(&cfg.positions);
         Smooth {
             cfg,
@@ -29,15 +41,50 @@ impl Smooth {
             v_mps: 0.0,
             omega_radps: 0.0,
             last_ns: None,
+            ramp_mps2: if ramp_mps2.is_finite() {
+                ramp_mps2.max(0.0)
+            } else {
+                0.0
+            },
+            base_mps: 0.0,
+            braking_mps2: 0.0,
+            felt_braking_mps2: 0.0,
         }
     }
 
-    /// Forgets filter state (after invalid input the output restarts from zero).
+    /// Forgets filter state (after invalid input the output restarts from zero). The base
+    /// is still where it was: it slows down at the ramp, and its braking still presses.
     pub fn reset(&mut self) {
         self.active = false;
         self.v_mps = 0.0;
         self.omega_radps = 0.0;
         self.last_ns = None;
+    }
+
+    /// Calibrated pressure that braking presses into each cell now.
+    fn braking_pressure(&self) -> f64 {
+        let p = self.cfg.brake_pressure_per_mps2 * self.braking_mps2.max(self.felt_braking_mps2);
+        if p.is_finite() {
+            p.max(0.0)
+        } else {
+            0.0
+        }
+    }
+
+    /// Follows the base through the ramp for `dt_s` towards our output.
+    fn follow_base(&mut self, dt_s: f64) {
+        if self.ramp_mps2 <= 0.0 || dt_s <= 0.0 {
+            return;
+        }
+        let before = self.base_mps;
+        let step = self.ramp_mps2 * dt_s;
+        self.base_mps += (self.v_mps - self.base_mps).clamp(-step, step);
+        // Slowing down forward (or speeding up backward): the upper body is pushed into the
+        // band. The other way it is pulled off it, which takes nothing away.
+        let a = (self.base_mps - before) / dt_s;
+        self.braking_mps2 = (-a).max(0.0);
+        self.felt_braking_mps2 +=
+            (self.braking_mps2 - self.felt_braking_mps2) * dt_s / (FELT_TAU_S + dt_s);
     }
 
     /// The unfiltered target for one sample; updates the hysteresis state.
@@ -98,7 +145,8 @@ impl Smooth {
     /// Maps one sample of ten calibrated channels at time `now_ns`. Inputs must be finite
     /// (the [`crate::Mapper`] checks).
     pub fn step(&mut self, pressure: &[f64; CHANNELS], now_ns: u64) -> Mapped {
-        let x = used(pressure);
+        let braking = self.braking_pressure();
+        let x = used(pressure).map(|x| (x - braking).max(0.0));
         let (v, w, cop, drive, region, flags) = self.target(&x);
         let dt_s = match self.last_ns {
             Some(last) => (now_ns.saturating_sub(last) as f64 * 1e-9).min(0.1),
@@ -119,6 +167,7 @@ impl Smooth {
         self.omega_radps = self
             .omega_radps
             .clamp(-c.omega_max_radps, c.omega_max_radps);
+        self.follow_base(dt_s);
         Mapped {
             v_mps: self.v_mps,
             omega_radps: self.omega_radps,
@@ -153,14 +202,77 @@ mod tests {
         out
     }
 
+    /// A closed loop: the base follows the intent through a 0.8 m/s^2 ramp; the user leans
+    /// (centre cells at 2000) for 3 s, then relaxes (70), and the upper body presses
+    /// `plant_per_mps2` calibrated units into the centre cells per m/s^2 the base slows
+    /// down. Returns the intent's speeds after the release.
+    fn release(brake_pressure_per_mps2: f64, plant_per_mps2: f64) -> Vec<f64> {
+        let cfg = IntentConfig {
+            brake_pressure_per_mps2,
+            ..IntentConfig::default()
+        };
+        let ramp = 0.8;
+        let mut s = Smooth::new(cfg, ramp);
+        let (mut base, mut braking) = (0.0f64, 0.0f64);
+        let mut after = Vec::new();
+        for k in 0..2400u64 {
+            let lean = if k < 1200 { 2000.0 } else { 70.0 };
+            let out = s.step(&centre(lean + plant_per_mps2 * braking), k * DT);
+            let before = base;
+            base += (out.v_mps - base).clamp(-ramp * 0.0025, ramp * 0.0025);
+            braking = ((before - base) / 0.0025).max(0.0);
+            if k >= 1200 {
+                after.push(out.v_mps);
+            }
+        }
+        after
+    }
+
+    #[test]
+    fn braking_pressure_does_not_drive_the_base_on() {
+        // a user whose upper body presses 1500 per m/s^2 (a drive lean of about 7 deg):
+        // relaxed at 0.8 m/s^2 the band reads 70 + 1200, far above threshold_on
+        let v = release(1500.0, 1500.0);
+        let rises = v.windows(2).filter(|w| w[1] > w[0] + 1e-12).count();
+        assert_eq!(rises, 0, "the speed rose again after the release");
+        assert!(v.last().is_some_and(|v| *v < 1e-3), "{:?}", v.last());
+        // Without taking it out the same braking pressure re-activates the gesture.
+        let v = release(0.0, 1500.0);
+        let rises = v.windows(2).filter(|w| w[1] > w[0] + 1e-6).count();
+        assert!(
+            rises > 0,
+            "the braking pressure never re-activated: the test shows nothing"
+        );
+    }
+
+    #[test]
+    fn on_a_bench_nothing_is_taken_out() {
+        // no base follows (ramp 0): the same pressure gives the same speed as without
+        let cfg = IntentConfig::default();
+        let a = settle(&mut Smooth::new(cfg.clone(), 0.0), &centre(1500.0), 400, 0);
+        let b = settle(
+            &mut Smooth::new(
+                IntentConfig {
+                    brake_pressure_per_mps2: 0.0,
+                    ..cfg
+                },
+                0.0,
+            ),
+            &centre(1500.0),
+            400,
+            0,
+        );
+        assert_eq!(a, b);
+    }
+
     #[test]
     fn speed_ramps_from_zero_at_the_threshold() {
         let cfg = IntentConfig::default();
-        let mut s = Smooth::new(cfg.clone());
+        let mut s = Smooth::new(cfg.clone(), 0.0);
         let out = settle(&mut s, &centre(cfg.threshold_on), 2000, 0);
         assert_eq!(out.region, Region::Forward);
         assert!(out.v_mps.abs() < 1e-9, "{out:?}");
-        let mut s = Smooth::new(cfg.clone());
+        let mut s = Smooth::new(cfg.clone(), 0.0);
         let out = settle(&mut s, &centre(cfg.pressure_full), 2000, 0);
         assert!((out.v_mps - cfg.v_max_mps).abs() < 1e-6, "{out:?}");
     }
@@ -168,7 +280,7 @@ mod tests {
     #[test]
     fn hysteresis_holds_the_gesture_between_the_thresholds() {
         let cfg = IntentConfig::default();
-        let mut s = Smooth::new(cfg.clone());
+        let mut s = Smooth::new(cfg.clone(), 0.0);
         let between = (cfg.threshold_on + cfg.threshold_off) / 2.0;
         assert_eq!(
             settle(&mut s, &centre(between), 10, 0).region,
@@ -188,7 +300,7 @@ mod tests {
     #[test]
     fn low_pass_reaches_63_percent_after_one_time_constant() {
         let cfg = IntentConfig::default();
-        let mut s = Smooth::new(cfg.clone());
+        let mut s = Smooth::new(cfg.clone(), 0.0);
         let tau_s = 1.0 / (2.0 * PI * cfg.cutoff_hz);
         let n = (tau_s / 2.5e-3).round() as u64 + 1;
         let out = settle(&mut s, &centre(cfg.pressure_full), n, 0);
@@ -198,7 +310,7 @@ mod tests {
 
     #[test]
     fn forward_and_backward_at_once_is_ambiguous_and_zero() {
-        let mut s = Smooth::new(IntentConfig::default());
+        let mut s = Smooth::new(IntentConfig::default(), 0.0);
         settle(&mut s, &centre(2000.0), 200, 0);
         let mut x = centre(2000.0);
         x[1] = 2000.0;
@@ -211,7 +323,7 @@ mod tests {
     #[test]
     fn both_ends_alone_drive_backward() {
         let cfg = IntentConfig::default();
-        let mut s = Smooth::new(cfg.clone());
+        let mut s = Smooth::new(cfg.clone(), 0.0);
         let mut x = [0.0; CHANNELS];
         x[1] = cfg.pressure_full;
         x[8] = cfg.pressure_full;
@@ -227,8 +339,8 @@ mod tests {
         left[1] = 2000.0;
         let mut right = [0.0; CHANNELS];
         right[8] = 2000.0;
-        let l = settle(&mut Smooth::new(cfg.clone()), &left, 400, 0);
-        let r = settle(&mut Smooth::new(cfg.clone()), &right, 400, 0);
+        let l = settle(&mut Smooth::new(cfg.clone(), 0.0), &left, 400, 0);
+        let r = settle(&mut Smooth::new(cfg.clone(), 0.0), &right, 400, 0);
         assert_eq!((l.region, r.region), (Region::SpinLeft, Region::SpinRight));
         assert!(l.omega_radps < 0.0 && r.omega_radps > 0.0);
     }
@@ -240,7 +352,7 @@ mod tests {
             gaps in proptest::collection::vec(0u64..200_000_000, 60),
         ) {
             let cfg = IntentConfig::default();
-            let mut s = Smooth::new(cfg.clone());
+            let mut s = Smooth::new(cfg.clone(), 0.0);
             let mut t = 0;
             for (x, gap) in seq.iter().zip(gaps.iter()) {
                 t += gap;
