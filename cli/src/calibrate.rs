@@ -3,11 +3,12 @@
 //! The pure part ([`compute`]) takes the torso voltages held in each posture and either
 //! returns a calibration or says which posture to repeat and why. The command around it reads
 //! `qolo/sensors/torso` from the running mesh, guides the user, shows the result and writes
-//! it atomically: on any error the old file stays as it was.
+//! it atomically: on any error the old file stays as it was. While it guides it says which
+//! posture it asks for on `qolo/calibrate/prompt` (the sim's user follows it).
 
 use qolo_config::{Config, IntentConfig, UserCalibration, CHANNELS};
-use qolo_mesh::Mesh;
-use qolo_msg::TorsoSample;
+use qolo_mesh::{Mesh, Pub, Sub};
+use qolo_msg::{CalibrationPosture, CalibrationPrompt, TorsoSample};
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -45,6 +46,17 @@ impl Posture {
             Posture::Left => "lean left as you would to curve left",
             Posture::Right => "lean right as you would to curve right",
             Posture::BothEnds => "press both ends of the band, centre released (backward)",
+        }
+    }
+
+    /// Its code on `qolo/calibrate/prompt`.
+    pub fn prompt(self) -> CalibrationPosture {
+        match self {
+            Posture::Relaxed => CalibrationPosture::Relaxed,
+            Posture::Forward => CalibrationPosture::Forward,
+            Posture::Left => CalibrationPosture::Left,
+            Posture::Right => CalibrationPosture::Right,
+            Posture::BothEnds => CalibrationPosture::BothEnds,
         }
     }
 
@@ -333,6 +345,19 @@ pub fn run(args: CalibrateArgs) -> std::process::ExitCode {
     }
 }
 
+/// How often the prompt is repeated while a posture is asked for.
+const PROMPT_EVERY: Duration = Duration::from_millis(20);
+
+/// Says which posture is asked for now (`none` when done).
+fn say(prompt: &mut Pub<CalibrationPrompt>, posture: CalibrationPosture) {
+    let msg = CalibrationPrompt {
+        posture: posture as u8,
+        ..CalibrationPrompt::default()
+    };
+    // A lost prompt is repeated 20 ms later; nothing to do about one that fails.
+    let _ = prompt.publish_quiet(msg, qolo_mesh::now_ns());
+}
+
 fn collect_and_compute(
     cfg: &Config,
     args: &CalibrateArgs,
@@ -342,6 +367,45 @@ fn collect_and_compute(
     let mut torso = mesh
         .subscriber::<TorsoSample>(64, false)
         .map_err(|e| (2, e.to_string()))?;
+    let mut prompt = mesh.publisher::<CalibrationPrompt>().map_err(|e| {
+        (
+            2,
+            format!("{e} (is another qolo calibrate running on this instance?)"),
+        )
+    })?;
+    let held = collect(args, &mesh, &mut torso, &mut prompt);
+    say(&mut prompt, CalibrationPosture::None);
+    compute(cfg, &held?).map_err(|e| (1, e))
+}
+
+/// Lines typed on stdin, read on a thread so that the prompt keeps going out while the user
+/// gets into position; None once stdin is closed.
+fn stdin_lines() -> std::sync::mpsc::Receiver<Option<String>> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let stdin = std::io::stdin();
+        loop {
+            let mut line = String::new();
+            let got = match stdin.lock().read_line(&mut line) {
+                Ok(0) | Err(_) => None,
+                Ok(_) => Some(line),
+            };
+            let end = got.is_none();
+            if tx.send(got).is_err() || end {
+                return;
+            }
+        }
+    });
+    rx
+}
+
+/// Guides the user through the postures and returns the torso voltages held in each.
+fn collect(
+    args: &CalibrateArgs,
+    mesh: &Mesh,
+    torso: &mut Sub<TorsoSample>,
+    prompt: &mut Pub<CalibrationPrompt>,
+) -> Result<[Vec<[f64; CHANNELS]>; 5], (u8, String)> {
     // Wait for the band to speak at all.
     let start = Instant::now();
     while torso.latest().is_none() {
@@ -351,25 +415,37 @@ fn collect_and_compute(
         std::thread::sleep(Duration::from_millis(10));
     }
     let mut held: [Vec<[f64; CHANNELS]>; 5] = Default::default();
-    let stdin = std::io::stdin();
+    let lines = (!args.yes).then(stdin_lines);
     for (k, (p, slot)) in Posture::ALL.iter().zip(held.iter_mut()).enumerate() {
         eprintln!("\n[{}/5] {}: {}", k + 1, p.name(), p.instruction());
-        if args.yes {
-            eprintln!("      starting in 1 s");
-            std::thread::sleep(Duration::from_secs(1));
-        } else {
+        say(prompt, p.prompt());
+        if let Some(lines) = &lines {
             eprint!("      press Enter when in position ");
-            let mut line = String::new();
-            if stdin
-                .lock()
-                .read_line(&mut line)
-                .map_err(|e| (2, e.to_string()))?
-                == 0
-            {
-                return Err((
-                    2,
-                    "stdin closed: run with --yes to calibrate without prompts".into(),
-                ));
+            loop {
+                match lines.recv_timeout(PROMPT_EVERY) {
+                    Ok(Some(_)) => break,
+                    Ok(None) | Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                        return Err((
+                            2,
+                            "stdin closed: run with --yes to calibrate without prompts".into(),
+                        ));
+                    }
+                    Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+                }
+                if !mesh.running() {
+                    return Err((2, "interrupted".into()));
+                }
+                say(prompt, p.prompt());
+            }
+        } else {
+            eprintln!("      starting in 1 s");
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(1) {
+                if !mesh.running() {
+                    return Err((2, "interrupted".into()));
+                }
+                std::thread::sleep(PROMPT_EVERY);
+                say(prompt, p.prompt());
             }
         }
         // Drop what arrived while waiting.
@@ -383,6 +459,7 @@ fn collect_and_compute(
             if !mesh.running() {
                 return Err((2, "interrupted".into()));
             }
+            say(prompt, p.prompt());
             torso.drain(|t| {
                 seen += 1;
                 if t.valid_mask == (1 << CHANNELS) - 1 {
@@ -402,7 +479,7 @@ fn collect_and_compute(
                     share * 100.0,
                 );
             }
-            std::thread::sleep(Duration::from_millis(20));
+            std::thread::sleep(PROMPT_EVERY);
         }
         if tty {
             eprintln!();
@@ -427,7 +504,7 @@ fn collect_and_compute(
             )));
         }
     }
-    compute(cfg, &held).map_err(|e| (1, e))
+    Ok(held)
 }
 
 fn show(c: &UserCalibration) {

@@ -36,11 +36,15 @@ struct Cli {
     /// Start the scenario clock at once instead of waiting for the control processes.
     #[arg(long)]
     no_wait: bool,
+    /// The user the plant carries, over the scenario's and the config's `sim.user_seed`: 0 the
+    /// paper's mean user, any other value a draw from the study's distributions.
+    #[arg(long)]
+    user_seed: Option<u64>,
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let cfg = load_or_exit(&cli.common, "qolo-sim");
+    let mut cfg = load_or_exit(&cli.common, "qolo-sim");
     let scenario = match cli.scenario.as_deref().map(Scenario::load).transpose() {
         Ok(s) => s.map(|(s, _)| s),
         Err(e) => {
@@ -48,6 +52,16 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    // The command line over the scenario over the config.
+    if let Some(seed) = cli
+        .user_seed
+        .or(scenario.as_ref().and_then(|s| s.user_seed))
+    {
+        cfg.sim.user_seed = seed;
+    }
+    if let Some(slope) = scenario.as_ref().and_then(|s| s.slope_deg) {
+        cfg.sim.slope_deg = slope;
+    }
     qolo_mesh::init_tracing(node::SIM);
     match run(&cfg, &cli, scenario) {
         Ok(()) => ExitCode::SUCCESS,
@@ -63,7 +77,7 @@ fn open_truth(path: &PathBuf) -> Result<BufWriter<File>, String> {
     let mut w = BufWriter::new(f);
     writeln!(
         w,
-        "t_s,v_left,v_right,x,y,theta,posture,lever_locked,brake_engaged,odometer_m,step"
+        "t_s,v_left,v_right,x,y,theta,posture,lever_locked,brake_engaged,odometer_m,step,knee_deg,hip_deg,trunk_deg,band_n,accel_mps2"
     )
     .map_err(|e| format!("--truth {}: {e}", path.display()))?;
     Ok(w)
@@ -85,6 +99,8 @@ fn run(
     let mut can_rx = mesh.subscriber::<CanToDrives>(256, false)?;
     let mut brake_rx = mesh.sealed_subscriber::<SimBrake>(4, false, &key)?;
     let mut heartbeats = mesh.subscriber::<Heartbeat>(64, false)?;
+    let mut prompt_rx = mesh.subscriber::<qolo_msg::CalibrationPrompt>(4, false)?;
+    let mut prompt: Option<qolo_msg::CalibrationPrompt> = None;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let steps = scenario
         .as_ref()
@@ -167,6 +183,17 @@ fn run(
                 tracing::warn!("{line}");
             }
         }
+        // `qolo calibrate`'s prompt: the user takes the posture it asks for. One that stopped
+        // arriving (the command died) counts as none.
+        const PROMPT_STALE_NS: u64 = 1_000_000_000;
+        if let Some(p) = prompt_rx.latest() {
+            prompt = Some(p.msg);
+        }
+        plant.set_prompt(
+            prompt
+                .filter(|p| now.saturating_sub(p.header.stamp_ns) <= PROMPT_STALE_NS)
+                .map(|p| qolo_msg::CalibrationPosture::from_u8(p.posture)),
+        );
         let io = plant.step(dt_s, now, t_s, release, &mut frames_out);
         for f in &frames_out {
             let msg = CanToMaster(SimCanFrame {
@@ -185,7 +212,7 @@ fn run(
                 lever_locked: io.lever_locked,
                 standing: io.standing,
                 sitting: io.sitting,
-                reset: false,
+                reset: io.reset,
                 emergency: io.emergency,
                 brake_engaged: io.brake_engaged,
             },
@@ -216,12 +243,17 @@ fn run(
             user_present: tr.user_present,
             script_done: t_s.is_some() && plant.script().done(),
             injected: injector.injected(),
+            knee_rad: tr.knee_rad,
+            hip_rad: tr.hip_rad,
+            trunk_pitch_rad: tr.trunk_pitch_rad,
+            band_force_n: tr.band_force_n,
+            accel_mps2: tr.accel_mps2,
         };
         truth_tx.publish_quiet(msg, stamp)?;
         if let Some(w) = truth_csv.as_mut() {
             let row = writeln!(
                 w,
-                "{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5},{}",
+                "{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5},{},{:.2},{:.2},{:.2},{:.3},{:.3}",
                 msg.t_s,
                 msg.v_left_mps,
                 msg.v_right_mps,
@@ -232,7 +264,12 @@ fn run(
                 u8::from(msg.lever_locked),
                 u8::from(msg.brake_engaged),
                 msg.odometer_m,
-                plant.script().index()
+                plant.script().index(),
+                msg.knee_rad.to_degrees(),
+                msg.hip_rad.to_degrees(),
+                msg.trunk_pitch_rad.to_degrees(),
+                msg.band_force_n,
+                msg.accel_mps2,
             );
             let flushed = if now >= next_flush {
                 next_flush = now + 100_000_000;

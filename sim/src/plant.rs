@@ -1,12 +1,13 @@
 //! The plant: exoskeleton and lever, end-switches, brakes, two wheel drives on the CAN bus and
 //! the base kinematics, driven by the scripted user.
 
+use crate::band::{Band, Contact, Load, PromptFollower};
 use crate::drive::WheelDrive;
 use crate::scenario::FaultAction;
-use crate::user::{pressures, Anticipation, Feel, Goal, Script};
+use crate::user::{Anticipation, Feel, Gesture, Goal, Script};
 use qolo_config::Config;
 use qolo_motor::kinematics::base_motion;
-use qolo_msg::{Posture, CHANNELS};
+use qolo_msg::{CalibrationPosture, Posture, CHANNELS};
 use qolo_wheelbus::CanFrame;
 
 /// Electrical inputs the sensors see.
@@ -24,6 +25,8 @@ pub struct Io {
     pub emergency: bool,
     /// Brake feedback line: engaged.
     pub brake_engaged: bool,
+    /// Reset button pressed.
+    pub reset: bool,
 }
 
 /// What is broken in the plant now (scenario fault injection).
@@ -74,6 +77,16 @@ pub struct Truth {
     pub brake_engaged: bool,
     /// The user is on the device.
     pub user_present: bool,
+    /// Exoskeleton knee angle q2 [rad]: 0 seated, pi/2 standing.
+    pub knee_rad: f64,
+    /// Exoskeleton hip angle q3 [rad].
+    pub hip_rad: f64,
+    /// The user's trunk pitch from vertical, forward positive [rad].
+    pub trunk_pitch_rad: f64,
+    /// Forward acceleration of the base [m/s^2].
+    pub accel_mps2: f64,
+    /// Total force of the torso on the band [N].
+    pub band_force_n: f64,
 }
 
 /// The plant.
@@ -90,6 +103,9 @@ pub struct Plant {
     pub broken: Broken,
     last_mv: [f64; CHANNELS],
     steps: u64,
+    band: Band,
+    prompt: PromptFollower,
+    band_v_prev_mps: f64,
 }
 
 impl Plant {
@@ -100,6 +116,7 @@ impl Plant {
             WheelDrive::new(&cfg.motor, 1),
         ];
         let rng = cfg.sim.seed.max(1);
+        let band = Band::new(&cfg.sim);
         Plant {
             cfg,
             script,
@@ -118,6 +135,9 @@ impl Plant {
             broken: Broken::default(),
             last_mv: [0.0; CHANNELS],
             steps: 0,
+            band,
+            prompt: PromptFollower::default(),
+            band_v_prev_mps: 0.0,
         }
     }
 
@@ -126,6 +146,13 @@ impl Plant {
         self.progress = 1.0;
         self.rising = true;
         self.truth.posture = Some(Posture::Standing);
+    }
+
+    /// The posture `qolo calibrate` asks for now (None: no prompt). The user takes it on the
+    /// band after its reaction time, seated or standing (the band is in front of the torso in
+    /// any posture; ASSUMPTION), whatever the script's step.
+    pub fn set_prompt(&mut self, posture: Option<CalibrationPosture>) {
+        self.prompt.ask(posture);
     }
 
     /// Injects (`on`) or clears a plant fault. Returns false for actions the plant does not
@@ -198,6 +225,11 @@ impl Plant {
         &self.truth
     }
 
+    /// The user's body mass [kg].
+    pub fn user_mass_kg(&self) -> f64 {
+        crate::study::MASS_KG.mean
+    }
+
     /// The user's script.
     pub fn script(&self) -> &Script {
         &self.script
@@ -250,13 +282,14 @@ impl Plant {
                 gesture: Default::default(),
                 goal: Goal::Hold,
                 lever_locked: true,
+                reset: false,
             },
         };
         // The lever blocks the gas springs: posture changes only while it is unlocked.
         self.lever_locked = wish.lever_locked && !self.broken.lever_open;
         self.steps += 1;
         if !self.lever_locked && !self.broken.jammed {
-            let rate = dt_s / self.cfg.sim.transition_s;
+            let rate = dt_s / crate::study::RISE_S.mean;
             match wish.goal {
                 Goal::Stand => {
                     self.progress = (self.progress + rate).min(1.0);
@@ -274,7 +307,13 @@ impl Plant {
 
         // Brakes: engaged unless released this instant (the supervisor refreshes the line).
         let brake_engaged = !brake_release;
+        // The base carries the device and its user; the slope lies along the start heading,
+        // so the base feels it by the cosine of its heading.
+        let total_kg = self.cfg.sim.device_mass_kg + self.user_mass_kg();
+        let slope = self.cfg.sim.slope_deg.to_radians();
+        let along = (slope.tan() * self.truth.theta_rad.cos()).atan();
         for d in self.drives.iter_mut() {
+            d.set_load(total_kg, self.cfg.sim.wheel_torque_max_nm, along);
             d.step(
                 dt_s,
                 now_ns,
@@ -310,50 +349,65 @@ impl Plant {
             Posture::SittingDown
         });
 
-        // Torso band: only a standing user leans on it to drive; a user who left touches
-        // nothing.
+        // Torso band (band.rs): the strap's preload while the user is on the device, the
+        // script's gesture while standing, a calibration prompt's posture in any posture, the
+        // forward lean of rising, the lift-off of sitting down, the base's acceleration felt
+        // by the upper body; nothing once the user has left.
+        let v_base = (self.truth.wheel_mps[0] + self.truth.wheel_mps[1]) / 2.0;
+        let accel = (v_base - self.band_v_prev_mps) / dt_s;
+        self.band_v_prev_mps = v_base;
+        self.truth.accel_mps2 = if accel.is_finite() { accel } else { 0.0 };
+        let prompted = self.prompt.step(dt_s);
         let b = &self.broken;
-        let gesture = if standing && !b.let_go {
-            wish.gesture
-        } else {
-            Default::default()
+        let posture = self.truth.posture;
+        let contact = match posture {
+            _ if b.gone => Contact::Away,
+            _ if prompted.is_some() => Contact::Resting,
+            Some(Posture::StandingUp) => Contact::Rising,
+            Some(Posture::SittingDown) => Contact::LeaningBack,
+            _ => Contact::Resting,
         };
-        let x = if b.gone {
-            [0.0; CHANNELS]
-        } else {
-            pressures(&gesture, &self.cfg.intent.positions)
+        let gesture = match prompted {
+            _ if b.let_go || b.gone => Gesture::default(),
+            Some(g) => g,
+            None if posture == Some(Posture::Standing) => wish.gesture,
+            None => Gesture::default(),
         };
+        let load = Load::from_gesture(
+            contact,
+            &gesture,
+            BAND_PEAK_TWIST_RAD,
+            self.truth.accel_mps2,
+        );
+        let draws: [f64; CHANNELS] = std::array::from_fn(|_| self.noise());
+        let mut draws = draws.into_iter();
+        let band = self
+            .band
+            .step(dt_s, &load, &mut || draws.next().unwrap_or(0.0));
+        self.truth.band_force_n = band.torso_n;
+        let b = &self.broken;
         let bounce = b.chatter && self.steps.is_multiple_of(8);
         let mut io = Io {
             lever_locked: self.lever_locked,
             standing: standing && !b.standing_open && !bounce,
             sitting: sitting || b.sitting_closed,
             emergency: b.emergency,
+            reset: wish.reset,
             brake_engaged: b.brake_feedback.unwrap_or(brake_engaged),
             ..Io::default()
         };
-        for i in 0..CHANNELS {
-            let noisy = (x.get(i).copied().unwrap_or(0.0)
-                + self.cfg.sim.pressure_noise * self.noise())
-            .max(0.0);
-            let z = self.cfg.calibration.zero_mv.get(i).copied().unwrap_or(0.0);
-            let k = self.cfg.calibration.gain.get(i).copied().unwrap_or(0.0);
-            let mv = if k > 0.0 { z + noisy / k } else { z + noisy };
-            let mv = self
-                .broken
-                .channel_mv
-                .get(i)
-                .copied()
-                .flatten()
-                .unwrap_or(mv);
-            if let Some(slot) = io.channel_mv.get_mut(i) {
-                *slot = mv;
-            }
+        for (i, slot) in io.channel_mv.iter_mut().enumerate() {
+            let mv = band.channel_mv.get(i).copied().unwrap_or(0.0);
+            *slot = b.channel_mv.get(i).copied().flatten().unwrap_or(mv);
         }
         self.last_mv = io.channel_mv;
         io
     }
 }
+
+/// The user's peak axial twist [rad]: what `Gesture::rotate` = 1 means (the study's mean
+/// user for now, to be replaced by the user's traits).
+const BAND_PEAK_TWIST_RAD: f64 = crate::band::DEFAULT_PEAK_TWIST_RAD;
 
 fn set<T>(slots: &mut [T], i: usize, v: T) {
     if let Some(slot) = slots.get_mut(i) {
@@ -374,7 +428,7 @@ mod tests {
         let mut out = Vec::new();
         let mut t = 0.0;
         let mut first_standing = None;
-        while t < 5.0 {
+        while t < 10.0 {
             let io = p.step(0.0025, (t * 1e9) as u64, Some(t), false, &mut out);
             if io.standing && first_standing.is_none() {
                 first_standing = Some(t);
@@ -383,7 +437,7 @@ mod tests {
             t += 0.0025;
         }
         let ts = first_standing.unwrap_or(f64::MAX);
-        assert!((ts - 0.98 * cfg.sim.transition_s).abs() < 0.05, "{ts}");
+        assert!((ts - 0.98 * crate::study::RISE_S.mean).abs() < 0.05, "{ts}");
         assert!(p.script().done());
         assert!(p.truth().lever_locked);
     }

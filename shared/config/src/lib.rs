@@ -393,6 +393,11 @@ pub struct IntentConfig {
     pub omega_max_radps: f64,
     /// Low-pass cut-off on the output [Hz].
     pub cutoff_hz: f64,
+    /// Pressure a relaxed upper body adds on the band per m/s^2 the base slows down, in
+    /// calibrated units (`smooth` only; 0: off). The smooth profile takes it off every channel
+    /// while the base, following the intent through `safety.a_max_mps2`, slows down: braking
+    /// pressure is not a lean, and must not drive the base on.
+    pub brake_pressure_per_mps2: f64,
 }
 
 impl Default for IntentConfig {
@@ -411,6 +416,7 @@ impl Default for IntentConfig {
             v_back_mps: 0.3,
             omega_max_radps: 1.0,
             cutoff_hz: 4.0,
+            brake_pressure_per_mps2: 170.0,
         }
     }
 }
@@ -504,7 +510,7 @@ impl Default for SafetyConfig {
             neutral_omega_radps: 0.05,
             stale_ms: 10.0,
             quick_stop_mps2: 1.5,
-            max_transition_s: 5.0,
+            max_transition_s: 20.0,
             brake_mismatch_ms: 100.0,
             wheel_divergence_mps: 0.2,
             wheel_divergence_ms: 300.0,
@@ -667,12 +673,25 @@ pub struct SimConfig {
     pub brake_hold_ms: f64,
     /// Deceleration of a wheel held by its brake [m/s^2].
     pub brake_decel_mps2: f64,
-    /// Duration of a sit-to-stand or stand-to-sit transition [s].
-    pub transition_s: f64,
-    /// Amplitude of the pressure noise [calibrated units].
-    pub pressure_noise: f64,
     /// Seed of the plant's noise.
     pub seed: u64,
+    /// The user the plant carries: 0 is the paper's mean user (the study's means), any other
+    /// value a draw from the study's distributions with this seed. A scenario may name its own.
+    pub user_seed: u64,
+    /// Mass of the device without its user [kg] (paper section III: 36 kg).
+    pub device_mass_kg: f64,
+    /// Torque each wheel motor gives at most, at the wheel [Nm]: its current limit.
+    pub wheel_torque_max_nm: f64,
+    /// Slope of the ground, uphill ahead positive [deg]. A scenario may set its own.
+    pub slope_deg: f64,
+    /// Torso band: each cell's voltage with nothing pressing on it [mV], bar order.
+    pub band_offset_mv: [f64; CHANNELS],
+    /// Torso band: the pressure at which a cell's divider gives half its span [N/cm^2].
+    pub band_half_ncm2: [f64; CHANNELS],
+    /// Torso band: the dividers' supply, which a cell approaches when pressed hard [mV].
+    pub band_supply_mv: f64,
+    /// Torso band: amplitude of the voltage noise [mV].
+    pub band_noise_mv: f64,
 }
 
 impl Default for SimConfig {
@@ -683,9 +702,22 @@ impl Default for SimConfig {
             drive_quick_stop_mps2: 3.0,
             brake_hold_ms: 20.0,
             brake_decel_mps2: 4.0,
-            transition_s: 2.0,
-            pressure_noise: 4.0,
             seed: 1,
+            user_seed: 1,
+            device_mass_kg: 36.0,
+            wheel_torque_max_nm: 40.0,
+            slope_deg: 0.0,
+            // The band the shipped [calibration] was made for (sim/src/band.rs): offsets at
+            // its zeros; halves such that its gains equalise every cell from relaxed to the
+            // drive lean (0.128 N/cm^2 more); a supply below sensors.rail_above_mv.
+            band_offset_mv: [
+                433.0, 1227.0, 803.0, 314.0, 906.0, 930.0, 1047.0, 195.0, 237.0, 159.0,
+            ],
+            band_half_ncm2: [
+                0.247, 0.187, 0.24, 0.258, 0.206, 0.204, 0.193, 0.35, 0.406, 0.271,
+            ],
+            band_supply_mv: 4900.0,
+            band_noise_mv: 4.0,
         }
     }
 }
@@ -931,6 +963,12 @@ impl Config {
         c.range("intent.v_back_mps", n.v_back_mps, 0.0, 2.0);
         c.range("intent.omega_max_radps", n.omega_max_radps, 0.0, 5.0);
         c.range("intent.cutoff_hz", n.cutoff_hz, 0.1, 100.0);
+        c.range(
+            "intent.brake_pressure_per_mps2",
+            n.brake_pressure_per_mps2,
+            0.0,
+            5000.0,
+        );
         c.at_most(
             "intent.v_back_mps",
             n.v_back_mps,
@@ -1201,8 +1239,21 @@ impl Config {
         );
         c.range("sim.brake_hold_ms", p.brake_hold_ms, 1.0, 1000.0);
         c.range("sim.brake_decel_mps2", p.brake_decel_mps2, 0.1, 20.0);
-        c.range("sim.transition_s", p.transition_s, 0.1, 30.0);
-        c.range("sim.pressure_noise", p.pressure_noise, 0.0, 500.0);
+        c.range("sim.device_mass_kg", p.device_mass_kg, 10.0, 200.0);
+        c.range("sim.wheel_torque_max_nm", p.wheel_torque_max_nm, 1.0, 500.0);
+        c.range("sim.slope_deg", p.slope_deg, -20.0, 20.0);
+        c.range("sim.band_supply_mv", p.band_supply_mv, 1000.0, 5000.0);
+        for (i, (o, h)) in p.band_offset_mv.iter().zip(&p.band_half_ncm2).enumerate() {
+            c.range(&format!("sim.band_offset_mv[{i}]"), *o, 0.0, 5000.0);
+            c.less(
+                &format!("sim.band_offset_mv[{i}]"),
+                *o,
+                "sim.band_supply_mv",
+                p.band_supply_mv,
+            );
+            c.range(&format!("sim.band_half_ncm2[{i}]"), *h, 0.001, 10.0);
+        }
+        c.range("sim.band_noise_mv", p.band_noise_mv, 0.0, 100.0);
 
         if self.logger.dir.is_empty() {
             c.fail("logger.dir", "must not be empty".into());

@@ -106,6 +106,12 @@ impl Recorded for Heartbeat {
 impl Recorded for SimTruth {
     const CODED: &'static [Field] = &[HEADER, ("posture", Coding::Name(&Posture::NAMES))];
 }
+impl Recorded for CalibrationPrompt {
+    const CODED: &'static [Field] = &[
+        HEADER,
+        ("posture", Coding::Name(&CalibrationPosture::NAMES)),
+    ];
+}
 
 /// Why a recorded message could not be read back.
 #[derive(Debug, Clone, PartialEq)]
@@ -465,6 +471,10 @@ mod tests {
         });
         round_trip(DriveCommand::default());
         round_trip(SimTruth::default());
+        round_trip(CalibrationPrompt {
+            posture: CalibrationPosture::BothEnds as u8,
+            ..CalibrationPrompt::default()
+        });
     }
 
     #[test]
@@ -562,6 +572,7 @@ mod tests {
         described::<DriveCommand>();
         described::<Heartbeat>();
         described::<SimTruth>();
+        described::<CalibrationPrompt>();
     }
 
     #[test]
@@ -587,6 +598,12 @@ mod tests {
         for (i, n) in DriveState::NAMES.iter().enumerate() {
             assert_eq!(
                 format!("{:?}", DriveState::from_u8(i as u8)).to_lowercase(),
+                n.replace('_', "")
+            );
+        }
+        for (i, n) in CalibrationPosture::NAMES.iter().enumerate() {
+            assert_eq!(
+                format!("{:?}", CalibrationPosture::from_u8(i as u8)).to_lowercase(),
                 n.replace('_', "")
             );
         }

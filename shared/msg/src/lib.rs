@@ -657,6 +657,66 @@ pub fn fixed_str<const N: usize>(text: &str) -> [u8; N] {
     out
 }
 
+/// The posture `qolo calibrate` asks the user to take ([`CalibrationPrompt::posture`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[repr(u8)]
+pub enum CalibrationPosture {
+    /// No prompt: calibration done, aborted, or not running.
+    None = 0,
+    /// Standing (or seated) relaxed, not leaning into the band.
+    Relaxed = 1,
+    /// Leaning forward into the band as to drive.
+    Forward = 2,
+    /// Leaning left as to curve left.
+    Left = 3,
+    /// Leaning right as to curve right.
+    Right = 4,
+    /// Pressing both ends of the band, centre released (the backward gesture).
+    BothEnds = 5,
+}
+
+impl CalibrationPosture {
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 6] =
+        ["none", "relaxed", "forward", "left", "right", "both_ends"];
+
+    /// Decodes a wire value; unknown values read as no prompt.
+    pub fn from_u8(v: u8) -> CalibrationPosture {
+        match v {
+            1 => CalibrationPosture::Relaxed,
+            2 => CalibrationPosture::Forward,
+            3 => CalibrationPosture::Left,
+            4 => CalibrationPosture::Right,
+            5 => CalibrationPosture::BothEnds,
+            _ => CalibrationPosture::None,
+        }
+    }
+}
+
+/// What `qolo calibrate` asks the user to do, published every ~20 ms while it guides and
+/// collects a posture, and `none` once done or aborted. Read by the sim, whose user then takes
+/// that posture on the band; a prompt that stops arriving counts as none.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    Serialize,
+    Deserialize,
+    schemars::JsonSchema,
+)]
+#[repr(C)]
+#[type_name("qolo::CalibrationPrompt")]
+pub struct CalibrationPrompt {
+    /// Common header.
+    pub header: Header,
+    /// [`CalibrationPosture`] as u8.
+    pub posture: u8,
+}
+
 // ---- The sim's side of the hardware boundary (`qolo/sim/...`). Only sim backends read these.
 
 /// What the ADC inputs see: channel voltages from the plant.
@@ -807,4 +867,14 @@ pub struct SimTruth {
     pub script_done: bool,
     /// Bit i set: the sim has injected the scenario's fault i (plant faults only).
     pub injected: u32,
+    /// Exoskeleton knee angle q2 [rad]: 0 thigh horizontal (seated), pi/2 vertical (standing).
+    pub knee_rad: f64,
+    /// Exoskeleton hip angle q3 [rad]: 0 trunk normal to the thigh, positive forward flexion.
+    pub hip_rad: f64,
+    /// The user's trunk pitch from vertical, forward positive [rad].
+    pub trunk_pitch_rad: f64,
+    /// Total force of the torso on the band [N].
+    pub band_force_n: f64,
+    /// Forward acceleration of the base [m/s^2].
+    pub accel_mps2: f64,
 }

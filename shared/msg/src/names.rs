@@ -103,6 +103,7 @@ topic!(SimAdc, "qolo/sim/adc", CONTROL_QOS);
 topic!(SimGpio, "qolo/sim/gpio", CONTROL_QOS);
 topic!(SimBrake, "qolo/sim/brake", COMMAND_QOS);
 topic!(SimTruth, "qolo/sim/truth", CONTROL_QOS);
+topic!(CalibrationPrompt, "qolo/calibrate/prompt", CONTROL_QOS);
 
 /// Frames from the master (motor process) to the wheel drives on the sim bus.
 #[derive(
@@ -194,6 +195,7 @@ pub fn visit_all<V: TopicVisitor>(v: &mut V) -> Result<(), V::Error> {
     v.visit::<CanToMaster>()?;
     v.visit::<WheelState>()?;
     v.visit::<SimTruth>()?;
+    v.visit::<CalibrationPrompt>()?;
     v.visit::<Heartbeat>()
 }
 
@@ -233,9 +235,10 @@ mod tests {
             "qolo/sim/truth",
             "qolo/sim/can/to_drives",
             "qolo/sim/can/to_master",
+            "qolo/calibrate/prompt",
         ] {
             assert!(n.0.contains(&s), "{s} not visited");
         }
-        assert_eq!(n.0.len(), 13);
+        assert_eq!(n.0.len(), 14);
     }
 }
