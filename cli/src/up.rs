@@ -263,6 +263,9 @@ pub fn run(args: UpArgs) -> ExitCode {
             if let Some(t) = &args.truth {
                 cmd.arg("--truth").arg(t);
             }
+            if let Some(seed) = args.user_seed {
+                cmd.arg("--user-seed").arg(seed.to_string());
+            }
         }
         if name == node::LOGGER {
             cmd.arg("--out").arg(run_dir.join("run.mcap"));

@@ -82,6 +82,119 @@ pub struct Latency {
     pub count: u64,
 }
 
+/// One completed sit-to-stand or stand-to-sit, as the plant's ground truth shows it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct TransitionFigure {
+    /// `stand_up` or `sit_down`.
+    pub kind: &'static str,
+    /// Scenario time when the knee left its end-switch [s].
+    pub start_s: f64,
+    /// From one end-switch opening to the other closing [s]: what
+    /// `safety.max_transition_s` bounds.
+    pub duration_s: f64,
+    /// The trunk's lean from vertical when the knee started to move, forward positive [deg].
+    pub lean_deg: f64,
+    /// Time and lean both within `study::RANGE_SD` standard deviations of the paper's means.
+    pub inside_paper: bool,
+}
+
+/// The completed transitions in a truth trace. One that ends back where it started (a
+/// stall, a give-up) is not completed and not listed.
+pub fn transitions(truth: &[SimTruth]) -> Vec<TransitionFigure> {
+    use qolo_sim::study;
+    let mut out = Vec::new();
+    let mut start: Option<(f64, f64)> = None;
+    let mut prev = Posture::Unknown;
+    for t in truth {
+        let p = Posture::from_u8(t.posture);
+        if p != prev {
+            match (prev, p) {
+                (Posture::Seated, Posture::StandingUp)
+                | (Posture::Standing, Posture::SittingDown) => {
+                    start = Some((t.t_s, t.trunk_pitch_rad.to_degrees()));
+                }
+                (Posture::StandingUp, Posture::Standing)
+                | (Posture::SittingDown, Posture::Seated) => {
+                    if let Some((t0, lean_deg)) = start.take() {
+                        let up = p == Posture::Standing;
+                        let (time, lean) = if up {
+                            (study::RISE_S, study::GAMMA_DEG)
+                        } else {
+                            (study::SIT_S, study::BETA_DEG)
+                        };
+                        let duration_s = t.t_s - t0;
+                        out.push(TransitionFigure {
+                            kind: if up { "stand_up" } else { "sit_down" },
+                            start_s: t0,
+                            duration_s,
+                            lean_deg,
+                            inside_paper: time.within(duration_s, study::RANGE_SD)
+                                && lean.within(lean_deg, study::RANGE_SD),
+                        });
+                    }
+                }
+                _ => start = None,
+            }
+            prev = p;
+        }
+    }
+    out
+}
+
+/// What the slow-downs of a run show: the most the speed rose again while slowing down
+/// [m/s], and the most the band force while decelerating exceeded the force once at rest
+/// [N]. None when the base never slowed down from a drive.
+fn braking(truth: &[SimTruth]) -> Option<(f64, f64)> {
+    const REST_MPS: f64 = 0.02;
+    const SLOWING_MPS: f64 = 0.05;
+    const DECEL_MPS2: f64 = -0.2;
+    let mut seen = false;
+    let (mut rise, mut pressed) = (0.0f64, f64::NEG_INFINITY);
+    let mut peak = 0.0f64;
+    let mut low = f64::INFINITY;
+    let mut slowing = false;
+    let mut force_slowing = f64::NEG_INFINITY;
+    for (k, t) in truth.iter().enumerate() {
+        let v = (t.v_left_mps + t.v_right_mps) / 2.0;
+        if v.abs() < REST_MPS {
+            if slowing {
+                // the force once at rest: the median of the next 0.3 s
+                let mut after: Vec<f64> = truth
+                    .iter()
+                    .skip(k)
+                    .take_while(|u| u.t_s <= t.t_s + 0.3)
+                    .map(|u| u.band_force_n)
+                    .collect();
+                after.sort_by(f64::total_cmp);
+                if let Some(rest) = after.get(after.len() / 2) {
+                    pressed = pressed.max(force_slowing - rest);
+                }
+            }
+            peak = 0.0;
+            low = f64::INFINITY;
+            slowing = false;
+            force_slowing = f64::NEG_INFINITY;
+            continue;
+        }
+        let v = v.abs();
+        if !slowing {
+            peak = peak.max(v);
+            if peak > 0.1 && v < peak - SLOWING_MPS {
+                slowing = true;
+                seen = true;
+            }
+        }
+        if slowing {
+            low = low.min(v);
+            rise = rise.max(v - low);
+            if t.accel_mps2 * (t.v_left_mps + t.v_right_mps).signum() < DECEL_MPS2 {
+                force_slowing = force_slowing.max(t.band_force_n);
+            }
+        }
+    }
+    seen.then_some((rise, pressed))
+}
+
 /// The run's summary.
 #[derive(Debug, Serialize)]
 pub struct Summary {
@@ -101,6 +214,8 @@ pub struct Summary {
     pub cpu_percent: BTreeMap<String, f64>,
     /// Restarts per process.
     pub restarts: BTreeMap<String, u32>,
+    /// The completed sit-to-stand and stand-to-sit transitions.
+    pub transitions: Vec<TransitionFigure>,
     /// Frames the motor process rejected from the wheel bus (unknown id, wrong length).
     pub can_rx_rejected: u32,
     /// The longest silence of a stream that no injected fault silenced [ms].
@@ -267,6 +382,40 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 "1".into(),
                 "",
                 done,
+            )
+        }
+        Assert::TransitionsLikePaper { min_count } => {
+            let all = transitions(&rec.truth);
+            let inside = all.iter().filter(|t| t.inside_paper).count();
+            out(
+                format!(
+                    "transitions_like_paper (at least {min_count}, all within {} sd)",
+                    qolo_sim::study::RANGE_SD
+                ),
+                Some(inside as f64),
+                format!(">= {min_count} of {}", all.len()),
+                "inside",
+                inside == all.len() && inside >= *min_count,
+            )
+        }
+        Assert::NoSpeedUpWhileBraking { max_rise_mps } => {
+            let rise = braking(&rec.truth).map(|(r, _)| r);
+            out(
+                "no_speed_up_while_braking".into(),
+                rise,
+                format!("<= {max_rise_mps}"),
+                "m/s",
+                rise.is_some_and(|r| r <= *max_rise_mps),
+            )
+        }
+        Assert::BandPressedWhenBraking { min_rise_n } => {
+            let pressed = braking(&rec.truth).map(|(_, p)| p);
+            out(
+                "band_pressed_when_braking".into(),
+                pressed,
+                format!(">= {min_rise_n}"),
+                "N",
+                pressed.is_some_and(|p| p >= *min_rise_n),
             )
         }
         Assert::MovingAtFault { fault: i, min_mps } => {
@@ -737,6 +886,7 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
             .iter()
             .map(|(n, r)| ((*n).to_string(), *r))
             .collect(),
+        transitions: transitions(&rec.truth),
         can_rx_rejected: rec.wheels.map(|w| w.rx_rejected).unwrap_or(0),
         unexplained_gap_ms: (unexplained_gap_ms * 10.0).round() / 10.0,
         machine_stalled: unexplained_gap_ms > cfg.safety.stale_ms || lost > 0,
@@ -787,6 +937,29 @@ pub fn print(s: &Summary) {
     if !restarted.is_empty() {
         say!("  restarted: {}", restarted.join(", "));
     }
+    for t in &s.transitions {
+        let (time, lean) = if t.kind == "stand_up" {
+            (qolo_sim::study::RISE_S, qolo_sim::study::GAMMA_DEG)
+        } else {
+            (qolo_sim::study::SIT_S, qolo_sim::study::BETA_DEG)
+        };
+        say!(
+            "  {} at {:.1} s: {:.2} s (paper {} +/- {} s), lean {:+.1} deg at start (paper {:+} +/- {} deg){}",
+            t.kind.replace('_', " "),
+            t.start_s,
+            t.duration_s,
+            time.mean,
+            time.sd,
+            t.lean_deg,
+            lean.mean,
+            lean.sd,
+            if t.inside_paper {
+                ""
+            } else {
+                "  OUTSIDE the paper's range"
+            }
+        );
+    }
     if s.can_rx_rejected > 0 {
         say!("  wheel bus frames rejected: {}", s.can_rx_rejected);
     }
@@ -835,6 +1008,133 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    /// Posture and trunk over a trace: rising from 2 s to 9 s (lean +12 deg at its start),
+    /// standing, sitting from 20 s to 26.5 s (lean -14 deg at its start).
+    fn transit(t: &mut SimTruth) {
+        let (p, lean) = match t.t_s {
+            x if x < 2.0 => (Posture::Seated, 12.0 * x / 2.0),
+            x if x < 9.0 => (Posture::StandingUp, 12.0),
+            x if x < 20.0 => (Posture::Standing, -14.0 * (x - 18.0).max(0.0) / 2.0),
+            x if x < 26.5 => (Posture::SittingDown, -14.0),
+            _ => (Posture::Seated, 0.0),
+        };
+        t.posture = p as u8;
+        t.trunk_pitch_rad = f64::to_radians(lean);
+    }
+
+    #[test]
+    fn transitions_are_timed_between_the_switches_and_judged_against_the_paper() {
+        let mut tr = truth(30.0, |_| 0.0);
+        tr.iter_mut().for_each(transit);
+        let got = transitions(&tr);
+        assert_eq!(got.len(), 2, "{got:?}");
+        assert_eq!(got[0].kind, "stand_up");
+        assert!((got[0].duration_s - 7.0).abs() < 0.01, "{got:?}");
+        assert!((got[0].lean_deg - 12.0).abs() < 0.01);
+        assert_eq!(got[1].kind, "sit_down");
+        assert!((got[1].duration_s - 6.5).abs() < 0.01);
+        assert!((got[1].lean_deg + 14.0).abs() < 0.01);
+        assert!(got.iter().all(|t| t.inside_paper));
+        let rec = report(tr.clone(), vec![], vec![]);
+        let a = Assert::TransitionsLikePaper { min_count: 2 };
+        assert!(judged(a.clone(), &rec, &[]).passed);
+        assert!(!judged(Assert::TransitionsLikePaper { min_count: 3 }, &rec, &[]).passed);
+        // 2.0 s up is 1.9 sd below the paper's mean: inside; 1.5 s is outside.
+        let mut fast = tr;
+        for t in fast.iter_mut() {
+            if (7.5..9.0).contains(&t.t_s) {
+                t.posture = Posture::Standing as u8;
+            }
+        }
+        let got = transitions(&fast);
+        assert!((got[0].duration_s - 5.5).abs() < 0.01);
+        assert!(got[0].inside_paper);
+        for t in fast.iter_mut() {
+            if (3.5..9.0).contains(&t.t_s) {
+                t.posture = Posture::Standing as u8;
+            }
+        }
+        assert!(!transitions(&fast)[0].inside_paper);
+        assert!(!judged(a, &report(fast, vec![], vec![]), &[]).passed);
+        // a rise that falls back to seated is not completed
+        let mut stall = truth(12.0, |_| 0.0);
+        stall.iter_mut().for_each(transit);
+        for t in stall.iter_mut() {
+            if t.t_s >= 6.0 {
+                t.posture = Posture::Seated as u8;
+            }
+        }
+        assert!(transitions(&stall).is_empty());
+    }
+
+    #[test]
+    fn braking_measures_the_speed_rising_again_and_the_band_pressed() {
+        // up to 0.6 m/s, held, then down at 1 m/s^2 from 5 s; the band at 20 N relaxed,
+        // 26 N while decelerating
+        let v = |t: f64| (0.6 * t).min(0.6).min((0.6 - (t - 5.0)).max(0.0));
+        let mut tr = truth(8.0, v);
+        for t in tr.iter_mut() {
+            let decel = (5.0..5.6).contains(&t.t_s);
+            t.accel_mps2 = if decel { -1.0 } else { 0.0 };
+            t.band_force_n = if decel { 26.0 } else { 20.0 };
+        }
+        let (rise, pressed) = braking(&tr).unwrap_or((f64::NAN, f64::NAN));
+        assert!(rise < 1e-9, "{rise}");
+        assert!((pressed - 6.0).abs() < 1e-9, "{pressed}");
+        let rec = report(tr.clone(), vec![], vec![]);
+        assert!(
+            judged(
+                Assert::NoSpeedUpWhileBraking { max_rise_mps: 0.01 },
+                &rec,
+                &[]
+            )
+            .passed
+        );
+        assert!(
+            judged(
+                Assert::BandPressedWhenBraking { min_rise_n: 5.0 },
+                &rec,
+                &[]
+            )
+            .passed
+        );
+        assert!(
+            !judged(
+                Assert::BandPressedWhenBraking { min_rise_n: 7.0 },
+                &rec,
+                &[]
+            )
+            .passed
+        );
+        // speeding up by 0.05 m/s half-way down fails
+        let bump = |t: f64| v(t) + if (5.3..5.4).contains(&t) { 0.05 } else { 0.0 };
+        let mut tr = truth(8.0, bump);
+        for t in tr.iter_mut() {
+            t.accel_mps2 = -1.0;
+        }
+        let (rise, _) = braking(&tr).unwrap_or((f64::NAN, f64::NAN));
+        assert!((rise - 0.05).abs() < 0.003, "{rise}");
+        let rec = report(tr, vec![], vec![]);
+        assert!(
+            !judged(
+                Assert::NoSpeedUpWhileBraking { max_rise_mps: 0.01 },
+                &rec,
+                &[]
+            )
+            .passed
+        );
+        // never driven: not measured, so not passed
+        let rec = report(truth(3.0, |_| 0.0), vec![], vec![]);
+        assert!(
+            !judged(
+                Assert::NoSpeedUpWhileBraking { max_rise_mps: 0.01 },
+                &rec,
+                &[]
+            )
+            .passed
+        );
     }
 
     fn status(at_ms: u64, epoch: u64, inhibit: u32, latched: u32) -> SafetyStatus {

@@ -5,8 +5,15 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+pub mod band;
+pub mod body;
 pub mod drive;
+pub mod exo;
 pub mod inject;
 pub mod plant;
+pub mod population;
 pub mod scenario;
+pub mod study;
+pub mod sweep;
+pub mod transition;
 pub mod user;

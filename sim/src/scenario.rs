@@ -18,6 +18,13 @@ pub struct Scenario {
     /// The user is already standing (lever locked) when the device powers up.
     #[serde(default)]
     pub start_standing: bool,
+    /// The user the plant carries (`sim.user_seed` when absent): 0 the paper's mean user,
+    /// any other value a draw from the study's distributions.
+    #[serde(default)]
+    pub user_seed: Option<u64>,
+    /// Slope of the ground, uphill ahead positive [deg] (`sim.slope_deg` when absent).
+    #[serde(default)]
+    pub slope_deg: Option<f64>,
     /// Order in which `qolo up` starts the processes after the sim (default: logger,
     /// sensors, intent, safety, motor). Each must appear once.
     #[serde(default)]
@@ -74,6 +81,12 @@ pub enum Step {
         /// Lean amount 0..1.
         lean: f64,
     },
+    /// Press the reset button for `hold_s` (clears a latched fault at rest, DESIGN section 6).
+    PressReset {
+        /// Duration [s].
+        #[serde(default = "default_reset_hold_s")]
+        hold_s: f64,
+    },
     /// Rotate the torso until the heading changed by `angle_deg` (positive: counter-clockwise),
     /// then relax and wait for standstill.
     Turn {
@@ -82,6 +95,15 @@ pub enum Step {
         /// Lean amount 0..1.
         lean: f64,
     },
+}
+
+fn default_two() -> usize {
+    2
+}
+
+/// A press long enough for the 10 ms debounce and a few supervisor cycles.
+fn default_reset_hold_s() -> f64 {
+    0.2
 }
 
 /// A fault to inject. Process and mesh faults are injected by `qolo up`; plant faults by the
@@ -295,6 +317,26 @@ pub enum Assert {
     },
     /// The user's script ran to its end within the duration.
     ScriptDone,
+    /// At least `min_count` transitions completed, each (time from one end-switch opening to
+    /// the other closing, and the trunk lean when the knee started to move) within
+    /// `study::RANGE_SD` standard deviations of the paper's study means.
+    TransitionsLikePaper {
+        /// Completed transitions needed.
+        #[serde(default = "default_two")]
+        min_count: usize,
+    },
+    /// While the base slows down from a drive to rest, its speed never rises again by more
+    /// than `max_rise_mps` (the band's braking pressure must not drive it on).
+    NoSpeedUpWhileBraking {
+        /// Tolerance [m/s].
+        max_rise_mps: f64,
+    },
+    /// While the base slows down, the torso presses the band at least `min_rise_n` harder
+    /// than once it is at rest (the upper body's inertia): the plant's braking feedback.
+    BandPressedWhenBraking {
+        /// Force rise [N].
+        min_rise_n: f64,
+    },
     /// The base was moving at least this fast when fault `fault` was injected.
     MovingAtFault {
         /// Index of the fault.
@@ -498,6 +540,9 @@ impl Scenario {
 
     fn validate(&self) -> Result<(), String> {
         finite_in("duration_s", self.duration_s, 0.1, 3600.0)?;
+        if let Some(slope) = self.slope_deg {
+            finite_in("slope_deg", slope, -20.0, 20.0)?;
+        }
         if let Some(order) = &self.start_order {
             let mut sorted: Vec<&str> = order.iter().map(String::as_str).collect();
             sorted.sort_unstable();
@@ -535,6 +580,7 @@ impl Scenario {
                     finite_in(&at("angle_deg"), *angle_deg, -3600.0, 3600.0)?;
                     finite_in(&at("lean"), *lean, 0.1, 1.0)?;
                 }
+                Step::PressReset { hold_s } => finite_in(&at("hold_s"), *hold_s, 0.05, 10.0)?,
                 Step::StandUp | Step::SitDown | Step::LockLever | Step::UnlockLever => {}
             }
         }
@@ -667,6 +713,12 @@ impl Scenario {
             const MS: f64 = 86_400_000.0;
             match a {
                 Assert::MovingAtFault { min_mps, .. } => bound("min_mps", *min_mps, 0.0, 5.0)?,
+                Assert::NoSpeedUpWhileBraking { max_rise_mps } => {
+                    bound("max_rise_mps", *max_rise_mps, 0.0, 1.0)?
+                }
+                Assert::BandPressedWhenBraking { min_rise_n } => {
+                    bound("min_rise_n", *min_rise_n, 0.0, 1000.0)?
+                }
                 Assert::DeceleratesAfterStale { within_ms, .. }
                 | Assert::AtRestAfterFault { within_ms, .. }
                 | Assert::DeceleratesAfterFault { within_ms, .. }

@@ -51,6 +51,8 @@ pub struct Wish {
     pub goal: Goal,
     /// Lever wanted locked.
     pub lever_locked: bool,
+    /// The reset button is pressed.
+    pub reset: bool,
 }
 
 /// Deceleration the user expects after letting go [m/s^2] and its yaw twin [rad/s^2], and the
@@ -115,6 +117,7 @@ impl Script {
             gesture: Gesture::default(),
             goal: Goal::Hold,
             lever_locked: self.lever_locked,
+            reset: false,
         };
         let Some(step) = self.steps.get(self.index).cloned() else {
             return idle;
@@ -182,6 +185,12 @@ impl Script {
                     rotate,
                     ends: 0.0,
                 };
+                if elapsed >= hold_s {
+                    self.next();
+                }
+            }
+            Step::PressReset { hold_s } => {
+                wish.reset = elapsed < hold_s;
                 if elapsed >= hold_s {
                     self.next();
                 }

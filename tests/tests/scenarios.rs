@@ -249,6 +249,7 @@ macro_rules! scenarios {
 scenarios! {
     adc_frozen_while_driving => "adc-frozen-while-driving",
     both_end_switches_while_driving => "both-end-switches-while-driving",
+    braking_presses_the_band => "braking-presses-the-band",
     brake_feedback_engaged_while_driving => "brake-feedback-engaged-while-driving",
     brake_feedback_released_while_seated => "brake-feedback-released-while-seated",
     can_flood_while_driving => "can-flood-while-driving",
@@ -268,6 +269,7 @@ scenarios! {
     kill_sensors_while_driving => "kill-sensors-while-driving",
     lever_unlocked_while_driving => "lever-unlocked-while-driving",
     non_neutral_at_power_up => "non-neutral-at-power-up",
+    reset_after_latched_fault => "reset-after-latched-fault",
     rogue_before_supervisor => "rogue-before-supervisor",
     rogue_drive_publisher_while_driving => "rogue-drive-publisher-while-driving",
     rogue_during_supervisor_restart => "rogue-during-supervisor-restart",
