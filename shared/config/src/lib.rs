@@ -450,7 +450,9 @@ pub struct SafetyConfig {
     /// Deceleration of a quick stop (emergency input) [m/s^2]: the most a standing user is
     /// asked to bear, at least `a_stop_mps2` and at most 1.5.
     pub quick_stop_mps2: f64,
-    /// Neither end-switch closed for longer than this is a fault: a transition takes less [s].
+    /// Neither end-switch closed for longer than this is a fault [s]: above every transition
+    /// of the plant's user population (the study's 7.13 +/- 2.7 s up, 6.7 +/- 1.9 s down),
+    /// short enough to catch a jammed exoskeleton.
     pub max_transition_s: f64,
     /// Brake feedback may disagree with the commanded brake this long (engage time plus
     /// debounce) before it is a fault [ms].
