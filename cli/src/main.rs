@@ -25,6 +25,7 @@ mod owner;
 mod plot;
 mod record;
 mod replay;
+mod sweep;
 mod up;
 mod verdict;
 mod watch;
@@ -83,6 +84,11 @@ enum Cmd {
     /// Draw a recording as one picture (SVG): posture and switches, torso pressure map,
     /// intent, wheel speeds, safety state and faults, the base's path.
     Plot(plot::PlotArgs),
+    /// The paper's usability question on the plant's mechanics: for a grid of user masses and
+    /// heights with 2 and 3 gas springs, who can stand up and sit down; then users drawn from
+    /// the study's distributions, their transition times beside the paper's. Tables and a
+    /// picture (SVG).
+    Sweep(sweep::SweepArgs),
     /// List the shipped scenarios.
     Scenarios,
     /// Validate a config file and say what is wrong, without starting anything.
@@ -109,6 +115,10 @@ pub struct UpArgs {
     /// Stop after this many seconds (default: the scenario's end, or Ctrl-C).
     #[arg(long)]
     pub duration_s: Option<f64>,
+    /// The user the sim carries, over the scenario's and the config's: 0 the paper's mean
+    /// user, any other value a draw from the study's distributions (passed to qolo-sim).
+    #[arg(long)]
+    pub user_seed: Option<u64>,
     /// Directory of the processes' logs and the MCAP recording.
     #[arg(long, default_value = "logs")]
     pub log_dir: PathBuf,
@@ -172,6 +182,7 @@ fn main() -> ExitCode {
         Cmd::Hz(args) => health::hz(args),
         Cmd::Replay(args) => replay::run(args),
         Cmd::Plot(args) => plot::run(args),
+        Cmd::Sweep(args) => sweep::run(args),
         Cmd::Clean {
             common,
             latched_faults,

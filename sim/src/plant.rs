@@ -3,7 +3,10 @@
 
 use crate::band::{Band, Contact, Load, PromptFollower};
 use crate::drive::WheelDrive;
+use crate::exo::{Exo, ExoInput};
+use crate::population::UserTraits;
 use crate::scenario::FaultAction;
+use crate::transition::{Goal as TransitionGoal, Mover, Outcome};
 use crate::user::{Anticipation, Feel, Gesture, Goal, Script};
 use qolo_config::Config;
 use qolo_motor::kinematics::base_motion;
@@ -93,7 +96,11 @@ pub struct Truth {
 pub struct Plant {
     cfg: Config,
     script: Script,
-    progress: f64,
+    user: UserTraits,
+    exo: Exo,
+    /// The user's running sit-to-stand or stand-to-sit, while the script wants one.
+    mover: Option<Mover>,
+    transition_over: bool,
     rising: bool,
     lever_locked: bool,
     drives: [WheelDrive; 2],
@@ -117,10 +124,15 @@ impl Plant {
         ];
         let rng = cfg.sim.seed.max(1);
         let band = Band::new(&cfg.sim);
+        let user = UserTraits::from_seed(cfg.sim.user_seed);
+        let exo = Exo::seated(user.body(), user.exo_config());
         Plant {
             cfg,
             script,
-            progress: 0.0,
+            user,
+            exo,
+            mover: None,
+            transition_over: false,
             rising: false,
             lever_locked: true,
             drives,
@@ -143,7 +155,7 @@ impl Plant {
 
     /// Puts the user in the standing posture, lever locked (a device powered up standing).
     pub fn start_standing(&mut self) {
-        self.progress = 1.0;
+        self.exo = Exo::standing(self.user.body(), self.user.exo_config());
         self.rising = true;
         self.truth.posture = Some(Posture::Standing);
     }
@@ -227,7 +239,17 @@ impl Plant {
 
     /// The user's body mass [kg].
     pub fn user_mass_kg(&self) -> f64 {
-        crate::study::MASS_KG.mean
+        self.user.mass_kg
+    }
+
+    /// The user the plant carries.
+    pub fn user(&self) -> &UserTraits {
+        &self.user
+    }
+
+    /// The exoskeleton.
+    pub fn exo(&self) -> &Exo {
+        &self.exo
     }
 
     /// The user's script.
@@ -268,7 +290,7 @@ impl Plant {
                 self.cfg.motor.half_track_m,
             );
             Feel {
-                progress: self.progress,
+                transition_over: self.transition_over,
                 lever_locked: self.lever_locked,
                 odometer_m: self.truth.odometer_m,
                 heading_rad: self.truth.theta_rad,
@@ -285,25 +307,44 @@ impl Plant {
                 reset: false,
             },
         };
-        // The lever blocks the gas springs: posture changes only while it is unlocked.
-        self.lever_locked = wish.lever_locked && !self.broken.lever_open;
         self.steps += 1;
-        if !self.lever_locked && !self.broken.jammed {
-            let rate = dt_s / crate::study::RISE_S.mean;
-            match wish.goal {
-                Goal::Stand => {
-                    self.progress = (self.progress + rate).min(1.0);
-                    self.rising = true;
-                }
-                Goal::Sit => {
-                    self.progress = (self.progress - rate).max(0.0);
-                    self.rising = false;
-                }
-                Goal::Hold => {}
+        // The user's transition runs while the script wants one (transition.rs): lean, unlock
+        // the lever, ride the springs, lock at the end-switch. Otherwise the lever is where
+        // the script left it and the trunk rests.
+        let goal = match wish.goal {
+            Goal::Stand => Some(TransitionGoal::Stand),
+            Goal::Sit => Some(TransitionGoal::Sit),
+            Goal::Hold => None,
+        };
+        match (goal, &self.mover) {
+            (None, _) => {
+                self.mover = None;
+                self.transition_over = false;
+            }
+            (Some(g), None) if !self.transition_over => {
+                self.mover = Some(Mover::new(g, &self.user));
+                self.rising = g == TransitionGoal::Stand;
+            }
+            _ => {}
+        }
+        let act = self.mover.as_mut().map(|m| m.step(dt_s, &self.exo));
+        if let Some(a) = act {
+            if a.outcome != Outcome::Running {
+                self.transition_over = true;
             }
         }
-        let standing = self.progress >= 0.98;
-        let sitting = self.progress <= 0.02;
+        let mut input = act.map(|a| a.exo_input()).unwrap_or(ExoInput {
+            trunk_pitch_rad: self.exo.trunk_pitch_rad(),
+            upper_lean_rad: 0.0,
+            lever_locked: wish.lever_locked,
+        });
+        // The lever blocks the gas springs; pulled open by a fault it frees them; a jammed
+        // exoskeleton does not move whatever the lever.
+        self.lever_locked = input.lever_locked && !self.broken.lever_open;
+        input.lever_locked = self.lever_locked || self.broken.jammed;
+        self.exo.step(dt_s, &input);
+        let standing = self.exo.standing_switch();
+        let sitting = self.exo.sitting_switch();
 
         // Brakes: engaged unless released this instant (the supervisor refreshes the line).
         let brake_engaged = !brake_release;
@@ -339,6 +380,9 @@ impl Plant {
         t.lever_locked = self.lever_locked;
         t.brake_engaged = brake_engaged;
         t.user_present = !self.broken.gone;
+        t.knee_rad = self.exo.knee_rad();
+        t.hip_rad = self.exo.hip_rad();
+        t.trunk_pitch_rad = self.exo.trunk_pitch_rad();
         t.posture = Some(if standing {
             Posture::Standing
         } else if sitting {
@@ -360,9 +404,13 @@ impl Plant {
         let prompted = self.prompt.step(dt_s);
         let b = &self.broken;
         let posture = self.truth.posture;
+        let moving = self.mover.as_ref().map(|m| m.goal());
         let contact = match posture {
             _ if b.gone => Contact::Away,
             _ if prompted.is_some() => Contact::Resting,
+            // leaning back to sit down lifts the torso off the band before the knee moves
+            _ if moving == Some(TransitionGoal::Sit) => Contact::LeaningBack,
+            _ if moving == Some(TransitionGoal::Stand) => Contact::Rising,
             Some(Posture::StandingUp) => Contact::Rising,
             Some(Posture::SittingDown) => Contact::LeaningBack,
             _ => Contact::Resting,
@@ -376,7 +424,9 @@ impl Plant {
         let load = Load::from_gesture(
             contact,
             &gesture,
-            BAND_PEAK_TWIST_RAD,
+            // The shipped region bounds are the study's mean user's; a scripted turn (rotate
+            // 1) twists as far as they need. A user with another twist calibrates to it.
+            crate::band::DEFAULT_PEAK_TWIST_RAD,
             self.truth.accel_mps2,
         );
         let draws: [f64; CHANNELS] = std::array::from_fn(|_| self.noise());
@@ -405,10 +455,6 @@ impl Plant {
     }
 }
 
-/// The user's peak axial twist [rad]: what `Gesture::rotate` = 1 means (the study's mean
-/// user for now, to be replaced by the user's traits).
-const BAND_PEAK_TWIST_RAD: f64 = crate::band::DEFAULT_PEAK_TWIST_RAD;
-
 fn set<T>(slots: &mut [T], i: usize, v: T) {
     if let Some(slot) = slots.get_mut(i) {
         *slot = v;
@@ -420,25 +466,81 @@ mod tests {
     use super::*;
     use crate::scenario::Step;
 
-    #[test]
-    fn standing_up_takes_the_transition_time_and_needs_the_lever_unlocked() {
-        let cfg = Config::default();
+    /// Runs the steps for `until_s`; returns when the sitting switch opened and the
+    /// standing switch closed (the first time each), and whether the lever was ever open.
+    fn run(seed: u64, steps: Vec<Step>, until_s: f64) -> (Plant, Option<f64>, Option<f64>, bool) {
+        let mut cfg = Config::default();
+        cfg.sim.user_seed = seed;
         let antic = Plant::anticipation(&cfg);
-        let mut p = Plant::new(cfg.clone(), Script::new(vec![Step::StandUp], antic));
+        let mut p = Plant::new(cfg, Script::new(steps, antic));
         let mut out = Vec::new();
-        let mut t = 0.0;
-        let mut first_standing = None;
-        while t < 10.0 {
-            let io = p.step(0.0025, (t * 1e9) as u64, Some(t), false, &mut out);
-            if io.standing && first_standing.is_none() {
-                first_standing = Some(t);
+        let (mut opened, mut closed, mut unlocked) = (None, None, false);
+        let mut k = 0u64;
+        while (k as f64) * 0.0025 < until_s {
+            let t = k as f64 * 0.0025;
+            let io = p.step(0.0025, k * 2_500_000, Some(t), false, &mut out);
+            if !io.sitting && opened.is_none() {
+                opened = Some(t);
+            }
+            if io.standing && closed.is_none() {
+                closed = Some(t);
                 assert!(!io.sitting);
             }
-            t += 0.0025;
+            unlocked |= !io.lever_locked;
+            k += 1;
         }
-        let ts = first_standing.unwrap_or(f64::MAX);
-        assert!((ts - 0.98 * crate::study::RISE_S.mean).abs() < 0.05, "{ts}");
+        (p, opened, closed, unlocked)
+    }
+
+    #[test]
+    fn the_mean_user_stands_up_in_the_studys_time_with_the_lever_unlocked() {
+        let (p, opened, closed, unlocked) = run(0, vec![Step::StandUp], 20.0);
+        let (Some(o), Some(c)) = (opened, closed) else {
+            panic!("did not stand up: {opened:?} {closed:?}");
+        };
+        assert!(
+            crate::study::RISE_S.within(c - o, 1.0),
+            "rise took {:.2} s",
+            c - o
+        );
+        assert!(unlocked, "rose without unlocking the lever");
         assert!(p.script().done());
+        assert!(p.truth().lever_locked);
+        assert_eq!(p.truth().posture, Some(Posture::Standing));
+    }
+
+    #[test]
+    fn the_ci_user_stands_up_and_sits_down_again() {
+        let (p, _, closed, _) = run(
+            1,
+            vec![Step::StandUp, Step::Wait { hold_s: 1.0 }, Step::SitDown],
+            40.0,
+        );
+        assert!(closed.is_some());
+        assert!(p.script().done());
+        assert_eq!(p.truth().posture, Some(Posture::Seated));
+        assert!(p.truth().lever_locked);
+    }
+
+    #[test]
+    fn a_jammed_exoskeleton_does_not_move_and_the_user_gives_up() {
+        let mut cfg = Config::default();
+        cfg.sim.user_seed = 0;
+        let antic = Plant::anticipation(&cfg);
+        let mut p = Plant::new(cfg, Script::new(vec![Step::StandUp], antic));
+        p.broken.jammed = true;
+        let mut out = Vec::new();
+        for k in 0..(30 * 400u64) {
+            let io = p.step(
+                0.0025,
+                k * 2_500_000,
+                Some(k as f64 * 0.0025),
+                false,
+                &mut out,
+            );
+            assert!(io.sitting && !io.standing);
+        }
+        assert!(p.script().done(), "the user never gave up");
         assert!(p.truth().lever_locked);
     }
 

@@ -28,8 +28,9 @@ pub enum Goal {
 /// What the plant tells the user about itself.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Feel {
-    /// Exoskeleton progress 0 (seated) .. 1 (standing).
-    pub progress: f64,
+    /// The running sit-to-stand or stand-to-sit is over (done, or given up): the lever is
+    /// locked again.
+    pub transition_over: bool,
     /// Lever locked.
     pub lever_locked: bool,
     /// Distance travelled so far [m].
@@ -158,20 +159,18 @@ impl Script {
                 self.next();
             }
             Step::StandUp | Step::SitDown => {
-                let stand = matches!(step, Step::StandUp);
-                let reached = if stand {
-                    feel.progress >= 1.0
-                } else {
-                    feel.progress <= 0.0
-                };
-                if !reached {
-                    self.lever_locked = false;
-                    wish.goal = if stand { Goal::Stand } else { Goal::Sit };
-                } else {
+                // The plant's user moves the exoskeleton (transition.rs) while the goal
+                // stands; once it is over the lever is locked and the script goes on.
+                if feel.transition_over {
                     self.lever_locked = true;
-                    if feel.lever_locked {
-                        self.next();
-                    }
+                    self.next();
+                } else {
+                    self.lever_locked = false;
+                    wish.goal = if matches!(step, Step::StandUp) {
+                        Goal::Stand
+                    } else {
+                        Goal::Sit
+                    };
                 }
                 wish.lever_locked = self.lever_locked;
             }
