@@ -512,7 +512,7 @@ impl Default for SafetyConfig {
             neutral_omega_radps: 0.05,
             stale_ms: 10.0,
             quick_stop_mps2: 1.5,
-            max_transition_s: 20.0,
+            max_transition_s: 30.0,
             brake_mismatch_ms: 100.0,
             wheel_divergence_mps: 0.2,
             wheel_divergence_ms: 300.0,
