@@ -497,13 +497,15 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
             let decel = decel_mps2.unwrap_or(cfg.safety.a_stop_mps2);
             let r = fault(*i).and_then(|f| {
                 let rest = rest_after(&rec.truth, f.at_ns)?;
-                // the speed the stop starts from: the highest until the fault is detected
+                // the speed the stop starts from: the fastest wheel's, the highest until the
+                // fault is detected (with one wheel stalled the other runs at twice the base's
+                // speed, and it is the one that has to stop)
                 let detected = f.at_ns.saturating_add((detect_ms * 1e6) as u64);
                 let v = rec
                     .truth
                     .iter()
                     .filter(|t| t.header.stamp_ns >= f.at_ns && t.header.stamp_ns <= detected)
-                    .map(|t| base_speed_mps(t).abs())
+                    .map(|t| t.v_left_mps.abs().max(t.v_right_mps.abs()))
                     .fold(f.speed_mps, f64::max);
                 let bound = detect_ms + v / decel * 1e3 + margin_ms;
                 Some((rest.saturating_sub(f.at_ns) as f64 * 1e-6, bound))

@@ -258,6 +258,7 @@ scenarios! {
     cpu_overload_while_driving => "cpu-overload-while-driving",
     drive_fault_while_driving => "drive-fault-while-driving",
     drive_reboot_while_driving => "drive-reboot-while-driving",
+    drive_uphill => "drive-uphill",
     emergency_while_driving => "emergency-while-driving",
     exo_jam_while_standing_up => "exo-jam-while-standing-up",
     kill_intent_while_driving => "kill-intent-while-driving",
