@@ -34,8 +34,9 @@ pub struct SweepArgs {
     /// Users drawn from the study's distributions for the transition statistics (0: none).
     #[arg(long, default_value_t = 200)]
     pub users: usize,
-    /// Seed of the first drawn user (the others follow it).
-    #[arg(long, default_value_t = 1)]
+    /// The drawn users are seeds SEED+1 .. SEED+USERS (seed 0, the paper's mean user, is
+    /// never drawn). At most 1e12.
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Where to draw the picture (SVG).
     #[arg(long, short, default_value = "sweep.svg")]
@@ -105,8 +106,19 @@ fn check(args: &SweepArgs) -> Result<(), String> {
     if args.height_min_m > args.height_max_m {
         return Err("--height-min-m must not exceed --height-max-m".into());
     }
-    if args.users > 100_000 {
-        return Err(format!("--users {}: at most 100000", args.users));
+    // about 0.1 s an attempt in a debug build: keep a sweep to minutes
+    if args.users > 2_000 {
+        return Err(format!("--users {}: at most 2000", args.users));
+    }
+    if args.seed > 1_000_000_000_000 {
+        return Err(format!("--seed {}: at most 1e12", args.seed));
+    }
+    let cells = ((args.mass_max_kg - args.mass_min_kg) / args.mass_step_kg + 1.0)
+        * ((args.height_max_m - args.height_min_m) / args.height_step_m + 1.0);
+    if cells > 2_500.0 {
+        return Err(format!(
+            "{cells:.0} grid cells (masses x heights): at most 2500, take larger steps"
+        ));
     }
     Ok(())
 }
@@ -150,6 +162,10 @@ pub fn run(args: SweepArgs) -> ExitCode {
         }
     }
     eprintln!();
+    // the grid's order: spring set, then height, then mass
+    let cell = |springs: u8, mi: usize, hi: usize| {
+        (usize::from(springs) - 2) * heights.len() * masses.len() + hi * masses.len() + mi
+    };
     for springs in [2u8, 3] {
         println!("\n{springs} springs: '#' stands up and sits down, 'u' stands up but cannot sit down, '.' cannot stand up");
         print!("{:>8}", "kg \\ m");
@@ -157,12 +173,11 @@ pub fn run(args: SweepArgs) -> ExitCode {
             print!(" {h:>4.2}");
         }
         println!();
-        for &m in &masses {
+        for (mi, &m) in masses.iter().enumerate() {
             print!("{m:>8.1}");
-            for &h in &heights {
+            for (hi, _) in heights.iter().enumerate() {
                 let c = grid
-                    .iter()
-                    .find(|(s, gm, gh, _)| *s == springs && *gm == m && *gh == h)
+                    .get(cell(springs, mi, hi))
                     .map(|(_, _, _, a)| Cell::of(a).glyph())
                     .unwrap_or('?');
                 print!("    {c}");
@@ -203,10 +218,10 @@ pub fn run(args: SweepArgs) -> ExitCode {
     }
     let drawn: Vec<(UserTraits, Attempt)> = if args.users > 0 {
         eprintln!(
-            "qolo sweep: {} users drawn from the study's distributions (seeds {}..{})",
+            "qolo sweep: {} users drawn from the study's distributions (seeds {}..={})",
             args.users,
-            args.seed,
-            args.seed + args.users as u64 - 1
+            args.seed + 1,
+            args.seed + args.users as u64
         );
         population(args.users, args.seed)
     } else {

@@ -84,7 +84,8 @@ pub struct Truth {
     pub knee_rad: f64,
     /// Exoskeleton hip angle q3 [rad].
     pub hip_rad: f64,
-    /// The user's trunk pitch from vertical, forward positive [rad].
+    /// The user's trunk pitch from vertical, forward positive [rad]: the hip-shoulder line
+    /// (the support's pitch plus the user's extra lean), as the study's markers measured it.
     pub trunk_pitch_rad: f64,
     /// Forward acceleration of the base [m/s^2].
     pub accel_mps2: f64,
@@ -382,7 +383,8 @@ impl Plant {
         t.user_present = !self.broken.gone;
         t.knee_rad = self.exo.knee_rad();
         t.hip_rad = self.exo.hip_rad();
-        t.trunk_pitch_rad = self.exo.trunk_pitch_rad();
+        // the hip-shoulder line, as the study's markers measured the lean
+        t.trunk_pitch_rad = self.exo.body().trunk_line_pitch_rad(self.exo.posture());
         t.posture = Some(if standing {
             Posture::Standing
         } else if sitting {

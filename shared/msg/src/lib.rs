@@ -871,7 +871,7 @@ pub struct SimTruth {
     pub knee_rad: f64,
     /// Exoskeleton hip angle q3 [rad]: 0 trunk normal to the thigh, positive forward flexion.
     pub hip_rad: f64,
-    /// The user's trunk pitch from vertical, forward positive [rad].
+    /// The user's trunk pitch from vertical, forward positive [rad]: the hip-shoulder line.
     pub trunk_pitch_rad: f64,
     /// Total force of the torso on the band [N].
     pub band_force_n: f64,
