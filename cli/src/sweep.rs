@@ -6,7 +6,7 @@
 use plotters::prelude::*;
 use qolo_sim::population::UserTraits;
 use qolo_sim::study::{self, Spread};
-use qolo_sim::sweep::{attempt, population, Attempt};
+use qolo_sim::sweep::{attempt, population, stats, steps, Attempt};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -81,11 +81,6 @@ impl Cell {
     }
 }
 
-fn steps(lo: f64, hi: f64, step: f64) -> Vec<f64> {
-    let n = ((hi - lo) / step + 1e-9).floor() as usize;
-    (0..=n).map(|k| lo + k as f64 * step).collect()
-}
-
 fn check(args: &SweepArgs) -> Result<(), String> {
     let grid = [
         ("--mass-min-kg", args.mass_min_kg, 20.0, 200.0),
@@ -123,18 +118,12 @@ fn check(args: &SweepArgs) -> Result<(), String> {
     Ok(())
 }
 
-/// Mean and standard deviation of the finite values.
+/// Mean and standard deviation of the finite values (None for fewer than two).
 fn spread(v: &[f64]) -> Option<Spread> {
-    let v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    if v.len() < 2 {
-        return None;
-    }
-    let n = v.len() as f64;
-    let mean = v.iter().sum::<f64>() / n;
-    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-    Some(Spread {
-        mean,
-        sd: var.sqrt(),
+    let s = stats(v.iter().copied().filter(|x| x.is_finite()));
+    (s.n >= 2).then_some(Spread {
+        mean: s.mean,
+        sd: s.sd,
     })
 }
 

@@ -98,6 +98,16 @@ pub struct TransitionFigure {
     pub inside_paper: bool,
 }
 
+/// The paper's time and lean for a transition of `kind` (`stand_up` or `sit_down`).
+fn paper(kind: &str) -> (qolo_sim::study::Spread, qolo_sim::study::Spread) {
+    use qolo_sim::study;
+    if kind == "stand_up" {
+        (study::RISE_S, study::GAMMA_DEG)
+    } else {
+        (study::SIT_S, study::BETA_DEG)
+    }
+}
+
 /// The completed transitions in a truth trace. One that ends back where it started (a
 /// stall, a give-up) is not completed and not listed.
 pub fn transitions(truth: &[SimTruth]) -> Vec<TransitionFigure> {
@@ -116,15 +126,15 @@ pub fn transitions(truth: &[SimTruth]) -> Vec<TransitionFigure> {
                 (Posture::StandingUp, Posture::Standing)
                 | (Posture::SittingDown, Posture::Seated) => {
                     if let Some((t0, lean_deg)) = start.take() {
-                        let up = p == Posture::Standing;
-                        let (time, lean) = if up {
-                            (study::RISE_S, study::GAMMA_DEG)
+                        let kind = if p == Posture::Standing {
+                            "stand_up"
                         } else {
-                            (study::SIT_S, study::BETA_DEG)
+                            "sit_down"
                         };
+                        let (time, lean) = paper(kind);
                         let duration_s = t.t_s - t0;
                         out.push(TransitionFigure {
-                            kind: if up { "stand_up" } else { "sit_down" },
+                            kind,
                             start_s: t0,
                             duration_s,
                             lean_deg,
@@ -940,11 +950,7 @@ pub fn print(s: &Summary) {
         say!("  restarted: {}", restarted.join(", "));
     }
     for t in &s.transitions {
-        let (time, lean) = if t.kind == "stand_up" {
-            (qolo_sim::study::RISE_S, qolo_sim::study::GAMMA_DEG)
-        } else {
-            (qolo_sim::study::SIT_S, qolo_sim::study::BETA_DEG)
-        };
+        let (time, lean) = paper(t.kind);
         say!(
             "  {} at {:.1} s: {:.2} s (paper {} +/- {} s), lean {:+.1} deg at start (paper {:+} +/- {} deg){}",
             t.kind.replace('_', " "),

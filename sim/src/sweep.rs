@@ -172,7 +172,8 @@ pub fn window_kg(height_m: f64, springs: u8, step_kg: f64) -> Option<(f64, f64)>
     Some((edge(inside, 45.0), edge(inside, 100.0)))
 }
 
-fn steps(from: f64, to: f64, step: f64) -> Vec<f64> {
+/// The values `from`, `from + step`, ... up to `to` (at most 10001 of them).
+pub fn steps(from: f64, to: f64, step: f64) -> Vec<f64> {
     let step = if step.is_finite() && step > 0.0 {
         step
     } else {
