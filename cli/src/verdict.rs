@@ -3,7 +3,7 @@
 
 use crate::record::Report;
 use qolo_config::Config;
-use qolo_msg::{node, DriveMode, Posture, SafetyStatus, SimTruth};
+use qolo_msg::{node, DriveMode, Posture, SafetyState, SafetyStatus, SimTruth};
 use qolo_sim::scenario::{Assert, Scenario};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -46,6 +46,28 @@ fn status_before(rec: &Report, at_ns: u64) -> Option<&SafetyStatus> {
         .iter()
         .rev()
         .find(|s| s.header.stamp_ns < at_ns)
+}
+
+/// Why a fault waiting for the base to move may never have come: the supervisor never armed
+/// (a latched fault restored at start, a lean before arming). Empty if it did arm.
+fn never_armed(rec: &Report) -> String {
+    if rec
+        .status_changes
+        .iter()
+        .any(|s| s.state == SafetyState::Armed as u8)
+    {
+        return String::new();
+    }
+    let why: Vec<&str> = rec
+        .status_changes
+        .last()
+        .map(|s| {
+            qolo_safety::inhibit_names(s.inhibit)
+                .chain(qolo_safety::fault_names(s.latched_faults))
+                .collect()
+        })
+        .unwrap_or_default();
+    format!("; the supervisor never armed: [{}]", why.join(", "))
 }
 
 /// The status names `name` (a fault, active or latched, or an inhibit reason).
@@ -828,7 +850,7 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
                     name: format!(
                         "fault[{i}] injected ({}{})",
                         s.faults.get(i).map(|f| f.label()).unwrap_or_default(),
-                        ""
+                        never_armed(rec)
                     ),
                     passed: false,
                     measured: None,
@@ -984,7 +1006,7 @@ mod tests {
     //! Each assertion kind judged on synthetic traces: one that must pass and one that must
     //! fail, with the measured value checked against a hand computation.
     use super::*;
-    use qolo_msg::{fault as f, inhibit, DriveCommand, Header, SafetyState};
+    use qolo_msg::{fault as f, inhibit, DriveCommand, Header};
 
     const MS: u64 = 1_000_000;
     /// Truth at 400 Hz: `v(t_s)` on both wheels, standing from 1 s to 9 s.
@@ -1709,5 +1731,45 @@ mod tests {
             let o = judged(a(), &rec, &[]);
             assert!(!o.passed && o.measured.is_none(), "{o:?}");
         }
+    }
+
+    /// A fault that waits for the base to move and never came says why: the supervisor
+    /// never armed, with what held it (the CI failure of a latched fault or a lean too early).
+    #[test]
+    fn a_fault_never_injected_names_what_kept_the_supervisor_from_arming() {
+        let sc = Scenario::from_toml_str(
+            "name = \"x\"\nduration_s = 5.0\n[[fault]]\nat_s = 1.0\nwhen_speed_above_mps = 0.25\naction = \"standing_switch_open\"\n",
+        )
+        .unwrap();
+        let held = status(10, 1, inhibit::FAULT_LATCHED, f::STANDING_LOST_LOCKED);
+        let run = |changes| {
+            let rec = report(truth(5.0, |_| 0.0), changes, vec![]);
+            let s = summarise(
+                &Config::default(),
+                Some(&sc),
+                &rec,
+                &Run {
+                    faults: &[None],
+                    cpu: &[],
+                    restarts: &[],
+                    mesh_ready: true,
+                    outcome: "",
+                },
+            );
+            s.assertions
+                .iter()
+                .find(|a| a.name.starts_with("fault[0]"))
+                .map(|a| a.name.clone())
+                .unwrap()
+        };
+        assert_eq!(
+            run(vec![held]),
+            "fault[0] injected (StandingSwitchOpen; the supervisor never armed: [fault_latched, standing_lost_locked])"
+        );
+        // armed once, then the fault's moment never came: no claim about arming
+        assert_eq!(
+            run(vec![status(10, 1, 0, 0), held]),
+            "fault[0] injected (StandingSwitchOpen)"
+        );
     }
 }

@@ -1,6 +1,7 @@
 //! `qolo-sim`: the plant on the mesh. Steps at the control rate on absolute deadlines and
 //! publishes what the ADC and GPIO would see; its drives answer the motor process on the sim
-//! bus. The scenario clock starts once every control process has sent a heartbeat.
+//! bus. The scenario clock starts once every control process has said in its heartbeat that it
+//! is running (the motor: its drives configured and answering).
 
 use clap::Parser;
 use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Tick};
@@ -136,8 +137,11 @@ fn run(
         let deadline = tick.wait();
         let now = now_ns();
         if start_ns.is_none() {
+            // a process still starting (the motor configuring its drives) is not up yet
             heartbeats.drain(|hb| {
-                seen.insert(hb.node_name().to_string());
+                if hb.state != 0 {
+                    seen.insert(hb.node_name().to_string());
+                }
             });
             if node::CONTROL.iter().all(|n| seen.contains(*n)) {
                 tracing::info!("control processes up: scenario clock starts");

@@ -126,6 +126,9 @@ fn run(
     let mut refused_logged = (0u32, 0u32);
     let mut refused_logged_at = 0u64;
     let mut failure = None;
+    // The heartbeat says "starting" until both drives have answered in their configured
+    // state: the sim starts a scenario's clock on it, `qolo health` shows it.
+    let mut drives_up = false;
     tracing::info!(profile = ?cfg.motor.profile, "motor running");
     while mesh.running() {
         let now = now_ns();
@@ -214,6 +217,11 @@ fn run(
             tracing::error!("{report}");
         }
         let sent = now_ns();
+        drives_up = drives_up
+            || state
+                .wheel
+                .iter()
+                .all(|w| !w.stale && w.drive_state != qolo_msg::DriveState::Unknown as u8);
         // A failed publish ends the loop, not the process: the wheels are still brought to
         // rest and the drives disabled below.
         if let Err(e) = wheels_tx.publish_quiet(state, sent) {
@@ -242,7 +250,7 @@ fn run(
                 }
             }
         }
-        heartbeat.maybe_send(now_ns(), 1, &mut stats);
+        heartbeat.maybe_send(now_ns(), u8::from(drives_up), &mut stats);
     }
     let limit_ns = (qolo_motor::motion::leave_limit_s(&cfg.motor) * 1e9) as u64;
     leave(
