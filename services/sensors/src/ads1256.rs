@@ -5,8 +5,12 @@
 //! Multiplexer cycling: after DRDY falls, the next input is written to MUX, then SYNC, WAKEUP
 //! and RDATA: the data read is the conversion that just completed, which is the input selected
 //! *before* the write. [`Ads1256::read_and_advance`] returns it under that input's index.
+//!
+//! Timing: DRDY is waited for through a [`DrdyWait`] and every timeout is measured on its
+//! monotonic clock; the t6 and t11 waits inside a transaction are `Operation::DelayNs`, done by
+//! the bus's own delay (on the board a [`crate::wait::ClockDelay`]: a spin on the clock).
 
-use embedded_hal::delay::DelayNs;
+use crate::wait::DrdyWait;
 use embedded_hal::digital::InputPin;
 use embedded_hal::spi::{Operation, SpiDevice};
 use std::fmt;
@@ -70,8 +74,31 @@ pub const T6_NS: u32 = 7_000;
 /// 7.68 MHz; 4 us leaves a margin. (After other commands t11 is 4 periods, less than the
 /// gap between two transfers.)
 pub const T11_SYNC_NS: u32 = 4_000;
-/// Poll step while waiting for DRDY.
-const POLL_NS: u32 = 5_000;
+
+/// Settling time t18 from SYNC/WAKEUP to DRDY for a DRATE code, fCLKIN = 7.68 MHz (SBAS288K,
+/// Table 13) [ns]: when the next DRDY is due after a multiplexer change. 0 for a code the table
+/// does not list (the wait then does not know when DRDY is due).
+pub fn settle_ns(drate: u8) -> u64 {
+    match drate {
+        0xF0 => 210_000,
+        0xE0 => 250_000,
+        0xD0 => 310_000,
+        0xC0 => 440_000,
+        0xB0 => 680_000,
+        0xA1 => 1_180_000,
+        0x92 => 2_180_000,
+        0x82 => 10_180_000,
+        0x72 => 16_840_000,
+        0x63 => 20_180_000,
+        0x53 => 33_510_000,
+        0x43 => 40_180_000,
+        0x33 => 66_840_000,
+        0x23 => 100_180_000,
+        0x13 => 200_180_000,
+        0x03 => 400_180_000,
+        _ => 0,
+    }
+}
 
 /// The chip's set-up, written at start-up and read back.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -143,7 +170,7 @@ pub enum AdsError<E> {
     Timeout {
         /// What we were waiting for.
         during: &'static str,
-        /// How long we waited [us].
+        /// How long we waited, on the wait's monotonic clock [us] (at least the timeout).
         waited_us: u32,
     },
     /// The set-up names no input, more than 8, or an input over AIN7.
@@ -207,6 +234,11 @@ where
         (self.spi, self.drdy)
     }
 
+    /// The DRDY line, for a [`DrdyWait`] that watches several chips at once.
+    pub fn drdy_mut(&mut self) -> &mut DRDY {
+        &mut self.drdy
+    }
+
     fn write(&mut self, bytes: &[u8]) -> Result<(), AdsError<SPI::Error>> {
         self.spi.write(bytes).map_err(AdsError::Spi)
     }
@@ -235,36 +267,34 @@ where
             .map_err(|e| AdsError::Drdy(format!("{e:?}")))
     }
 
-    /// Waits for DRDY low, polling every 5 us, for at most `timeout_us`.
-    pub fn wait_ready(
+    /// Waits for DRDY low for at most `timeout_us` on `wait`'s monotonic clock.
+    pub fn wait_ready<W: DrdyWait<DRDY>>(
         &mut self,
-        delay: &mut impl DelayNs,
+        wait: &mut W,
         timeout_us: u32,
         during: &'static str,
     ) -> Result<(), AdsError<SPI::Error>> {
-        let mut waited_ns = 0u64;
-        let limit_ns = u64::from(timeout_us) * 1000;
-        loop {
-            if self.is_ready()? {
-                return Ok(());
-            }
-            if waited_ns >= limit_ns {
-                return Err(AdsError::Timeout {
-                    during,
-                    waited_us: timeout_us,
-                });
-            }
-            delay.delay_ns(POLL_NS);
-            waited_ns += u64::from(POLL_NS);
+        let start = wait.now_ns();
+        let deadline = start.saturating_add(u64::from(timeout_us) * 1000);
+        let ready = wait
+            .wait_any(&mut [Some(&mut self.drdy)], start, deadline)
+            .map_err(|e| AdsError::Drdy(format!("{e:?}")))?;
+        if ready {
+            return Ok(());
         }
+        let waited_ns = wait.now_ns().saturating_sub(start);
+        Err(AdsError::Timeout {
+            during,
+            waited_us: u32::try_from(waited_ns / 1000).unwrap_or(u32::MAX),
+        })
     }
 
     /// Resets the chip by command, checks its id, writes the set-up and reads it back, runs a
     /// self-calibration, and starts converting the first input. `timeout_us` bounds each wait
     /// for DRDY (a self-calibration at 30 kSPS takes about 0.8 ms).
-    pub fn init(
+    pub fn init<W: DrdyWait<DRDY>>(
         &mut self,
-        delay: &mut impl DelayNs,
+        wait: &mut W,
         timeout_us: u32,
     ) -> Result<(), AdsError<SPI::Error>> {
         let s = self.setup;
@@ -275,7 +305,7 @@ where
             )));
         }
         self.write(&[cmd::RESET])?;
-        self.wait_ready(delay, timeout_us, "reset")?;
+        self.wait_ready(wait, timeout_us, "reset")?;
         self.write(&[cmd::SDATAC])?;
         let [status] = self.read_registers::<1>(reg::STATUS)?;
         let id = status >> 4;
@@ -294,7 +324,7 @@ where
         ])?;
         if s.auto_calibration {
             // Writing ADCON or DRATE with ACAL set starts a calibration.
-            self.wait_ready(delay, timeout_us, "auto-calibration")?;
+            self.wait_ready(wait, timeout_us, "auto-calibration")?;
         }
         let read = self.read_registers::<4>(reg::STATUS)?;
         // STATUS: compare ORDER, ACAL, BUFEN only (ID and DRDY are the chip's).
@@ -309,7 +339,7 @@ where
             }
         }
         self.write(&[cmd::SELFCAL])?;
-        self.wait_ready(delay, timeout_us, "self-calibration")?;
+        self.wait_ready(wait, timeout_us, "self-calibration")?;
         self.spi
             .transaction(&mut [
                 Operation::Write(&[cmd::SYNC]),
@@ -358,6 +388,19 @@ mod tests {
         assert_eq!(sign_extend([0x00, 0x00, 0x01]), 1);
         assert_eq!(sign_extend([0x00, 0x00, 0x00]), 0);
         assert_eq!(sign_extend([0x12, 0x34, 0x56]), 0x123456);
+    }
+
+    #[test]
+    fn every_data_rate_code_has_its_settling_time_and_faster_rates_settle_sooner() {
+        let codes = qolo_config::ADS1256_DRATES;
+        for w in codes.windows(2) {
+            if let [fast, slow] = w {
+                assert!(settle_ns(*fast) > 0, "0x{fast:02X}");
+                assert!(settle_ns(*fast) < settle_ns(*slow), "0x{fast:02X}");
+            }
+        }
+        assert_eq!(settle_ns(DRATE_30K), 210_000);
+        assert_eq!(settle_ns(0x00), 0);
     }
 
     #[test]

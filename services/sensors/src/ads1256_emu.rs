@@ -1,6 +1,10 @@
 //! A register-level ADS1256 emulator behind the driver's own traits: `SpiDevice` (one chip
-//! select per chip), `InputPin` (DRDY) and `DelayNs`, all on one virtual clock that SPI bytes
-//! and delays advance. The sim backend and the tests read it through the real driver.
+//! select per chip), `InputPin` (DRDY), `DelayNs`, [`DrdyWait`] and [`Clock`], all on the
+//! board's clock. That clock is virtual by default (SPI bytes, delays and waits advance it;
+//! deterministic), or follows CLOCK_MONOTONIC ([`Pace::RealTime`]: an SPI transfer then lasts
+//! as long as its bytes take, and delays and waits are real), which is how a sweep's real
+//! duration with this machine's sleeps is measured. The sim backend and the tests read it
+//! through the real driver.
 //!
 //! Modelled: the command set, the registers and their reset values, the chip id, conversions
 //! that settle after SYNC/WAKEUP and then follow at the data rate, the data register holding
@@ -8,10 +12,13 @@
 //! DRDY, self-calibration time, the serial interface reset by chip select, and the t6 wait
 //! before data. A chip can be made silent or to answer with another id.
 //!
-//! Timing at 30 kSPS: 195 us from WAKEUP to DRDY, which with the SPI traffic of a cycle at
-//! 1.92 MHz gives the ~4.4 k conversions per second of the reference.
+//! Timing at 30 kSPS: 204 us from WAKEUP to DRDY, which with the SPI traffic of a cycle at
+//! 1.92 MHz (WREG MUX, SYNC, t11, WAKEUP: 24.8 us from DRDY to WAKEUP) gives the datasheet's
+//! multiplexer-cycling throughput, 4374 conversions per second (SBAS288K, Table 14: 1/t19 with
+//! a 3-byte WREG at fSCLK = fCLKIN / 4), when DRDY is seen the moment it falls.
 
 use crate::ads1256::{cmd, reg, Ads1256, ChipSetup, CHIP_ID, T6_NS};
+use crate::wait::{any_low, Clock, DrdyWait};
 
 /// t11 after SYNC [ns]: 24 periods of the 7.68 MHz master clock.
 const T11_SYNC_MIN_NS: u64 = 3_125;
@@ -21,6 +28,7 @@ use embedded_hal::digital::{ErrorType as PinErrorType, InputPin};
 use embedded_hal::spi::{self, ErrorKind, ErrorType as SpiErrorType, Operation, SpiDevice};
 use std::cell::RefCell;
 use std::rc::Rc;
+use std::time::Duration;
 
 /// Register count (STATUS..FSC2).
 const REGS: usize = 11;
@@ -52,7 +60,7 @@ fn timing_ns(drate: u8) -> (u64, u64) {
         _ => 2.5,
     };
     let period = (1e9 / sps) as u64;
-    let settle = if drate == 0xF0 { 195_000 } else { 5 * period };
+    let settle = if drate == 0xF0 { 204_000 } else { 5 * period };
     (settle, period)
 }
 
@@ -139,6 +147,14 @@ impl EmuChip {
 
     fn drdy_low_now(&self) -> bool {
         self.fresh && !self.silent
+    }
+
+    /// When DRDY falls next, if it will (the emulator's edge event); call after `advance`.
+    fn next_fall_ns(&self) -> Option<u64> {
+        if self.silent || self.conv_start_ns.is_none() {
+            return None;
+        }
+        Some(self.next_done_ns.max(self.busy_until_ns))
     }
 
     fn code_of(&self, mux: u8) -> i32 {
@@ -291,38 +307,105 @@ impl EmuChip {
     }
 }
 
+/// How the board's clock runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Pace {
+    /// Virtual time: only SPI bytes, delays and waits advance it. Deterministic.
+    #[default]
+    Virtual,
+    /// Real time: the clock follows CLOCK_MONOTONIC, an SPI transaction returns once its
+    /// bytes would have been clocked at `sclk_hz`, and the delays inside a transaction (t6,
+    /// t11) are done as said.
+    RealTime(RealDelays),
+}
+
+/// How a real-time board does the delays of a transaction (the bus's `DelayNs`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RealDelays {
+    /// `thread::sleep`, as `linux_embedded_hal::Delay` does.
+    Sleep,
+    /// A spin on the monotonic clock, as [`crate::wait::ClockDelay`] does under 10 us.
+    Spin,
+}
+
+/// A virtual clock read costs this much virtual time [ns], so that a spin on it ends.
+pub const CLOCK_READ_NS: u64 = 50;
+
 /// Both chips and the clock they share.
 #[derive(Debug, Clone)]
 pub struct EmuBoard {
-    /// Virtual time [ns].
+    /// The board's time [ns]: virtual, or since `origin_ns` in real time.
     pub now_ns: u64,
     /// SPI clock [Hz]: each byte takes 8 periods.
     pub sclk_hz: u32,
     /// The chips.
     pub chips: Vec<EmuChip>,
+    /// Virtual or real time.
+    pub pace: Pace,
+    /// CLOCK_MONOTONIC at `now_ns` 0 (real time only).
+    origin_ns: u64,
+    /// In virtual time, what an [`EmuClock`] sleep lasts beyond the time asked [ns]: the
+    /// OS's sleep granularity, for tests (0: exact).
+    pub sleep_overshoot_ns: u64,
 }
 
 impl EmuBoard {
-    /// `n` chips at power-up, SPI at `sclk_hz`.
+    /// `n` chips at power-up, SPI at `sclk_hz`, virtual time.
     pub fn new(n: usize, sclk_hz: u32) -> EmuBoard {
         EmuBoard {
             now_ns: 0,
             sclk_hz: sclk_hz.max(1),
             chips: vec![EmuChip::default(); n],
+            pace: Pace::Virtual,
+            origin_ns: 0,
+            sleep_overshoot_ns: 0,
+        }
+    }
+
+    /// `n` chips at power-up, SPI at `sclk_hz`, on real time from now.
+    pub fn real_time(n: usize, sclk_hz: u32, delays: RealDelays) -> EmuBoard {
+        EmuBoard {
+            pace: Pace::RealTime(delays),
+            origin_ns: qolo_mesh::now_ns(),
+            ..EmuBoard::new(n, sclk_hz)
         }
     }
 
     fn byte_ns(&self) -> u64 {
         8_000_000_000 / u64::from(self.sclk_hz)
     }
+
+    /// Brings the clock up to real time (real-time pace; virtual time stays).
+    fn sync(&mut self) {
+        if let Pace::RealTime(_) = self.pace {
+            self.now_ns = self.now_ns.max(real_since(self.origin_ns));
+        }
+    }
+}
+
+/// CLOCK_MONOTONIC since `origin_ns` [ns].
+fn real_since(origin_ns: u64) -> u64 {
+    qolo_mesh::now_ns().saturating_sub(origin_ns)
+}
+
+/// Spins until CLOCK_MONOTONIC reaches `origin_ns + t_ns`.
+fn spin_real_until(origin_ns: u64, t_ns: u64) {
+    while real_since(origin_ns) < t_ns {
+        std::hint::spin_loop();
+    }
 }
 
 /// A board shared by the chips' bus handles, DRDY pins and the delay.
 pub type SharedBoard = Rc<RefCell<EmuBoard>>;
 
-/// A new shared board.
+/// A new shared board on virtual time.
 pub fn board(n: usize, sclk_hz: u32) -> SharedBoard {
     Rc::new(RefCell::new(EmuBoard::new(n, sclk_hz)))
+}
+
+/// A new shared board on real time ([`Pace::RealTime`]).
+pub fn board_real_time(n: usize, sclk_hz: u32, delays: RealDelays) -> SharedBoard {
+    Rc::new(RefCell::new(EmuBoard::real_time(n, sclk_hz, delays)))
 }
 
 /// A driver for chip `i` of the board, through the emulator's bus handle and DRDY pin.
@@ -381,7 +464,9 @@ impl SpiErrorType for EmuSpi {
 impl SpiDevice for EmuSpi {
     fn transaction(&mut self, ops: &mut [Operation<'_, u8>]) -> Result<(), EmuError> {
         let mut b = self.board.try_borrow_mut().map_err(|_| EmuError)?;
+        b.sync();
         let byte_ns = b.byte_ns();
+        let (pace, origin) = (b.pace, b.origin_ns);
         let mut now = b.now_ns;
         let chip = b.chips.get_mut(self.chip).ok_or(EmuError)?;
         // kept only for tests that record the wire: empty, it allocates nothing
@@ -429,8 +514,26 @@ impl SpiDevice for EmuSpi {
                         }
                     }
                 }
-                Operation::DelayNs(ns) => now += u64::from(*ns),
+                Operation::DelayNs(ns) => match pace {
+                    Pace::Virtual => now += u64::from(*ns),
+                    Pace::RealTime(delays) => {
+                        // The bus is flushed first: the bytes so far take their time.
+                        spin_real_until(origin, now);
+                        match delays {
+                            RealDelays::Sleep => {
+                                std::thread::sleep(Duration::from_nanos(u64::from(*ns)))
+                            }
+                            RealDelays::Spin => {
+                                spin_real_until(origin, real_since(origin) + u64::from(*ns))
+                            }
+                        }
+                        now = now.max(real_since(origin));
+                    }
+                },
             }
+        }
+        if let Pace::RealTime(_) = pace {
+            spin_real_until(origin, now);
         }
         // Chip select high resets the serial interface.
         chip.parse = Parse::Command;
@@ -463,6 +566,7 @@ impl InputPin for EmuDrdy {
 
     fn is_low(&mut self) -> Result<bool, EmuError> {
         let mut b = self.board.try_borrow_mut().map_err(|_| EmuError)?;
+        b.sync();
         let now = b.now_ns;
         let chip = b.chips.get_mut(self.chip).ok_or(EmuError)?;
         chip.advance(now);
@@ -470,7 +574,9 @@ impl InputPin for EmuDrdy {
     }
 }
 
-/// Waits on the virtual clock.
+/// Delays and DRDY waits on the board's clock. As a [`DrdyWait`] it is the emulator's edge
+/// event: it goes straight to the moment the first watched DRDY falls (or to the deadline),
+/// in virtual time by setting the clock, in real time by spinning to it.
 #[derive(Debug, Clone)]
 pub struct EmuDelay {
     /// The board.
@@ -479,8 +585,113 @@ pub struct EmuDelay {
 
 impl DelayNs for EmuDelay {
     fn delay_ns(&mut self, ns: u32) {
-        if let Ok(mut b) = self.board.try_borrow_mut() {
-            b.now_ns += u64::from(ns);
+        let Ok(mut b) = self.board.try_borrow_mut() else {
+            return;
+        };
+        let pace = b.pace;
+        match pace {
+            Pace::Virtual => b.now_ns += u64::from(ns),
+            Pace::RealTime(delays) => {
+                drop(b);
+                match delays {
+                    RealDelays::Sleep => std::thread::sleep(Duration::from_nanos(u64::from(ns))),
+                    RealDelays::Spin => {
+                        let mut c = EmuClock {
+                            board: self.board.clone(),
+                        };
+                        let until = c.now_ns().saturating_add(u64::from(ns));
+                        while c.now_ns() < until {
+                            std::hint::spin_loop();
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl DrdyWait<EmuDrdy> for EmuDelay {
+    type Error = EmuError;
+
+    fn now_ns(&mut self) -> u64 {
+        let Ok(mut b) = self.board.try_borrow_mut() else {
+            return u64::MAX;
+        };
+        b.sync();
+        b.now_ns
+    }
+
+    fn wait_any(
+        &mut self,
+        lines: &mut [Option<&mut EmuDrdy>],
+        _due_ns: u64,
+        deadline_ns: u64,
+    ) -> Result<bool, EmuError> {
+        loop {
+            if any_low(lines)? {
+                return Ok(true);
+            }
+            let mut b = self.board.try_borrow_mut().map_err(|_| EmuError)?;
+            b.sync();
+            let now = b.now_ns;
+            if now >= deadline_ns {
+                return Ok(false);
+            }
+            let next = lines
+                .iter()
+                .flatten()
+                .filter_map(|l| b.chips.get(l.chip).and_then(EmuChip::next_fall_ns))
+                .min()
+                .unwrap_or(deadline_ns)
+                .min(deadline_ns)
+                .max(now + 1);
+            let pace = b.pace;
+            match pace {
+                Pace::Virtual => b.now_ns = next,
+                Pace::RealTime(_) => {
+                    let origin = b.origin_ns;
+                    drop(b);
+                    spin_real_until(origin, next);
+                }
+            }
+        }
+    }
+}
+
+/// The board's clock as a [`Clock`], for the waits of [`crate::wait`] on the emulator. In
+/// virtual time a read costs [`CLOCK_READ_NS`] (a spin on it ends) and a sleep lasts what was
+/// asked plus the board's `sleep_overshoot_ns`; in real time it is CLOCK_MONOTONIC and
+/// `thread::sleep`. A board borrowed elsewhere reads as the end of time, which ends any wait.
+#[derive(Debug, Clone)]
+pub struct EmuClock {
+    /// The board.
+    pub board: SharedBoard,
+}
+
+impl Clock for EmuClock {
+    fn now_ns(&mut self) -> u64 {
+        let Ok(mut b) = self.board.try_borrow_mut() else {
+            return u64::MAX;
+        };
+        let pace = b.pace;
+        match pace {
+            Pace::Virtual => b.now_ns += CLOCK_READ_NS,
+            Pace::RealTime(_) => b.sync(),
+        }
+        b.now_ns
+    }
+
+    fn sleep_ns(&mut self, ns: u64) {
+        let Ok(mut b) = self.board.try_borrow_mut() else {
+            return;
+        };
+        let pace = b.pace;
+        match pace {
+            Pace::Virtual => b.now_ns += ns.saturating_add(b.sleep_overshoot_ns),
+            Pace::RealTime(_) => {
+                drop(b);
+                std::thread::sleep(Duration::from_nanos(ns));
+            }
         }
     }
 }

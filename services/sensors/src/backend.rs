@@ -1,17 +1,26 @@
 //! The two sources of a sweep and of the switch lines: the real board (spidev, GPIO character
 //! device) and the emulated one the sim feeds. Both read the torso band through the same
 //! ADS1256 driver.
+//!
+//! On the board every wait is by the clock: DRDY by its falling edges from the GPIO character
+//! device ([`EdgeWait`], by level if the controller has no edge events), t6 and t11 by a spin
+//! on CLOCK_MONOTONIC ([`ClockDelay`]), timeouts measured on that clock.
 
 use crate::ads1256::Ads1256;
 use crate::ads1256_emu::{board, drivers, EmuDelay, EmuDrdy, EmuSpi, SharedBoard};
+use crate::edge::{EdgeLine, EdgeStats, EdgeWait};
 use crate::sweep::{plan, Band};
+use crate::wait::{ClockDelay, MonotonicClock, SleepGranularity};
 use crate::LINES;
-use embedded_hal::digital::{InputPin, OutputPin};
+use embedded_hal::digital::{ErrorType, InputPin, OutputPin};
 use embedded_hal_bus::spi::ExclusiveDevice;
-use linux_embedded_hal::gpio_cdev::{Chip, LineRequestFlags};
+use linux_embedded_hal::gpio_cdev::{
+    Chip, EventRequestFlags, LineEventHandle, LineHandle, LineRequestFlags,
+};
 use linux_embedded_hal::spidev::{SpiModeFlags, SpidevOptions};
-use linux_embedded_hal::{CdevPin, Delay, SpidevBus};
+use linux_embedded_hal::{CdevPin, SpidevBus};
 use qolo_config::{AdcConfig, GpioConfig, CHANNELS};
+use std::os::fd::{AsFd, BorrowedFd};
 
 /// One sweep of the bar channels, as raw codes in bar order.
 pub trait TorsoAdc {
@@ -81,14 +90,75 @@ impl TorsoAdc for EmulatedAdc {
     }
 }
 
-/// One chip's select on the real bus: its own GPIO line around spidev transfers.
-type HwSpi = ExclusiveDevice<SpidevBus, CdevPin, Delay>;
+/// One chip's select on the real bus: its own GPIO line around spidev transfers, the t6 and
+/// t11 waits between them spun on the clock.
+type HwSpi = ExclusiveDevice<SpidevBus, CdevPin, ClockDelay<MonotonicClock>>;
+
+/// A DRDY line on the GPIO character device: with falling-edge events when the GPIO
+/// controller gives them, else read by level.
+#[derive(Debug)]
+pub enum DrdyLine {
+    /// Requested for falling-edge events; its level is read through the same handle.
+    Edge(LineEventHandle),
+    /// An input without events.
+    Level(LineHandle),
+}
+
+/// A GPIO character device call failed.
+#[derive(Debug)]
+pub struct LineError(pub linux_embedded_hal::gpio_cdev::Error);
+
+impl embedded_hal::digital::Error for LineError {
+    fn kind(&self) -> embedded_hal::digital::ErrorKind {
+        embedded_hal::digital::ErrorKind::Other
+    }
+}
+
+impl ErrorType for DrdyLine {
+    type Error = LineError;
+}
+
+impl InputPin for DrdyLine {
+    fn is_high(&mut self) -> Result<bool, LineError> {
+        let v = match self {
+            DrdyLine::Edge(h) => h.get_value(),
+            DrdyLine::Level(h) => h.get_value(),
+        };
+        v.map(|v| v != 0).map_err(LineError)
+    }
+
+    fn is_low(&mut self) -> Result<bool, LineError> {
+        self.is_high().map(|high| !high)
+    }
+}
+
+impl EdgeLine for DrdyLine {
+    fn event_fd(&self) -> Option<BorrowedFd<'_>> {
+        match self {
+            DrdyLine::Edge(h) => Some(h.as_fd()),
+            DrdyLine::Level(_) => None,
+        }
+    }
+
+    fn take_edge(&mut self) -> Result<Option<u64>, LineError> {
+        match self {
+            DrdyLine::Edge(h) => h
+                .get_event()
+                .map(|e| Some(e.timestamp()))
+                .map_err(LineError),
+            DrdyLine::Level(_) => Ok(None),
+        }
+    }
+}
 
 /// The real board: spidev for the bus, the GPIO character device for chip selects, DRDY
 /// and reset.
 pub struct HardwareAdc {
-    band: Band<HwSpi, CdevPin>,
+    band: Band<HwSpi, DrdyLine>,
+    wait: EdgeWait<MonotonicClock>,
     timeout_us: u32,
+    granularity: SleepGranularity,
+    warnings: Vec<String>,
     /// Held so that the kernel keeps the line ours (and high: out of reset).
     _reset: CdevPin,
 }
@@ -110,10 +180,44 @@ fn line(
     CdevPin::new(handle).map_err(|e| format!("{path} line {offset} ({what}): {e}"))
 }
 
+/// Requests a DRDY line for falling-edge events, or as a plain input (with a warning that
+/// says so) when the GPIO controller cannot give events for it.
+fn drdy_line(
+    chip: &mut Chip,
+    path: &str,
+    offset: u32,
+) -> Result<(DrdyLine, Option<String>), String> {
+    let held = |e: &dyn std::fmt::Display| {
+        format!("{path} line {offset} (ADC DRDY): {e}: check the offset with gpioinfo and that nothing else holds it")
+    };
+    let l = chip.get_line(offset).map_err(|e| held(&e))?;
+    match l.events(
+        LineRequestFlags::INPUT,
+        EventRequestFlags::FALLING_EDGE,
+        "qolo-sensors",
+    ) {
+        Ok(h) => Ok((DrdyLine::Edge(h), None)),
+        Err(no_events) => {
+            let h = l
+                .request(LineRequestFlags::INPUT, 0, "qolo-sensors")
+                .map_err(|e| held(&e))?;
+            Ok((
+                DrdyLine::Level(h),
+                Some(format!(
+                    "{path} line {offset} (ADC DRDY): no edge events ({no_events}): DRDY is read by level, spinning near each conversion (more CPU)"
+                )),
+            ))
+        }
+    }
+}
+
 impl HardwareAdc {
     /// Opens the chips of `[sensors.adc]`, pulses reset, and starts them.
     pub fn open(cfg: &AdcConfig, timeout_us: u32) -> Result<HardwareAdc, String> {
         let (setups, slots) = plan(cfg)?;
+        // What a sleep of this thread costs, for waits that must sleep and then spin.
+        let granularity = SleepGranularity::measure(&mut MonotonicClock);
+        let mut warnings = Vec::new();
         let mut gpio = Chip::new(&cfg.gpiochip).map_err(|e| {
             format!(
                 "{}: {e}: is the GPIO driver loaded, and may this user open it (deploy/udev)?",
@@ -164,20 +268,15 @@ impl HardwareAdc {
                 1,
                 "ADC chip select",
             )?;
-            let drdy = line(
-                &mut gpio,
-                &cfg.gpiochip,
-                drdy,
-                LineRequestFlags::INPUT,
-                0,
-                "ADC DRDY",
-            )?;
-            let dev = ExclusiveDevice::new(bus, cs, Delay)
+            let (drdy, warning) = drdy_line(&mut gpio, &cfg.gpiochip, drdy)?;
+            warnings.extend(warning);
+            let dev = ExclusiveDevice::new(bus, cs, ClockDelay::new(MonotonicClock, granularity))
                 .map_err(|e| format!("{path}: chip select: {e:?}"))?;
             chips.push(Ads1256::new(dev, drdy, s));
         }
         let mut band = Band::new(chips, slots);
-        band.init(&mut Delay, timeout_us).map_err(|e| {
+        let mut wait = EdgeWait::new(MonotonicClock, granularity);
+        band.init(&mut wait, timeout_us).map_err(|e| {
             format!(
                 "ADS1256 {} ({}): {}",
                 e.chip,
@@ -187,16 +286,34 @@ impl HardwareAdc {
         })?;
         Ok(HardwareAdc {
             band,
+            wait,
             timeout_us,
+            granularity,
+            warnings,
             _reset: reset,
         })
+    }
+
+    /// What the edge wait has seen since the chips were opened.
+    pub fn edge_stats(&self) -> EdgeStats {
+        self.wait.stats()
+    }
+
+    /// The sleep overshoot measured at open.
+    pub fn granularity(&self) -> SleepGranularity {
+        self.granularity
+    }
+
+    /// What open found degraded but usable (DRDY lines without edge events), to say once.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
     }
 }
 
 impl TorsoAdc for HardwareAdc {
     fn sweep(&mut self) -> Result<[i32; CHANNELS], String> {
         self.band
-            .sweep(&mut Delay, self.timeout_us)
+            .sweep(&mut self.wait, self.timeout_us)
             .map_err(|e| format!("ADS1256 {}: {}", e.chip, e.error))
     }
 }

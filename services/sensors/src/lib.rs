@@ -7,7 +7,10 @@
 pub mod ads1256;
 pub mod ads1256_emu;
 pub mod backend;
+pub mod edge;
 pub mod sweep;
+pub mod throttle;
+pub mod wait;
 
 use qolo_config::{CalibrationConfig, SensorsConfig, CHANNELS};
 use qolo_msg::{ChannelFault, Header, SwitchBit, Switches, TorsoSample};

@@ -6,9 +6,10 @@ qolo_mesh::count_allocations!();
 
 use clap::Parser;
 use qolo_config::Backend;
-use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh};
+use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Tick};
 use qolo_msg::{node, AdcStatus, SimAdc, SimGpio, Switches, TorsoSample};
 use qolo_sensors::backend::{CdevLines, EmulatedAdc, HardwareAdc, SwitchLines, TorsoAdc};
+use qolo_sensors::throttle::{repeats, Throttle, ONCE_PER_S};
 use qolo_sensors::{Acquisition, Lines};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -47,6 +48,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     // The sim's voltages reach the codes through the real driver and an emulated chip.
     let mut emulated = EmulatedAdc::new(&cfg.sensors.adc, timeout.as_micros() as u32)?;
     let mut adc_silent = false;
+    let mut sweep_errors = Throttle::new(ONCE_PER_S);
     let mut last_conversion_ns = now_ns();
     tracing::info!("sensors running (sim backend)");
     while mesh.running() {
@@ -80,9 +82,17 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 }
                 emulated.set_inputs_mv(&rx.msg.channel_mv);
                 let torso = match emulated.sweep() {
-                    Ok(codes) => acq.torso(&codes),
+                    Ok(codes) => {
+                        let n = sweep_errors.clear();
+                        if n > 0 {
+                            tracing::info!("emulated ADC sweeps again ({n} more failed unsaid)");
+                        }
+                        acq.torso(&codes)
+                    }
                     Err(e) => {
-                        tracing::warn!("{e}");
+                        if let Some(n) = sweep_errors.hit(now) {
+                            tracing::warn!("{e}{}", repeats(n));
+                        }
                         TorsoSample {
                             adc_status: AdcStatus::Timeout as u8,
                             ..TorsoSample::default()
@@ -116,9 +126,9 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     Ok(())
 }
 
-/// The real board, paced by our own clock at the mesh rate. A failed sweep publishes every
+/// The real board, paced by the mesh's absolute-deadline tick. A failed sweep publishes every
 /// channel invalid (ADC timeout) and restarts the chips once a second until they answer;
-/// unreadable lines read as the unsafe state.
+/// unreadable lines read as the unsafe state. Repeating errors say themselves once a second.
 fn run_hardware(
     cfg: &qolo_config::Config,
     instance: &str,
@@ -127,6 +137,14 @@ fn run_hardware(
     let timeout_us = (s.adc_timeout_ms * 1e3) as u32;
     // None while the chips are down: no sweep waits out its timeout on a dead board.
     let mut adc = Some(HardwareAdc::open(&s.adc, timeout_us)?);
+    if let Some(a) = &adc {
+        a.warnings().iter().for_each(|w| tracing::warn!("{w}"));
+        tracing::info!(
+            "sleep overshoot {} us (worst {} us): shorter waits spin on the clock",
+            a.granularity().typical_ns / 1000,
+            a.granularity().worst_ns / 1000
+        );
+    }
     let mut lines = CdevLines::open(&s.gpio)?;
     let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SENSORS, instance, &cfg.mesh)?;
@@ -135,37 +153,48 @@ fn run_hardware(
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut acq = Acquisition::new(s.clone(), cfg.calibration.clone());
     let mut stats = LoopStats::default();
-    let period = Duration::from_nanos(cfg.mesh.period_ns());
-    let mut next = std::time::Instant::now();
-    let mut failing: Option<std::time::Instant> = None;
+    let mut tick = Tick::new(cfg.mesh.period_ns());
+    // Since when the chips fail (or were last restarted).
+    let mut failing_since: Option<u64> = None;
+    let (mut sweep_errors, mut restart_errors, mut line_errors) = (
+        Throttle::new(ONCE_PER_S),
+        Throttle::new(ONCE_PER_S),
+        Throttle::new(ONCE_PER_S),
+    );
     tracing::info!("sensors running (ADS1256 x{} over spidev)", s.adc.chips());
     while mesh.running() {
+        tick.wait();
         let now = now_ns();
-        stats.started(now, cfg.mesh.period_ns());
         let swept = match adc.as_mut() {
             Some(a) => a.sweep(),
             None => Err("ADC not started".into()),
         };
         let torso = match swept {
             Ok(codes) => {
-                if failing.take().is_some() {
-                    tracing::info!("ADC delivering again");
+                if failing_since.take().is_some() {
+                    let n = sweep_errors.clear();
+                    restart_errors.clear();
+                    tracing::info!("ADC delivering again ({n} more failed sweeps unsaid)");
                 }
                 acq.torso(&codes)
             }
             Err(e) => {
-                let since = *failing.get_or_insert_with(|| {
-                    tracing::error!("{e}");
-                    std::time::Instant::now()
-                });
-                if since.elapsed() >= Duration::from_secs(1) {
+                if let Some(n) = sweep_errors.hit(now) {
+                    tracing::error!("{e}{}", repeats(n));
+                }
+                let since = *failing_since.get_or_insert(now);
+                if now.saturating_sub(since) >= ONCE_PER_S {
                     // The old chips hold their GPIO lines: release them before asking again.
                     adc = None;
                     match HardwareAdc::open(&s.adc, timeout_us) {
                         Ok(fresh) => adc = Some(fresh),
-                        Err(e) => tracing::warn!("ADC restart failed: {e}"),
+                        Err(e) => {
+                            if let Some(n) = restart_errors.hit(now) {
+                                tracing::warn!("ADC restart failed: {e}{}", repeats(n));
+                            }
+                        }
                     }
-                    failing = Some(std::time::Instant::now());
+                    failing_since = Some(now_ns());
                 }
                 TorsoSample {
                     adc_status: AdcStatus::Timeout as u8,
@@ -175,20 +204,36 @@ fn run_hardware(
         };
         torso_tx.publish(torso, now)?;
         let l = match lines.levels() {
-            Ok(levels) => Lines::from_levels(levels, &s.gpio.active_low),
+            Ok(levels) => {
+                let n = line_errors.clear();
+                if n > 0 {
+                    tracing::info!("switch lines readable again ({n} more failed reads unsaid)");
+                }
+                Lines::from_levels(levels, &s.gpio.active_low)
+            }
             Err(e) => {
-                tracing::warn!("{e}: switches read as unsafe");
+                if let Some(n) = line_errors.hit(now) {
+                    tracing::warn!("{e}: switches read as unsafe{}", repeats(n));
+                }
                 Lines::unsafe_state()
             }
         };
         switches_tx.publish_quiet(acq.switches(&l, now), now)?;
+        stats.deadline_misses = tick.misses();
         stats.cycle(now_ns().saturating_sub(now));
-        heartbeat.maybe_send(now_ns(), if failing.is_some() { 2 } else { 1 }, &mut stats);
-        next += period;
-        match next.checked_duration_since(std::time::Instant::now()) {
-            Some(wait) => std::thread::sleep(wait),
-            None => next = std::time::Instant::now(),
-        }
+        let healthy = failing_since.is_none();
+        heartbeat.maybe_send(now_ns(), if healthy { 1 } else { 2 }, &mut stats);
+    }
+    if let Some(a) = &adc {
+        let e = a.edge_stats();
+        tracing::info!(
+            "DRDY: {} edges ({} stale), {} waits by level, edge to wake-up {} us (worst {} us)",
+            e.edges,
+            e.stale,
+            e.by_level,
+            e.last_latency_ns / 1000,
+            e.max_latency_ns / 1000
+        );
     }
     tracing::info!("sensors stopped");
     Ok(())
