@@ -8,6 +8,7 @@
 
 use clap::Parser;
 use mcap::records::MessageHeader;
+use mcap::write::NoSeek;
 use mcap::{WriteOptions, Writer};
 use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Sub, Tick};
 use qolo_msg::json::{self, Recorded};
@@ -68,7 +69,10 @@ struct Channel<T: Topic> {
     lost_total: u64,
 }
 
-type McapWriter = Writer<BufWriter<File>>;
+/// Not seeking: a seeking writer asks the file for its position per message (a flush and an
+/// lseek through the BufWriter, 800 system calls a second at 400 Hz); buffered, each 64 KiB
+/// chunk is built in memory and written once.
+type McapWriter = Writer<NoSeek<BufWriter<File>>>;
 
 /// Samples that never reached the file, written into it where they went missing.
 #[derive(Serialize, JsonSchema)]
@@ -330,7 +334,8 @@ fn open_segment(
         .compression(None)
         .chunk_size(Some(64 * 1024))
         .profile("qolo")
-        .create(BufWriter::new(file))
+        .disable_seeking(true)
+        .create(NoSeek::new(BufWriter::new(file)))
         .map_err(|e| format!("log file {}: {e}", path.display()))?;
     let err = |e: mcap::McapError| format!("log file {}: {e}", path.display());
     w.write_metadata(&mcap::records::Metadata {
@@ -382,6 +387,7 @@ fn close_segment(seg: Segment) -> Result<PathBuf, String> {
     let err = |e: &dyn std::fmt::Display| format!("closing {}: {e}", path.display());
     writer.finish().map_err(|e| err(&e))?;
     let file = writer
+        .into_inner()
         .into_inner()
         .into_inner()
         .map_err(|e| err(&e.error().to_string()))?;
