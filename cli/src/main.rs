@@ -18,6 +18,7 @@ macro_rules! say_inline {
     }};
 }
 
+mod bench;
 mod calibrate;
 mod health;
 mod health_view;
@@ -89,6 +90,11 @@ enum Cmd {
     /// the study's distributions, their transition times beside the paper's. Tables and a
     /// picture (SVG).
     Sweep(sweep::SweepArgs),
+    /// Measure the 400 Hz chain: latency per hop from the torso sample to the CAN frame,
+    /// CAN frame jitter and gaps, CPU and context switches per cycle, peak RSS; beside it in
+    /// the same run its floors (bare iceoryx2 hops, the cores in one process) and a peer
+    /// (Unix sockets), and the targets as ratios. Takes about 5 x --duration-s.
+    Bench(bench::BenchArgs),
     /// List the shipped scenarios.
     Scenarios,
     /// Validate a config file and say what is wrong, without starting anything.
@@ -183,6 +189,7 @@ fn main() -> ExitCode {
         Cmd::Replay(args) => replay::run(args),
         Cmd::Plot(args) => plot::run(args),
         Cmd::Sweep(args) => sweep::run(args),
+        Cmd::Bench(args) => bench::run(args),
         Cmd::Clean {
             common,
             latched_faults,

@@ -1,0 +1,98 @@
+//! `qolo bench` end to end: the mesh, its floors and its peer each run and report figures a
+//! person can trust (every cycle accounted for, every process measured). The figures
+//! themselves are not judged here (debug builds on a shared VM): BENCHMARKS.md has them.
+
+mod common;
+use common::*;
+
+#[test]
+fn bench_runs_the_mesh_its_floors_and_its_peer_and_judges_the_targets() {
+    let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = std::env::temp_dir().join(instance("bench"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("bench.json");
+    let out = run(
+        "qolo",
+        &[
+            "bench",
+            "--duration-s",
+            "2",
+            "--json",
+            json.to_str().unwrap(),
+        ],
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let runs = doc["runs"].as_array().unwrap();
+    let chains: Vec<&str> = runs.iter().map(|r| r["what"].as_str().unwrap()).collect();
+    assert_eq!(
+        chains,
+        ["mesh", "iceoryx2", "iceoryx2-ppoll", "inproc", "uds"]
+    );
+    for r in runs {
+        let rep = &r["report"];
+        let cycles = rep["cycles"].as_f64().unwrap();
+        let delivered = rep["delivered"].as_f64().unwrap();
+        let what = &r["what"];
+        // 2 s at 400 Hz, and nearly every sample through the whole chain
+        assert!((700.0..=900.0).contains(&cycles), "{what}: {cycles} cycles");
+        assert!(
+            delivered >= 0.95 * cycles,
+            "{what}: {delivered} of {cycles}"
+        );
+        let e2e = &rep["end_to_end"];
+        let (p50, p99, max) = (
+            e2e["p50_us"].as_f64().unwrap(),
+            e2e["p99_us"].as_f64().unwrap(),
+            e2e["max_us"].as_f64().unwrap(),
+        );
+        assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{what}: {e2e}");
+        assert!(
+            p50 < 5000.0,
+            "{what}: p50 {p50} us: the chain is not event-woken"
+        );
+        assert_eq!(rep["hops"].as_array().unwrap().len(), 3, "{what}");
+        for p in rep["processes"].as_array().unwrap() {
+            assert!(p["cpu_us_per_cycle"].as_f64().unwrap() > 0.0, "{what}: {p}");
+            assert!(p["peak_rss_kib"].as_u64().unwrap() > 0, "{what}: {p}");
+        }
+    }
+    // the mesh's six processes are each measured
+    let mut names: Vec<&str> = runs[0]["report"]["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    names.sort_unstable();
+    assert_eq!(
+        names,
+        ["intent", "logger", "motor", "safety", "sensors", "sim"]
+    );
+    // the targets are judged, each with its figures
+    let targets = doc["targets"].as_array().unwrap();
+    assert!(targets.len() >= 6, "{targets:?}");
+    assert!(targets.iter().all(|t| t["met"].is_boolean()), "{targets:?}");
+    assert!(
+        stdout.contains("targets (ratios of this run's figures)"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn bench_refuses_bad_numbers_in_one_line() {
+    for (arg, value) in [
+        ("--duration-s", "0"),
+        ("--rate-hz", "5000"),
+        ("--duration-s", "nan"),
+    ] {
+        let out = run("qolo", &["bench", arg, value]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{arg} {value}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+        assert!(stderr.contains(arg), "{stderr}");
+    }
+}
