@@ -645,44 +645,53 @@ pub struct Pub<T: Topic> {
 impl<T: Topic> Pub<T> {
     /// Publishes `msg` with the next seq, this publisher's epoch and `stamp_ns` (its
     /// `origin_ns` is kept), then notifies. Never blocks: a full subscriber loses its oldest.
-    pub fn publish(&mut self, msg: T, stamp_ns: u64) -> Result<T, MeshError> {
+    pub fn publish(&mut self, msg: T, stamp_ns: u64) -> Result<(), MeshError> {
         self.publish_as(msg, stamp_ns, true)
     }
 
     /// Publishes without waking anyone (for streams nobody waits on).
-    pub fn publish_quiet(&mut self, msg: T, stamp_ns: u64) -> Result<T, MeshError> {
+    pub fn publish_quiet(&mut self, msg: T, stamp_ns: u64) -> Result<(), MeshError> {
         self.publish_as(msg, stamp_ns, false)
     }
 
-    /// Fills in the header, seals (a sealed publisher: the tag covers the final header),
-    /// sends, and notifies the listeners if `wake`.
-    fn publish_as(&mut self, mut msg: T, stamp_ns: u64, wake: bool) -> Result<T, MeshError> {
+    /// Writes `msg` once, into a loaned sample in shared memory, then fills in its header and
+    /// seals it there (a sealed publisher: the tag covers the final header), sends it, and
+    /// notifies the listeners if `wake`. No copy on the stack and none back.
+    fn publish_as(&mut self, msg: T, stamp_ns: u64, wake: bool) -> Result<(), MeshError> {
         self.seq += 1;
-        {
-            let h = msg.header_mut();
-            h.seq = self.seq;
-            h.epoch = self.epoch;
-            h.stamp_ns = stamp_ns;
-        }
-        if let Some((key, seal)) = &self.seal {
-            seal(key, &mut msg);
-        }
-        let sent = self.send(msg);
-        if wake && sent.is_ok() {
+        let (seq, epoch) = (self.seq, self.epoch);
+        let publisher = &self.publisher;
+        let seal = &self.seal;
+        crate::alloc::transport(|| {
+            let sample = publisher
+                .loan_uninit()
+                .map_err(|e| err(format!("loaning a sample on {}", T::SERVICE), e))?;
+            let mut sample = sample.write_payload(msg);
+            let m = sample.payload_mut();
+            {
+                let h = m.header_mut();
+                h.seq = seq;
+                h.epoch = epoch;
+                h.stamp_ns = stamp_ns;
+            }
+            if let Some((key, seal)) = seal {
+                seal(key, m);
+            }
+            sample
+                .send()
+                .map_err(|e| err(format!("sending on {}", T::SERVICE), e))
+        })?;
+        if wake {
             // notify() may report MissedDeadline although delivered (DESIGN.md 9).
             let _ = self.notifier.notify();
         }
-        sent
+        Ok(())
     }
 
     /// Sends `msg` exactly as given, header and tag included. For fault injection only: a
     /// rogue must be able to play back another publisher's samples.
     #[doc(hidden)]
     pub fn send_as_is(&mut self, msg: T) -> Result<T, MeshError> {
-        self.send(msg)
-    }
-
-    fn send(&mut self, msg: T) -> Result<T, MeshError> {
         crate::alloc::transport(|| self.publisher.send_copy(msg))
             .map_err(|e| err(format!("sending on {}", T::SERVICE), e))?;
         Ok(msg)
