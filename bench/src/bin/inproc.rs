@@ -332,7 +332,7 @@ impl Plant {
     fn new(cfg: &Config) -> Plant {
         let drive = |node: u8| {
             let mut d = Drive::new(node, WheelModel::QOLO).with_master_node(cfg.motor.master_node);
-            commission(&mut d, &cfg.sim);
+            qolo_sim::drive::commission(&mut d, &cfg.sim);
             d
         };
         Plant {
@@ -394,29 +394,6 @@ impl Plant {
         for d in &mut self.drives {
             d.step(dt_s, now_ns, brake_engaged, rx);
         }
-    }
-}
-
-/// The sim's commissioning of a CiA 402 drive (`qolo-sim`'s `drive::commission`, which this
-/// crate does not depend on): the plant's parameters, the fault reaction, the RPDO deadline
-/// and the quick stop deceleration.
-fn commission(d: &mut Drive, sim: &qolo_config::SimConfig) {
-    d.set_tau_s(sim.drive_tau_s);
-    d.set_brake_decel_mps2(sim.brake_decel_mps2);
-    d.set_params(qolo_cia402_drive::Params {
-        current_limit_decel_mps2: sim.drive_quick_stop_mps2,
-        ..*d.params()
-    });
-    let _ = d.commission(qolo_cia402_drive::od::index::FAULT_REACTION_OPTION, 0, 3);
-    let deadline_ms = if sim.drive_timeout_ms.is_finite() && sim.drive_timeout_ms > 0.0 {
-        sim.drive_timeout_ms.round().clamp(1.0, f64::from(u16::MAX)) as u16
-    } else {
-        0
-    };
-    d.commission_rpdo_deadline_ms(deadline_ms);
-    let units = d.model().mps_to_units(sim.drive_quick_stop_mps2).round();
-    if units >= 1.0 && units <= f64::from(u32::MAX) {
-        let _ = d.commission(cia402::object::QUICK_STOP_DECELERATION, 0, units as u32);
     }
 }
 
