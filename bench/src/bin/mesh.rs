@@ -165,12 +165,17 @@ fn stop(child: &mut Child) {
     let _ = child.wait();
 }
 
-/// Kills the mesh when dropped: an error on the way out leaves nothing running.
-struct Launched(Child);
+/// Kills the mesh when dropped, then removes what the throwaway instance left in /dev/shm
+/// (iceoryx2's files, the launcher's lock, a latched fault): an error on the way out leaves
+/// nothing running and nothing behind.
+struct Launched(Child, String);
 
 impl Drop for Launched {
     fn drop(&mut self) {
         stop(&mut self.0);
+        qolo_mesh::remove_instance_leftovers(&self.1);
+        let _ = std::fs::remove_file(qolo_mesh::lock_path(&self.1));
+        let _ = std::fs::remove_file(qolo_mesh::latch_file(&self.1));
     }
 }
 
@@ -221,7 +226,7 @@ fn run(args: &Args) -> Result<MeshRun, String> {
         .spawn()
         .map_err(|e| format!("cannot start qolo up: {e}"))?;
     let stdout = child.stdout.take();
-    let up = Launched(child);
+    let up = Launched(child, instance.clone());
     // `qolo up` says when the plant first stepped with every control process running
     let (ready_tx, ready_rx) = mpsc::channel::<f64>();
     if let Some(out) = stdout {
@@ -318,6 +323,8 @@ fn run(args: &Args) -> Result<MeshRun, String> {
     if after.is_empty() {
         return Err("interrupted before the end of the run".into());
     }
+    // our node goes first, so that nothing of the instance is alive when it is cleaned
+    drop((torso_rx, intent_rx, drive_rx, wheels_rx, mesh));
     drop(up);
     // every stage keeps the torso stamp as the origin: match on it
     let in_window = |t: u64| (t0..t1).contains(&t);
