@@ -11,6 +11,19 @@ fn bench_runs_the_mesh_its_floors_and_its_peer_and_judges_the_targets() {
     let dir = std::env::temp_dir().join(instance("bench"));
     std::fs::create_dir_all(&dir).unwrap();
     let json = dir.join("bench.json");
+    let leftovers = || {
+        std::fs::read_dir("/dev/shm")
+            .map(|d| {
+                d.flatten()
+                    .filter(|e| {
+                        let n = e.file_name().to_string_lossy().into_owned();
+                        n.starts_with("iox2_bench") || n.starts_with("qolo_bench")
+                    })
+                    .count()
+            })
+            .unwrap_or(0)
+    };
+    let before = leftovers();
     let out = run(
         "qolo",
         &[
