@@ -1,35 +1,78 @@
 //! The Qolo configuration: one file, one section per process, every key typed, documented and
-//! validated. Parsing and validation are pure: [`Config::from_toml_str`] takes the text, and the
-//! caller (the mesh runtime) reads the file and turns errors into one line and exit status 2.
+//! validated. Parsing and validation are pure: [`Config::parse_toml`] takes the text, and the
+//! caller (the mesh runtime) reads the file and turns errors into lines and exit status 2.
+//!
+//! Every key is described once, in a `section!` declaration: its type, default, unit, range
+//! and doc. The structs and their `Default`s, the range checks, the per-key parser and the
+//! shipped `deploy/config/qolo.toml` ([`Config::default_toml`], regenerated with
+//! `cargo run -p qolo-config --example gen-config > deploy/config/qolo.toml`) all come from it.
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+#[macro_use]
+mod keys;
+
+pub use keys::Key;
+use keys::Section;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
-/// Number of torso channels (bar order 0..9).
-pub const CHANNELS: usize = 10;
+/// Number of torso channels (bar order 0..9): the message contract's.
+pub use qolo_msg::CHANNELS;
 
-/// A configuration error: which key, and which rule it broke.
+/// A configuration error: which key, and which rule it broke; where the file says it, when
+/// the error comes from a file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConfigError {
     /// Dotted key, e.g. `intent.v_back_mps` (empty for a whole-file error).
     pub key: String,
     /// What is wrong, phrased so that the user knows what to change.
     pub rule: String,
+    /// The key's value: as the file writes it, or the value in force (a default).
+    pub value: Option<String>,
+    /// Line and column (1-based) in the file, when the key (or the error) is in it.
+    pub at: Option<(usize, usize)>,
 }
 
 impl fmt::Display for ConfigError {
+    /// `line:col: key = value: rule` (the position and value when known).
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.key.is_empty() {
-            write!(f, "{}", self.rule)
-        } else {
-            write!(f, "{}: {}", self.key, self.rule)
+        if let Some((line, col)) = self.at {
+            write!(f, "{line}:{col}: ")?;
         }
+        if self.key.is_empty() {
+            return write!(f, "{}", self.rule);
+        }
+        write!(f, "{}", self.key)?;
+        if let Some(v) = &self.value {
+            write!(f, " = {v}")?;
+        }
+        write!(f, ": {}", self.rule)
     }
 }
 
 impl std::error::Error for ConfigError {}
+
+impl ConfigError {
+    /// `file:line:col: key = value: rule`, or `file: key = value: rule` for a key the file
+    /// does not name (a default that breaks a rule with a key the file sets).
+    pub fn in_file(&self, file: &str) -> String {
+        match self.at {
+            Some(_) => format!("{file}:{self}"),
+            None => format!("{file}: {self}"),
+        }
+    }
+}
+
+/// Every error of a file, one line each, the file named on every line (see
+/// [`ConfigError::in_file`]).
+pub fn report(file: &str, errors: &[ConfigError]) -> String {
+    errors
+        .iter()
+        .map(|e| e.in_file(file))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
 
 /// The whole file.
 #[derive(Debug, Clone, PartialEq, Deserialize, Default)]
@@ -55,40 +98,102 @@ pub struct Config {
     pub realtime: RealtimeConfig,
 }
 
-/// `[realtime]`: what a process started with `--realtime` (the device's units) asks of the
-/// kernel. One that is refused says so once, then exits if `required`, else runs on.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RealtimeConfig {
-    /// A process that is refused any of it exits instead of running on (the device: the
-    /// brake keep-alive's margin assumes the chain runs real-time). False for laptops and VMs.
-    pub required: bool,
-    /// Lock all memory (mlockall): no page fault in the loops.
-    pub lock_memory: bool,
-    /// CPUs of the control chain (sensors, intent, safety, motor); empty: any CPU.
-    pub cpus: Vec<usize>,
-    /// SCHED_FIFO priority of sensors (1..99; the chain rises downstream, so a sample on
-    /// its way out is never preempted by the acquisition of the next one).
-    pub sensors_priority: i32,
-    /// SCHED_FIFO priority of intent.
-    pub intent_priority: i32,
-    /// SCHED_FIFO priority of safety.
-    pub safety_priority: i32,
-    /// SCHED_FIFO priority of motor (the wheel bus keeps the tightest deadline).
-    pub motor_priority: i32,
+impl Section for Config {
+    fn doc(&self) -> &'static str {
+        ""
+    }
+    fn own_keys(&self, _prefix: &str, _out: &mut Vec<Key>) {}
+    fn subs(&self) -> Vec<(&'static str, &dyn Section)> {
+        vec![
+            ("mesh", &self.mesh as &dyn Section),
+            ("sensors", &self.sensors),
+            ("calibration", &self.calibration),
+            ("intent", &self.intent),
+            ("safety", &self.safety),
+            ("motor", &self.motor),
+            ("sim", &self.sim),
+            ("logger", &self.logger),
+            ("realtime", &self.realtime),
+        ]
+    }
+    fn sub_mut(&mut self, name: &str) -> Option<&mut dyn Section> {
+        let s: &mut dyn Section = match name {
+            "mesh" => &mut self.mesh,
+            "sensors" => &mut self.sensors,
+            "calibration" => &mut self.calibration,
+            "intent" => &mut self.intent,
+            "safety" => &mut self.safety,
+            "motor" => &mut self.motor,
+            "sim" => &mut self.sim,
+            "logger" => &mut self.logger,
+            "realtime" => &mut self.realtime,
+            _ => return None,
+        };
+        Some(s)
+    }
+    fn set(&mut self, _name: &str, _text: &str) -> Option<Result<(), String>> {
+        None
+    }
 }
 
-impl Default for RealtimeConfig {
-    fn default() -> Self {
-        RealtimeConfig {
-            required: true,
-            lock_memory: true,
-            cpus: vec![2, 3],
-            sensors_priority: 70,
-            intent_priority: 71,
-            safety_priority: 72,
-            motor_priority: 73,
-        }
+/// The head of the generated `deploy/config/qolo.toml`.
+const TOML_HEADER: &str = "\
+# Qolo device configuration. One file, read by every process (each uses its own section).
+# Every key is optional: a missing key takes the value shown here (the built-in default).
+# Validation: a missing file, a syntax error, an unknown key, a NaN or out-of-range value, or an
+# inconsistent pair stops every process naming the file, line and column, the key and the rule,
+# every error of the file at once (exit status 2). `qolo check-config --config FILE` checks a
+# file without starting anything.
+# Install on the device as /etc/qolo/qolo.toml (deploy/). On shared VMs see vm.toml.
+#
+# GENERATED from the description of every key (shared/config/src/lib.rs, `section!`): edit
+# that, then `cargo run -p qolo-config --example gen-config > deploy/config/qolo.toml`.
+# Beside each key: [unit], allowed range.
+";
+
+impl Config {
+    /// The description of every key, in file order, each with its default.
+    pub fn description() -> Vec<Key> {
+        Config::default().keys()
+    }
+
+    /// Every key with its value in this config.
+    pub fn keys(&self) -> Vec<Key> {
+        let mut out = Vec::new();
+        keys::keys_of(self, "", &mut out);
+        out
+    }
+
+    /// The shipped device file: every key at its default, with its doc, unit and range.
+    pub fn default_toml() -> String {
+        let mut out = TOML_HEADER.to_string();
+        keys::write_toml(&Config::default(), "", &mut out);
+        out
+    }
+}
+
+section! {
+    /// `[realtime]`: what a process started with `--realtime` (the device's units, and
+    /// `qolo up --realtime`) asks of the kernel. One that is refused (no LimitRTPRIO /
+    /// CAP_SYS_NICE, no LimitMEMLOCK) says so once, then exits if `required`, else runs on.
+    pub struct RealtimeConfig {
+        /// A process that is refused any of it exits instead of running on (the device: the
+        /// brake keep-alive's margin assumes the chain runs real-time). False for laptops and VMs.
+        required: bool = true;
+        /// Lock all memory (mlockall): no page fault in the loops.
+        lock_memory: bool = true;
+        /// CPUs of the control chain (sensors, intent, safety, motor; keep the rest off them:
+        /// deploy/README.md); empty: any CPU.
+        cpus: Vec<usize> = vec![2, 3], range [0.0, 1023.0];
+        /// SCHED_FIFO priority of sensors (the chain rises downstream, so a sample on its way
+        /// out is never preempted by the acquisition of the next one).
+        sensors_priority: i32 = 70, range [1.0, 99.0];
+        /// SCHED_FIFO priority of intent.
+        intent_priority: i32 = 71, range [1.0, 99.0];
+        /// SCHED_FIFO priority of safety.
+        safety_priority: i32 = 72, range [1.0, 99.0];
+        /// SCHED_FIFO priority of motor (the wheel bus keeps the tightest deadline).
+        motor_priority: i32 = 73, range [1.0, 99.0];
     }
 }
 
@@ -105,26 +210,16 @@ impl RealtimeConfig {
     }
 }
 
-/// `[mesh]`
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct MeshConfig {
-    /// Control rate [Hz]: sensors sample, and every stage runs, at this rate.
-    pub rate_hz: f64,
-    /// Heartbeat rate [Hz].
-    pub heartbeat_hz: f64,
-    /// How long a process waits for its services to be there at start [s]; then it exits
-    /// non-zero, naming the service (the instance's owner is not running).
-    pub open_timeout_s: f64,
-}
-
-impl Default for MeshConfig {
-    fn default() -> Self {
-        MeshConfig {
-            rate_hz: 400.0,
-            heartbeat_hz: 10.0,
-            open_timeout_s: 3.0,
-        }
+section! {
+    /// `[mesh]`: rates shared by every process.
+    pub struct MeshConfig {
+        /// Control rate: sensors sample, and every stage runs, at this rate.
+        rate_hz: f64 = 400.0, unit "Hz", range [50.0, 1000.0];
+        /// Heartbeat rate on qolo/health/heartbeat.
+        heartbeat_hz: f64 = 10.0, unit "Hz", range [1.0, 50.0];
+        /// How long a process waits for its services to be there at start; then it exits
+        /// non-zero, naming the service (the instance's owner is not running).
+        open_timeout_s: f64 = 3.0, unit "s", range [0.1, 60.0];
     }
 }
 
@@ -136,7 +231,7 @@ impl MeshConfig {
 }
 
 /// Which hardware a process talks to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Backend {
     /// The simulated plant over `qolo/sim/`.
@@ -145,63 +240,78 @@ pub enum Backend {
     Hardware,
 }
 
-/// `[sensors]`
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SensorsConfig {
-    /// `sim` or `hardware`.
-    pub backend: Backend,
-    /// Switch debounce time [ms].
-    pub debounce_ms: f64,
-    /// Below this voltage a channel reads as open circuit [mV].
-    pub open_circuit_below_mv: f64,
-    /// At or above this voltage a channel reads as at the rail [mV].
-    pub rail_above_mv: f64,
-    /// The same raw code this many samples in a row marks a channel frozen.
-    pub frozen_after_samples: u32,
-    /// No conversion for this long marks every channel invalid (ADC timeout) [ms].
-    pub adc_timeout_ms: f64,
-    /// A channel whose code spans at most `stuck_band_mv` over `stuck_window_samples`
-    /// while at least `stuck_others_moving` other channels span more is stuck [mV].
-    pub stuck_band_mv: f64,
-    /// Samples in the stuck-sensor window.
-    pub stuck_window_samples: u32,
-    /// How many other channels must move for a still one to count as stuck.
-    pub stuck_others_moving: u32,
-    /// `[sensors.adc]`: the ADS1256 chips (hardware backend).
-    pub adc: AdcConfig,
-    /// `[sensors.gpio]`: the digital input lines (hardware backend).
-    pub gpio: GpioConfig,
+section! {
+    /// `[sensors]`: acquisition of the torso band and the switches.
+    pub struct SensorsConfig {
+        /// "sim" (the plant over qolo/sim/) or "hardware" (ADS1256 + GPIO).
+        backend: Backend = Backend::Sim;
+        /// A switch changes after reading the same this long.
+        debounce_ms: f64 = 10.0, unit "ms", range [0.0, 100.0];
+        /// Below this voltage a channel reads as open circuit / floating.
+        open_circuit_below_mv: f64 = 20.0, unit "mV", range [0.0, 1000.0];
+        /// At or above this voltage a channel reads as at the rail.
+        rail_above_mv: f64 = 4950.0, unit "mV", range [1000.0, 5000.0];
+        /// The same raw code this many samples in a row marks a channel frozen.
+        frozen_after_samples: u32 = 40, unit "samples", range [2.0, 1e9];
+        /// No conversion for this long marks every channel invalid (ADC timeout).
+        adc_timeout_ms: f64 = 10.0, unit "ms", range [1.0, 100.0];
+        /// A channel whose code spans at most this over `stuck_window_samples` while at least
+        /// `stuck_others_moving` other channels span more is stuck (invalid).
+        stuck_band_mv: f64 = 0.5, unit "mV", range [0.0, 100.0];
+        /// Samples in the stuck-sensor window (400: 1 s).
+        stuck_window_samples: u32 = 400, unit "samples", range [10.0, 1e9];
+        /// How many other channels must move for a still one to count as stuck.
+        stuck_others_moving: u32 = 3, unit "channels", range [1.0, 9.0];
+    }
+    sections {
+        /// `[sensors.adc]`: the ADS1256 chips (hardware backend).
+        adc: AdcConfig,
+        /// `[sensors.gpio]`: the digital input lines (hardware backend).
+        gpio: GpioConfig,
+    }
 }
 
-/// `[sensors.adc]`: two Waveshare High-Precision AD/DA boards on one SPI bus, each with its
-/// own chip select and DRDY line.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AdcConfig {
-    /// spidev device per chip, in chip order (the same bus twice when the chip selects are
-    /// GPIO lines).
-    pub spi_devices: Vec<String>,
-    /// SPI clock [Hz]; the ADS1256 takes at most about 1.92 MHz (CLKIN / 4).
-    pub spi_hz: u32,
-    /// GPIO character device of the lines below.
-    pub gpiochip: String,
-    /// Chip-select line per chip (the Waveshare board's CS is a GPIO, BCM 22).
-    pub cs_lines: Vec<u32>,
-    /// DRDY line per chip (BCM 17 on the Waveshare board).
-    pub drdy_lines: Vec<u32>,
-    /// Reset line shared by the boards (BCM 18), pulsed low at start.
-    pub reset_line: u32,
-    /// DRATE code; 0xF0 = 30 kSPS.
-    pub drate: u8,
-    /// PGA code (gain 2^code), 0..=6.
-    pub pga: u8,
-    /// Input buffer on.
-    pub buffer: bool,
-    /// Self-calibration on every change of rate, gain or buffer.
-    pub auto_calibration: bool,
-    /// (chip, AIN) of each bar channel, in bar order.
-    pub channel_map: [[u8; 2]; CHANNELS],
+section! {
+    /// `[sensors.adc]`, hardware backend: two Waveshare High-Precision AD/DA boards (ADS1256)
+    /// on one SPI bus, each with its own chip select and DRDY line. The boards' chip selects
+    /// are GPIO lines, so both chips open the same spidev bus; see deploy/README.md for
+    /// enabling SPI on the UP-Squared and finding the gpiochip and offsets.
+    pub struct AdcConfig {
+        /// spidev device per chip, in chip order (1 or 2 chips; the same bus twice when the
+        /// chip selects are GPIO lines).
+        spi_devices: Vec<String> = vec!["/dev/spidev2.0".into(), "/dev/spidev2.0".into()];
+        /// SPI clock, mode 1; the ADS1256 takes at most about 1.92 MHz (CLKIN / 4).
+        spi_hz: u32 = 1_920_000, unit "Hz", range [10000.0, 1920000.0];
+        /// GPIO character device of the lines below (the header's lines, UP pinctrl).
+        gpiochip: String = "/dev/gpiochip4".into();
+        /// Chip-select line per chip (board 1: BCM 22; board 2 rewired).
+        cs_lines: Vec<u32> = vec![22, 27];
+        /// DRDY line per chip (board 1: BCM 17; board 2 rewired).
+        drdy_lines: Vec<u32> = vec![17, 26];
+        /// Reset line shared by the boards (BCM 18), pulsed low at start.
+        reset_line: u32 = 18;
+        /// DRATE code: 240 = 0xF0 = 30 kSPS (the mux settling sets the sweep rate).
+        drate: u8 = 0xF0;
+        /// PGA code, gain 2^pga: 0 = +-5 V with the 2.5 V reference.
+        pga: u8 = 0, range [0.0, 6.0];
+        /// Input buffer on (raises input impedance, limits the range to AVDD - 2 V).
+        buffer: bool = false;
+        /// Self-calibration on every change of rate, gain or buffer.
+        auto_calibration: bool = true;
+        /// (chip, AIN) of each bar channel 0..9: each chip cycles its inputs in this order.
+        channel_map: [[u8; 2]; CHANNELS] = [
+            [0, 0],
+            [0, 1],
+            [0, 2],
+            [0, 3],
+            [0, 4],
+            [1, 0],
+            [1, 1],
+            [1, 2],
+            [1, 3],
+            [1, 4],
+        ];
+    }
 }
 
 /// The ADS1256's data rate codes, 30 kSPS (0xF0) down to 2.5 SPS (0x03).
@@ -216,89 +326,39 @@ impl AdcConfig {
     }
 }
 
-impl Default for AdcConfig {
-    fn default() -> Self {
-        AdcConfig {
-            spi_devices: vec!["/dev/spidev2.0".into(), "/dev/spidev2.0".into()],
-            spi_hz: 1_920_000,
-            gpiochip: "/dev/gpiochip4".into(),
-            cs_lines: vec![22, 27],
-            drdy_lines: vec![17, 26],
-            reset_line: 18,
-            drate: 0xF0,
-            pga: 0,
-            buffer: false,
-            auto_calibration: true,
-            channel_map: [
-                [0, 0],
-                [0, 1],
-                [0, 2],
-                [0, 3],
-                [0, 4],
-                [1, 0],
-                [1, 1],
-                [1, 2],
-                [1, 3],
-                [1, 4],
-            ],
-        }
+section! {
+    /// `[sensors.gpio]`, hardware backend: the switch lines, in the order lever locked,
+    /// standing, sitting, reset, emergency, brake engaged. Wire every input so that a broken
+    /// wire reads as its unsafe state: switches close to ground against a pull-up (active low:
+    /// open wire = not locked, not standing); the emergency loop is normally closed to ground
+    /// (open = pressed or broken = emergency).
+    pub struct GpioConfig {
+        /// GPIO character device.
+        gpiochip: String = "/dev/gpiochip4".into();
+        /// Line offset per input.
+        lines: [u32; 6] = [5, 6, 13, 19, 20, 21];
+        /// The input is active (closed, pressed) when its line is low.
+        active_low: [bool; 6] = [true, true, true, true, false, true];
     }
 }
 
-/// `[sensors.gpio]`: the switch lines, in the order lever locked, standing, sitting, reset,
-/// emergency, brake engaged. Wire each so that a broken wire reads as its unsafe state.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct GpioConfig {
-    /// GPIO character device.
-    pub gpiochip: String,
-    /// Line offset per input.
-    pub lines: [u32; 6],
-    /// The input is active (closed, pressed) when its line is low.
-    pub active_low: [bool; 6],
-}
-
-impl Default for GpioConfig {
-    /// Switches to ground with pull-ups (active low; open wire = not active). The emergency
-    /// line is a normally-closed loop to ground: open (pressed or broken) = emergency.
-    fn default() -> Self {
-        GpioConfig {
-            gpiochip: "/dev/gpiochip4".into(),
-            lines: [5, 6, 13, 19, 20, 21],
-            active_low: [true, true, true, true, false, true],
-        }
+section! {
+    /// `[calibration]`: pressure_i = max(0, gain_i * (voltage_i - zero_mv_i)), bar order 0..9.
+    /// The defaults are the original device's values (reference/qolo-lasa-2019.md);
+    /// `qolo calibrate` writes per-user values to `file`.
+    pub struct CalibrationConfig {
+        /// Channel voltage at rest, per channel in bar order.
+        zero_mv: [f64; CHANNELS] = [
+            433.0, 1227.0, 803.0, 314.0, 906.0, 930.0, 1047.0, 195.0, 237.0, 159.0,
+        ], unit "mV", range [0.0, 5000.0];
+        /// Gain per channel; 0 takes a channel out of the mapping (the outer two).
+        gain: [f64; CHANNELS] = [0.0, 1.03, 1.07, 1.0, 1.0, 1.0, 1.0, 1.2, 1.35, 0.0],
+            range [0.0, 100.0];
+        /// Per-user calibration written by `qolo calibrate`. When the file exists its zero
+        /// offsets, gains and intent bounds replace the ones here; when it does not, these
+        /// hold. A file that does not parse or breaks a rule stops every process with its name.
+        file: String = "/var/lib/qolo/calibration.toml".into();
     }
-}
-
-impl Default for SensorsConfig {
-    fn default() -> Self {
-        SensorsConfig {
-            backend: Backend::Sim,
-            debounce_ms: 10.0,
-            open_circuit_below_mv: 20.0,
-            rail_above_mv: 4950.0,
-            frozen_after_samples: 40,
-            adc_timeout_ms: 10.0,
-            stuck_band_mv: 0.5,
-            stuck_window_samples: 400,
-            stuck_others_moving: 3,
-            adc: AdcConfig::default(),
-            gpio: GpioConfig::default(),
-        }
-    }
-}
-
-/// `[calibration]`: pressure `x_i = max(0, gain_i * (u_i - zero_mv_i))`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct CalibrationConfig {
-    /// Channel voltage at rest [mV], per channel in bar order.
-    pub zero_mv: [f64; CHANNELS],
-    /// Gain per channel; 0 takes a channel out of the mapping.
-    pub gain: [f64; CHANNELS],
-    /// Per-user calibration written by `qolo calibrate`. When the file exists its zero
-    /// offsets, gains and region bounds replace the ones here; when it does not, these hold.
-    pub file: String,
 }
 
 /// What `qolo calibrate` writes: one user's zero offsets, gains and region bounds.
@@ -319,25 +379,14 @@ impl Config {
         let u: UserCalibration = toml::from_str(text).map_err(|e| ConfigError {
             key: String::new(),
             rule: one_line(&e),
+            value: None,
+            at: e.span().map(|r| keys::line_col(text, r.start)),
         })?;
         self.calibration.zero_mv = u.zero_mv;
         self.calibration.gain = u.gain;
         self.intent.bounds = u.bounds;
         self.validate()?;
         Ok(self)
-    }
-}
-
-impl Default for CalibrationConfig {
-    /// The original device's calibration (reference/qolo-lasa-2019.md).
-    fn default() -> Self {
-        CalibrationConfig {
-            zero_mv: [
-                433.0, 1227.0, 803.0, 314.0, 906.0, 930.0, 1047.0, 195.0, 237.0, 159.0,
-            ],
-            gain: [0.0, 1.03, 1.07, 1.0, 1.0, 1.0, 1.0, 1.2, 1.35, 0.0],
-            file: "/var/lib/qolo/calibration.toml".into(),
-        }
     }
 }
 
@@ -357,7 +406,7 @@ impl CalibrationConfig {
 }
 
 /// Intent profile.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Profile {
     /// The original Qolo controller, constants fixed (reference/qolo-lasa-2019.md).
     #[serde(rename = "lasa-2019")]
@@ -367,165 +416,119 @@ pub enum Profile {
     Smooth,
 }
 
-/// `[intent]`. The `lasa-2019` profile uses only `profile` and the fixed original constants.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct IntentConfig {
-    /// `smooth` or `lasa-2019`.
-    pub profile: Profile,
-    /// Sensor positions along the bar, per channel [sensor-position units].
-    pub positions: [f64; CHANNELS],
-    /// Drive pressure at which a gesture activates.
-    pub threshold_on: f64,
-    /// Drive pressure below which an active gesture releases (hysteresis; < threshold_on).
-    pub threshold_off: f64,
-    /// Drive pressure at which the speed reaches its maximum (> threshold_on).
-    pub pressure_full: f64,
-    /// Centre sensors below this pressure count as released for the backward gesture.
-    pub backward_release: f64,
-    /// Region bounds along the bar, left outer, left inner, right inner, right outer.
-    pub bounds: [f64; 4],
-    /// Top forward speed [m/s].
-    pub v_max_mps: f64,
-    /// Top backward speed [m/s], positive (<= v_max_mps).
-    pub v_back_mps: f64,
-    /// Top yaw rate [rad/s].
-    pub omega_max_radps: f64,
-    /// Low-pass cut-off on the output [Hz].
-    pub cutoff_hz: f64,
-    /// Pressure a relaxed upper body adds on the band per m/s^2 the base slows down, in
-    /// calibrated units (`smooth` only; 0: off). The smooth profile takes it off every channel
-    /// while the base, following the intent through `safety.a_max_mps2`, slows down: braking
-    /// pressure is not a lean, and must not drive the base on.
-    pub brake_pressure_per_mps2: f64,
-}
-
-impl Default for IntentConfig {
-    fn default() -> Self {
-        IntentConfig {
-            profile: Profile::Smooth,
-            positions: [
-                -3.125, -2.5, -1.875, -1.25, -0.625, 0.625, 1.25, 1.875, 2.5, 3.125,
-            ],
-            threshold_on: 700.0,
-            threshold_off: 550.0,
-            pressure_full: 2500.0,
-            backward_release: 300.0,
-            bounds: [-1.5, -0.7, 0.7, 1.5],
-            v_max_mps: 0.8,
-            v_back_mps: 0.3,
-            omega_max_radps: 1.0,
-            cutoff_hz: 4.0,
-            brake_pressure_per_mps2: 170.0,
-        }
+section! {
+    /// `[intent]`: the intention mapping. The keys after `profile` tune "smooth"; "lasa-2019"
+    /// uses only `profile` and the original's fixed constants. Its speed limits must be within
+    /// the supervisor's ([safety]).
+    pub struct IntentConfig {
+        /// "smooth" or "lasa-2019" (the original controller, fixed constants).
+        profile: Profile = Profile::Smooth;
+        /// Sensor positions along the bar, per channel, strictly increasing.
+        positions: [f64; CHANNELS] = [
+            -3.125, -2.5, -1.875, -1.25, -0.625, 0.625, 1.25, 1.875, 2.5, 3.125,
+        ], unit "sensor-position units", range [-100.0, 100.0];
+        /// Drive pressure at which a gesture activates.
+        threshold_on: f64 = 700.0, range [1.0, 1e6];
+        /// Drive pressure below which an active gesture releases (hysteresis; < threshold_on).
+        threshold_off: f64 = 550.0, range [0.0, 1e6];
+        /// Drive pressure at which the speed reaches its maximum (> threshold_on).
+        pressure_full: f64 = 2500.0, range [1.0, 1e6];
+        /// Centre sensors below this pressure count as released for the backward gesture.
+        backward_release: f64 = 300.0, range [0.0, 1e6];
+        /// Region bounds along the bar: left outer < left inner < 0 < right inner < right outer.
+        bounds: [f64; 4] = [-1.5, -0.7, 0.7, 1.5], unit "sensor-position units",
+            range [-100.0, 100.0];
+        /// Top forward speed (<= safety.v_max_mps).
+        v_max_mps: f64 = 0.8, unit "m/s", range [0.0, 2.0];
+        /// Top backward speed, positive (<= v_max_mps, <= safety.v_back_mps).
+        v_back_mps: f64 = 0.3, unit "m/s", range [0.0, 2.0];
+        /// Top yaw rate (<= safety.omega_max_radps).
+        omega_max_radps: f64 = 1.0, unit "rad/s", range [0.0, 5.0];
+        /// Low-pass cut-off on the output (below half of mesh.rate_hz).
+        cutoff_hz: f64 = 4.0, unit "Hz", range [0.1, 100.0];
+        /// Pressure a relaxed upper body adds on the band per m/s^2 the base slows down, in
+        /// calibrated units (`smooth` only; 0: off). The smooth profile takes it off every
+        /// channel while the base, following the intent through `safety.a_max_mps2`, slows
+        /// down: braking pressure is not a lean, and must not drive the base on.
+        brake_pressure_per_mps2: f64 = 170.0, unit "per m/s^2", range [0.0, 5000.0];
     }
 }
 
-/// `[safety]`
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SafetyConfig {
-    /// Deceleration of a controlled stop [m/s^2] (at most 1.5).
-    pub a_stop_mps2: f64,
-    /// Yaw deceleration of a controlled stop [rad/s^2].
-    pub alpha_stop_radps2: f64,
-    /// Acceleration limit while driving [m/s^2].
-    pub a_max_mps2: f64,
-    /// Yaw acceleration limit while driving [rad/s^2].
-    pub alpha_max_radps2: f64,
-    /// Forward speed limit [m/s].
-    pub v_max_mps: f64,
-    /// Backward speed limit [m/s], positive.
-    pub v_back_mps: f64,
-    /// Yaw rate limit [rad/s].
-    pub omega_max_radps: f64,
-    /// Neutral intent must be held this long before arming [s].
-    pub neutral_hold_s: f64,
-    /// Intent below this speed counts as neutral [m/s].
-    pub neutral_v_mps: f64,
-    /// Intent below this yaw rate counts as neutral [rad/s].
-    pub neutral_omega_radps: f64,
-    /// Any input older than this is missing [ms].
-    pub stale_ms: f64,
-    /// Deceleration of a quick stop (emergency input) [m/s^2]: the most a standing user is
-    /// asked to bear, at least `a_stop_mps2` and at most 1.5.
-    pub quick_stop_mps2: f64,
-    /// Neither end-switch closed for longer than this is a fault [s]: above every transition
-    /// of the plant's user population (the study's 7.13 +/- 2.7 s up, 6.7 +/- 1.9 s down),
-    /// short enough to catch a jammed exoskeleton.
-    pub max_transition_s: f64,
-    /// Brake feedback may disagree with the commanded brake this long (engage time plus
-    /// debounce) before it is a fault [ms].
-    pub brake_mismatch_ms: f64,
-    /// Commanded and measured speed of a wheel may differ by this much [m/s]...
-    pub wheel_divergence_mps: f64,
-    /// ...for this long before it is a fault [ms].
-    pub wheel_divergence_ms: f64,
-    /// Drive pressure at or above this means the user touches the torso band; 0 turns the
-    /// presence check off.
-    pub contact_pressure: f64,
-    /// No torso contact for this long while standing: the user has left; brakes engage [s].
-    pub user_absent_s: f64,
-    /// Brake-release output: `sim` (the plant's brake line) or `hardware` (GPIO).
-    pub brake: Backend,
-    /// The brake-release line on the board, for `brake = "hardware"`.
-    pub brake_line: BrakeLineConfig,
-}
-
-/// `[safety.brake_line]`: the release line is a keep-alive square wave into a retriggerable
-/// monostable that enables the brake coil (deploy/README.md, "The brake line").
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BrakeLineConfig {
-    /// GPIO character device.
-    pub gpiochip: String,
-    /// Line offset of the release output.
-    pub release_line: u32,
-    /// The monostable's pulse width on the board [ms]: the brakes engage this long after the
-    /// last rising edge. The loop makes one every two periods, so it must be longer than that.
-    pub pulse_ms: f64,
-}
-
-impl Default for BrakeLineConfig {
-    fn default() -> Self {
-        BrakeLineConfig {
-            gpiochip: "/dev/gpiochip4".into(),
-            // BCM 16: free on the header (the AD/DA boards use 17, 18, 22, 23, 26, 27)
-            release_line: 16,
-            pulse_ms: 6.0,
-        }
+section! {
+    /// `[safety]`: the safety supervisor.
+    pub struct SafetyConfig {
+        /// Deceleration of a controlled stop.
+        a_stop_mps2: f64 = 1.0, unit "m/s^2", range [0.1, 1.5];
+        /// Yaw deceleration of a controlled stop.
+        alpha_stop_radps2: f64 = 2.0, unit "rad/s^2", range [0.1, 10.0];
+        /// Acceleration limit while driving.
+        a_max_mps2: f64 = 0.8, unit "m/s^2", range [0.05, 3.0];
+        /// Yaw acceleration limit while driving.
+        alpha_max_radps2: f64 = 2.0, unit "rad/s^2", range [0.05, 10.0];
+        /// Forward speed limit.
+        v_max_mps: f64 = 1.0, unit "m/s", range [0.0, 2.0];
+        /// Backward speed limit, positive (<= v_max_mps).
+        v_back_mps: f64 = 0.4, unit "m/s", range [0.0, 2.0];
+        /// Yaw rate limit.
+        omega_max_radps: f64 = 1.2, unit "rad/s", range [0.0, 5.0];
+        /// Neutral intent must be held this long before arming.
+        neutral_hold_s: f64 = 0.5, unit "s", range [0.1, 10.0];
+        /// Intent below this speed counts as neutral.
+        neutral_v_mps: f64 = 0.02, unit "m/s", range [0.0, 0.2];
+        /// Intent below this yaw rate counts as neutral.
+        neutral_omega_radps: f64 = 0.05, unit "rad/s", range [0.0, 0.5];
+        /// Any input older than this is missing: controlled stop (at least two control periods).
+        stale_ms: f64 = 10.0, unit "ms", range [1.0, 100.0];
+        /// Deceleration of a quick stop (emergency input): the most a standing user is asked
+        /// to bear, at least `a_stop_mps2`.
+        quick_stop_mps2: f64 = 1.5, unit "m/s^2", range [0.1, 1.5];
+        /// Neither end-switch closed for longer than this is a fault. The study's transitions
+        /// take 7.13 +/- 2.7 s up and 6.7 +/- 1.9 s down, the 5 s this was would fault four of
+        /// five; of the plant's 200 drawn users the slowest completed rise took 25.6 s (a user
+        /// near the heavy edge of the springs; qolo sweep), so 30 s faults none of them and
+        /// still catches a jammed or stalled exoskeleton, in which posture the device cannot
+        /// move anyway.
+        max_transition_s: f64 = 30.0, unit "s", range [0.5, 60.0];
+        /// Brake feedback may disagree with the commanded brake this long (engage time plus
+        /// debounce) before it is a fault.
+        brake_mismatch_ms: f64 = 100.0, unit "ms", range [10.0, 5000.0];
+        /// Commanded and measured speed of a wheel may differ by this much...
+        wheel_divergence_mps: f64 = 0.2, unit "m/s", range [0.01, 2.0];
+        /// ...for this long before it is a fault.
+        wheel_divergence_ms: f64 = 300.0, unit "ms", range [10.0, 5000.0];
+        /// Drive pressure at or above this means the user touches the torso band; 0 turns the
+        /// presence check off.
+        contact_pressure: f64 = 50.0, range [0.0, 10000.0];
+        /// No torso contact for this long while standing: the user has left; brakes engage.
+        user_absent_s: f64 = 1.0, unit "s", range [0.1, 60.0];
+        /// Brake-release output: "sim" (the plant's brake line) or "hardware" (GPIO).
+        brake: Backend = Backend::Sim;
+    }
+    sections {
+        /// The brake-release line on the board, for `brake = "hardware"`.
+        brake_line: BrakeLineConfig,
     }
 }
 
-impl Default for SafetyConfig {
-    fn default() -> Self {
-        SafetyConfig {
-            a_stop_mps2: 1.0,
-            alpha_stop_radps2: 2.0,
-            a_max_mps2: 0.8,
-            alpha_max_radps2: 2.0,
-            v_max_mps: 1.0,
-            v_back_mps: 0.4,
-            omega_max_radps: 1.2,
-            neutral_hold_s: 0.5,
-            neutral_v_mps: 0.02,
-            neutral_omega_radps: 0.05,
-            stale_ms: 10.0,
-            quick_stop_mps2: 1.5,
-            max_transition_s: 30.0,
-            brake_mismatch_ms: 100.0,
-            wheel_divergence_mps: 0.2,
-            wheel_divergence_ms: 300.0,
-            contact_pressure: 50.0,
-            user_absent_s: 1.0,
-            brake: Backend::Sim,
-            brake_line: BrakeLineConfig::default(),
-        }
+section! {
+    /// `[safety.brake_line]` (brake = "hardware"): the release line is a keep-alive square
+    /// wave, toggled every cycle while the brakes are to be released, into a retriggerable
+    /// monostable that enables the brake coil. No edges (process dead, hung, stopped; line low
+    /// or high) = brakes engaged. Wiring: deploy/README.md, "The brake line".
+    pub struct BrakeLineConfig {
+        /// GPIO character device.
+        gpiochip: String = "/dev/gpiochip4".into();
+        /// Line offset of the release output (BCM 16: free on the header beside the AD/DA
+        /// boards, which use 17, 18, 22, 23, 26, 27).
+        release_line: u32 = 16;
+        /// The monostable's pulse width on the board: the brakes engage this long after the
+        /// last rising edge. The loop makes one every two periods, so it must be longer than that.
+        pulse_ms: f64 = 6.0, unit "ms", range [1.0, 50.0];
     }
 }
 
 /// Wheel bus protocol.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum CanProfile {
     /// CANopen CiA 301 + CiA 402 velocity mode.
     #[serde(rename = "cia402")]
@@ -549,7 +552,7 @@ impl std::str::FromStr for CanProfile {
 }
 
 /// CiA 402 velocity mode the drives are configured to at start-up (0x6060).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum VelocityMode {
     /// Profile velocity: the drive ramps to each target on its own profile (mode 3).
     #[serde(rename = "pv")]
@@ -569,282 +572,319 @@ impl VelocityMode {
     }
 }
 
-/// `[motor]`
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct MotorConfig {
-    /// `sim` (the sim bus) or `hardware` (SocketCAN on `interface`).
-    pub backend: Backend,
-    /// SocketCAN interface of the wheel bus.
-    pub interface: String,
-    /// Wheel bus protocol.
-    pub profile: CanProfile,
-    /// CANopen node id of the left drive (1..=127).
-    pub node_left: u8,
-    /// CANopen node id of the right drive (1..=127).
-    pub node_right: u8,
-    /// Our own node id for the heartbeat we produce (1..=127).
-    pub master_node: u8,
-    /// Wheel radius [m].
-    pub wheel_radius_m: f64,
-    /// Motor revolutions per wheel revolution.
-    pub gear_ratio: f64,
-    /// Half the distance between the wheels [m].
-    pub half_track_m: f64,
-    /// Motor rpm per unit of the drive's target velocity object (0x60FF).
-    pub rpm_per_unit: f64,
-    /// Acceleration limit at the wheels [m/s^2] (>= safety.a_stop_mps2).
-    pub a_max_mps2: f64,
-    /// Yaw acceleration limit [rad/s^2].
-    pub alpha_max_radps2: f64,
-    /// A drive command older than this makes the motor ramp to zero on its own [ms].
-    pub watchdog_ms: f64,
-    /// Deceleration of that ramp [m/s^2].
-    pub watchdog_decel_mps2: f64,
-    /// Wheel feedback older than this is stale [ms].
-    pub feedback_stale_ms: f64,
-    /// CiA 402 velocity mode: `csv` (cyclic synchronous) or `pv` (profile velocity).
-    pub velocity_mode: VelocityMode,
-    /// Deceleration of the drives' own quick stop (0x6085) [m/s^2].
-    pub quick_stop_decel_mps2: f64,
-    /// Top ground speed of either wheel [m/s]: the motor clamps every target to it and writes
-    /// it into the drives as their max motor speed (0x6080), so neither side exceeds it.
-    pub v_max_mps: f64,
-    /// Period of the heartbeat we produce [ms].
-    pub heartbeat_ms: f64,
-    /// Consumer heartbeat time written into the drives (0x1016): they stop by themselves when
-    /// our heartbeat is missing this long [ms].
-    pub drive_consumer_ms: f64,
-    /// Producer heartbeat period written into the drives (0x1017) [ms].
-    pub drive_heartbeat_ms: f64,
-    /// A drive whose heartbeat is missing this long is lost and started over [ms].
-    pub drive_heartbeat_timeout_ms: f64,
-    /// Bit rate of the wheel bus [bit/s]; deploy/ brings the interface up with it.
-    pub bitrate: u32,
-    /// Automatic restart of the controller after bus-off [ms] (0: never); motion never
-    /// resumes by itself after one.
-    pub restart_ms: u32,
-    /// Writes every frame sent and received to this file in candump log format ("": off).
-    pub candump: String,
-}
-
-impl Default for MotorConfig {
-    fn default() -> Self {
-        MotorConfig {
-            backend: Backend::Sim,
-            interface: "can0".into(),
-            profile: CanProfile::Cia402,
-            node_left: 1,
-            node_right: 2,
-            master_node: 0x7E,
-            wheel_radius_m: 0.152,
-            gear_ratio: 12.64,
-            half_track_m: 0.274,
-            rpm_per_unit: 1.0,
-            a_max_mps2: 1.5,
-            alpha_max_radps2: 4.0,
-            watchdog_ms: 10.0,
-            watchdog_decel_mps2: 1.0,
-            feedback_stale_ms: 10.0,
-            velocity_mode: VelocityMode::CyclicSyncVelocity,
-            quick_stop_decel_mps2: 1.5,
-            v_max_mps: 1.5,
-            heartbeat_ms: 10.0,
-            drive_consumer_ms: 50.0,
-            drive_heartbeat_ms: 100.0,
-            drive_heartbeat_timeout_ms: 300.0,
-            bitrate: 500_000,
-            restart_ms: 100,
-            candump: String::new(),
-        }
+section! {
+    /// `[motor]`: the motor driver and its wheel bus.
+    pub struct MotorConfig {
+        /// "sim" (the sim bus) or "hardware" (SocketCAN on `interface`).
+        backend: Backend = Backend::Sim;
+        /// SocketCAN interface of the wheel bus, brought up by
+        /// deploy/networkd/80-qolo-can0.network.
+        interface: String = "can0".into();
+        /// Wheel bus protocol: "cia402" or "yamaha-jw" (the original Qolo's).
+        profile: CanProfile = CanProfile::Cia402;
+        /// CANopen node id of the left drive.
+        node_left: u8 = 1, range [1.0, 127.0];
+        /// CANopen node id of the right drive.
+        node_right: u8 = 2, range [1.0, 127.0];
+        /// Our own node id for the heartbeat we produce; all three ids distinct.
+        master_node: u8 = 0x7E, range [1.0, 127.0];
+        /// Wheel radius.
+        wheel_radius_m: f64 = 0.152, unit "m", range [0.01, 1.0];
+        /// Motor revolutions per wheel revolution.
+        gear_ratio: f64 = 12.64, range [0.01, 1000.0];
+        /// Half the distance between the wheels.
+        half_track_m: f64 = 0.274, unit "m", range [0.01, 2.0];
+        /// Motor rpm per unit of the drives' velocity objects (0x60FF, 0x606C).
+        rpm_per_unit: f64 = 1.0, unit "rpm", range [1e-6, 1e6];
+        /// Acceleration limit at the wheels (>= safety.a_stop_mps2).
+        a_max_mps2: f64 = 1.5, unit "m/s^2", range [0.1, 5.0];
+        /// Yaw acceleration limit (>= safety.alpha_stop_radps2).
+        alpha_max_radps2: f64 = 4.0, unit "rad/s^2", range [0.1, 20.0];
+        /// A drive command older than this makes the motor ramp to zero on its own (at least
+        /// two control periods).
+        watchdog_ms: f64 = 10.0, unit "ms", range [1.0, 100.0];
+        /// Deceleration of that ramp.
+        watchdog_decel_mps2: f64 = 1.0, unit "m/s^2", range [0.1, 5.0];
+        /// Wheel feedback older than this is stale (at least two control periods).
+        feedback_stale_ms: f64 = 10.0, unit "ms", range [1.0, 100.0];
+        /// CiA 402 mode written at start-up: "csv" (cyclic synchronous, 9) or "pv" (profile
+        /// velocity, 3).
+        velocity_mode: VelocityMode = VelocityMode::CyclicSyncVelocity;
+        /// Deceleration of the drives' own quick stop (0x6085).
+        quick_stop_decel_mps2: f64 = 1.5, unit "m/s^2", range [0.1, 5.0];
+        /// Top ground speed of either wheel (>= safety.v_max_mps): the motor clamps every
+        /// target to it and writes it into the drives as their max motor speed (0x6080), so
+        /// neither side exceeds it.
+        v_max_mps: f64 = 1.5, unit "m/s", range [0.1, 3.0];
+        /// Period of the heartbeat we produce (at most half of drive_consumer_ms).
+        heartbeat_ms: f64 = 10.0, unit "ms", range [5.0, 1000.0];
+        /// Consumer heartbeat time written into the drives (0x1016): they stop by themselves
+        /// when our heartbeat is missing this long.
+        drive_consumer_ms: f64 = 50.0, unit "ms", range [10.0, 1000.0];
+        /// Producer heartbeat period written into the drives (0x1017).
+        drive_heartbeat_ms: f64 = 100.0, unit "ms", range [10.0, 1000.0];
+        /// A drive whose heartbeat is missing this long is lost and started over.
+        drive_heartbeat_timeout_ms: f64 = 300.0, unit "ms", range [20.0, 5000.0];
+        /// Bit rate of the wheel bus; deploy/networkd/ must say the same.
+        bitrate: u32 = 500_000, unit "bit/s", range [10000.0, 1000000.0];
+        /// Automatic restart of the controller after bus-off (0: never); motion never resumes
+        /// by itself after one.
+        restart_ms: u32 = 100, unit "ms", range [0.0, 60000.0];
+        /// Writes every frame sent and received to this file in candump log format ("": off).
+        candump: String = String::new();
     }
 }
 
-/// `[sim]`
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SimConfig {
-    /// Time constant of the simulated drives' speed response [s].
-    pub drive_tau_s: f64,
-    /// A drive stops by itself when the master is silent this long [ms].
-    pub drive_timeout_ms: f64,
-    /// Deceleration of a drive's own stop when it faults or loses its master (its fault
-    /// reaction, on its current limit) [m/s^2].
-    pub drive_quick_stop_mps2: f64,
-    /// Brakes engage when the release line is not refreshed within this time [ms].
-    pub brake_hold_ms: f64,
-    /// Deceleration of a wheel held by its brake [m/s^2].
-    pub brake_decel_mps2: f64,
-    /// Seed of the plant's noise.
-    pub seed: u64,
-    /// The user the plant carries: 0 is the paper's mean user (the study's means), any other
-    /// value a draw from the study's distributions with this seed. A scenario may name its own.
-    pub user_seed: u64,
-    /// Mass of the device without its user [kg] (paper section III: 36 kg).
-    pub device_mass_kg: f64,
-    /// Torque each wheel motor gives at most, at the wheel [Nm]: its current limit.
-    pub wheel_torque_max_nm: f64,
-    /// Slope of the ground, uphill ahead positive [deg]. A scenario may set its own.
-    pub slope_deg: f64,
-    /// Torso band: each cell's voltage with nothing pressing on it [mV], bar order.
-    pub band_offset_mv: [f64; CHANNELS],
-    /// Torso band: the pressure at which a cell's divider gives half its span [N/cm^2].
-    pub band_half_ncm2: [f64; CHANNELS],
-    /// Torso band: the dividers' supply, which a cell approaches when pressed hard [mV].
-    pub band_supply_mv: f64,
-    /// Torso band: amplitude of the voltage noise [mV].
-    pub band_noise_mv: f64,
-}
-
-impl Default for SimConfig {
-    fn default() -> Self {
-        SimConfig {
-            drive_tau_s: 0.02,
-            drive_timeout_ms: 50.0,
-            drive_quick_stop_mps2: 3.0,
-            brake_hold_ms: 20.0,
-            brake_decel_mps2: 4.0,
-            seed: 1,
-            user_seed: 1,
-            device_mass_kg: 36.0,
-            wheel_torque_max_nm: 40.0,
-            slope_deg: 0.0,
-            // The band the shipped [calibration] was made for (sim/src/band.rs): offsets at
-            // its zeros; halves such that its gains equalise every cell from relaxed to the
-            // drive lean (0.128 N/cm^2 more); a supply below sensors.rail_above_mv.
-            band_offset_mv: [
-                433.0, 1227.0, 803.0, 314.0, 906.0, 930.0, 1047.0, 195.0, 237.0, 159.0,
-            ],
-            band_half_ncm2: [
-                0.247, 0.187, 0.24, 0.258, 0.206, 0.204, 0.193, 0.35, 0.406, 0.271,
-            ],
-            band_supply_mv: 4900.0,
-            band_noise_mv: 4.0,
-        }
+section! {
+    /// `[sim]`: the simulated plant.
+    pub struct SimConfig {
+        /// Time constant of the simulated drives' speed response.
+        drive_tau_s: f64 = 0.02, unit "s", range [0.001, 1.0];
+        /// A drive stops by itself when the master is silent this long (at least twice
+        /// motor.heartbeat_ms).
+        drive_timeout_ms: f64 = 50.0, unit "ms", range [5.0, 1000.0];
+        /// Deceleration of a drive's own stop when it faults or loses its master (its fault
+        /// reaction, on its current limit, without a load).
+        drive_quick_stop_mps2: f64 = 3.0, unit "m/s^2", range [0.1, 20.0];
+        /// Brakes engage when the release line is not refreshed within this time (longer than
+        /// two control periods).
+        brake_hold_ms: f64 = 20.0, unit "ms", range [1.0, 1000.0];
+        /// Deceleration of a wheel held by its brake.
+        brake_decel_mps2: f64 = 4.0, unit "m/s^2", range [0.1, 20.0];
+        /// Seed of the plant's noise.
+        seed: u64 = 1;
+        /// The user the plant carries: 0 is the paper's mean user (the study's means), any
+        /// other value a draw from the study's distributions with this seed. A scenario may
+        /// name its own.
+        user_seed: u64 = 1;
+        /// Mass of the device without its user (paper section III: 36 kg).
+        device_mass_kg: f64 = 36.0, unit "kg", range [10.0, 200.0];
+        /// Torque each wheel motor gives at most, at the wheel: its current limit.
+        wheel_torque_max_nm: f64 = 40.0, unit "Nm", range [1.0, 500.0];
+        /// Slope of the ground, uphill ahead positive. A scenario may set its own.
+        slope_deg: f64 = 0.0, unit "deg", range [-20.0, 20.0];
+        /// Torso band: each cell's FSR divider gives V = offset + (supply - offset) * p / (p +
+        /// half). Each cell's voltage with nothing pressing on it, bar order (the band the
+        /// shipped [calibration] was made for, sim/src/band.rs: offsets at its zeros).
+        band_offset_mv: [f64; CHANNELS] = [
+            433.0, 1227.0, 803.0, 314.0, 906.0, 930.0, 1047.0, 195.0, 237.0, 159.0,
+        ], unit "mV", range [0.0, 5000.0];
+        /// Torso band: the pressure at which a cell's divider gives half its span (such that
+        /// the shipped gains equalise every cell from relaxed to the drive lean, 0.128 N/cm^2
+        /// more).
+        band_half_ncm2: [f64; CHANNELS] = [
+            0.247, 0.187, 0.24, 0.258, 0.206, 0.204, 0.193, 0.35, 0.406, 0.271,
+        ], unit "N/cm^2", range [0.001, 10.0];
+        /// Torso band: the dividers' supply, which a cell approaches when pressed hard (below
+        /// sensors.rail_above_mv).
+        band_supply_mv: f64 = 4900.0, unit "mV", range [1000.0, 5000.0];
+        /// Torso band: amplitude of the voltage noise.
+        band_noise_mv: f64 = 4.0, unit "mV", range [0.0, 100.0];
     }
 }
 
-/// `[logger]`
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LoggerConfig {
-    /// Record at all.
-    pub enabled: bool,
-    /// Directory of the MCAP files (relative to the working directory).
-    pub dir: String,
-    /// Stop recording (and say so) when less than this is free on the disk [MB].
-    pub min_free_mb: u64,
-    /// Start a new file when the current one holds this much [MB].
-    pub rotate_mb: u64,
-    /// Start a new file when the current one is this old [s].
-    pub rotate_s: f64,
-    /// Delete the oldest files of a recording while it takes more than this [MB]; 0 keeps all.
-    pub keep_mb: u64,
-}
-
-impl Default for LoggerConfig {
-    fn default() -> Self {
-        LoggerConfig {
-            enabled: true,
-            dir: "logs".into(),
-            min_free_mb: 200,
-            rotate_mb: 1000,
-            rotate_s: 600.0,
-            keep_mb: 20_000,
-        }
+section! {
+    /// `[logger]`: the MCAP logger.
+    pub struct LoggerConfig {
+        /// Record every topic to MCAP.
+        enabled: bool = true;
+        /// Directory of the MCAP files (relative to the working directory).
+        dir: String = "logs".into();
+        /// Stop recording (and say so; control unaffected) when less than this is free on the
+        /// disk.
+        min_free_mb: u64 = 200, unit "MB";
+        /// Start a new file when the current one holds this much.
+        rotate_mb: u64 = 1000, unit "MB", range [1.0, 1e6];
+        /// Start a new file when the current one is this old.
+        rotate_s: f64 = 600.0, unit "s", range [1.0, 86400.0];
+        /// Delete the oldest files of a recording while it takes more than this; 0 keeps all.
+        keep_mb: u64 = 20_000, unit "MB", range [0.0, 1e9];
     }
 }
 
-/// Rule helpers; each returns the error naming the key.
+/// Rule helpers; each records the error naming the key and goes on.
 struct Check {
     errors: Vec<ConfigError>,
+    /// Keys out of their range (each element's key, and the list's): a rule between keys is
+    /// judged only when every key it reads is in range, or one bad value says itself thrice.
+    bad: Vec<String>,
 }
 
 impl Check {
+    /// No key of `keys` is out of its range.
+    fn ok(&self, keys: &[&str]) -> bool {
+        !keys.iter().any(|k| self.bad.iter().any(|b| b == k))
+    }
     fn fail(&mut self, key: &str, rule: String) {
         self.errors.push(ConfigError {
             key: key.into(),
             rule,
+            value: None,
+            at: None,
         });
     }
-    fn range(&mut self, key: &str, v: f64, lo: f64, hi: f64) {
-        if !v.is_finite() {
-            self.fail(key, format!("must be a finite number, got {v}"));
-        } else if v < lo || v > hi {
-            self.fail(key, format!("must be within [{lo}, {hi}], got {v}"));
+    /// The described range of every number of a key (each element of a list as `key[i]`).
+    fn range(&mut self, key: &str, v: &toml::Value, (lo, hi): (f64, f64), unit: &str) {
+        let number = |v: &toml::Value| match v {
+            toml::Value::Float(f) => Some(*f),
+            toml::Value::Integer(i) => Some(*i as f64),
+            _ => None,
+        };
+        let unit = if unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {unit}")
+        };
+        let mut one = |key: &str, x: f64| {
+            let rule = if !x.is_finite() {
+                "must be a finite number".to_string()
+            } else if x < lo || x > hi {
+                format!("must be within [{lo}, {hi}]{unit}")
+            } else {
+                return;
+            };
+            self.fail(key, rule);
+            self.bad.push(key.to_string());
+            let base = key.split('[').next().unwrap_or(key).to_string();
+            if !self.bad.contains(&base) {
+                self.bad.push(base);
+            }
+        };
+        match v {
+            toml::Value::Array(a) => {
+                for (i, e) in a.iter().enumerate() {
+                    if let Some(x) = number(e) {
+                        one(&format!("{key}[{i}]"), x);
+                    }
+                }
+            }
+            v => {
+                if let Some(x) = number(v) {
+                    one(key, x);
+                }
+            }
         }
     }
     fn less(&mut self, key_a: &str, a: f64, key_b: &str, b: f64) {
-        if a.is_finite() && b.is_finite() && a >= b {
-            self.fail(key_a, format!("= {a} must be below {key_b} = {b}"));
+        if self.ok(&[key_a, key_b]) && a.is_finite() && b.is_finite() && a >= b {
+            self.fail(key_a, format!("must be below {key_b} = {b}"));
         }
     }
     fn at_most(&mut self, key_a: &str, a: f64, key_b: &str, b: f64) {
-        if a.is_finite() && b.is_finite() && a > b {
-            self.fail(key_a, format!("= {a} must not exceed {key_b} = {b}"));
+        if self.ok(&[key_a, key_b]) && a.is_finite() && b.is_finite() && a > b {
+            self.fail(key_a, format!("must not exceed {key_b} = {b}"));
+        }
+    }
+    /// `a` must be at least `b`, for `why`.
+    fn at_least(&mut self, key_a: &str, a: f64, key_b: &str, b: f64, why: &str) {
+        if self.ok(&[key_a, key_b]) && a.is_finite() && b.is_finite() && a < b {
+            self.fail(key_a, format!("must be at least {key_b} = {b}, {why}"));
+        }
+    }
+    /// A time `key` = `ms` must cover at least two control periods.
+    fn two_periods(&mut self, key: &str, ms: f64, m: &MeshConfig, why: &str) {
+        let period_ms = 1e3 / m.rate_hz;
+        if self.ok(&[key, "mesh.rate_hz"])
+            && ms.is_finite()
+            && period_ms.is_finite()
+            && ms < 2.0 * period_ms
+        {
+            self.fail(
+                key,
+                format!(
+                    "must be at least two control periods ({:.2} ms at mesh.rate_hz = {}), {why}",
+                    2.0 * period_ms,
+                    m.rate_hz
+                ),
+            );
         }
     }
 }
 
 impl Config {
-    /// Parses and validates the text of a config file.
+    /// Parses and validates the text of a config file; the first error of
+    /// [`Config::parse_toml`] (the one nearest the top of the file).
     pub fn from_toml_str(text: &str) -> Result<Config, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError {
-            key: String::new(),
-            rule: one_line(&e),
-        })?;
-        cfg.validate()?;
-        Ok(cfg)
+        Config::parse_toml(text).map_err(|mut e| e.remove(0))
     }
 
-    /// Checks ranges and cross-field rules; the first broken rule is returned.
+    /// Parses and validates the text of a config file, and returns every error at once, in
+    /// file order, each with its line and column where the file names the key: syntax (the
+    /// only error that stops the reading), unknown keys, values of the wrong type, values out
+    /// of their range, and pairs that disagree (errors of keys the file does not name come
+    /// last). Never an empty list.
+    pub fn parse_toml(text: &str) -> Result<Config, Vec<ConfigError>> {
+        let doc = match toml_edit::ImDocument::parse(text) {
+            Ok(d) => d,
+            Err(e) => {
+                return Err(vec![ConfigError {
+                    key: String::new(),
+                    rule: e.message().trim().replace('\n', " "),
+                    value: None,
+                    at: Some(keys::line_col(text, e.span().map_or(0, |r| r.start))),
+                }])
+            }
+        };
+        let mut cfg = Config::default();
+        let mut errors = Vec::new();
+        keys::read_table(&mut cfg, "", doc.as_table(), text, &mut errors);
+        for mut e in cfg.errors() {
+            if let Some((at, value)) = keys::locate(doc.as_table(), &e.key, text) {
+                e.at = Some(at);
+                e.value = Some(value);
+            }
+            errors.push(e);
+        }
+        if errors.is_empty() {
+            return Ok(cfg);
+        }
+        errors.sort_by_key(|e| (e.at.is_none(), e.at));
+        Err(errors)
+    }
+
+    /// Checks ranges and cross-field rules; the first broken rule is returned (see
+    /// [`Config::errors`] for all of them).
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let mut c = Check { errors: Vec::new() };
-        let m = &self.mesh;
-        c.range("mesh.rate_hz", m.rate_hz, 50.0, 1000.0);
-        c.range("mesh.heartbeat_hz", m.heartbeat_hz, 1.0, 50.0);
-        c.range("mesh.open_timeout_s", m.open_timeout_s, 0.1, 60.0);
-        let r = &self.realtime;
-        for (key, p) in [
-            ("realtime.sensors_priority", r.sensors_priority),
-            ("realtime.intent_priority", r.intent_priority),
-            ("realtime.safety_priority", r.safety_priority),
-            ("realtime.motor_priority", r.motor_priority),
-        ] {
-            if !(1..=99).contains(&p) {
-                c.fail(
-                    key,
-                    format!("must be a SCHED_FIFO priority within [1, 99], got {p}"),
-                );
+        match self.errors().into_iter().next() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    /// Every broken rule: the described range of each key, then the rules between keys.
+    /// Each error carries the value in force.
+    pub fn errors(&self) -> Vec<ConfigError> {
+        let mut c = Check {
+            errors: Vec::new(),
+            bad: Vec::new(),
+        };
+        let keys = self.keys();
+        for k in &keys {
+            if let Some(range) = k.range {
+                c.range(&k.path, &k.value, range, k.unit);
             }
         }
-        if let Some(cpu) = r.cpus.iter().find(|c| **c >= 1024) {
-            c.fail(
-                "realtime.cpus",
-                format!("CPU numbers are below 1024, got {cpu}"),
-            );
+        self.rules(&mut c);
+        let mut errors = c.errors;
+        for e in &mut errors {
+            if e.value.is_none() {
+                e.value = value_of(&keys, &e.key).map(|v| keys::short(&v.to_string()));
+            }
         }
+        errors
+    }
+
+    /// The rules no single key's range can say.
+    fn rules(&self, c: &mut Check) {
+        let m = &self.mesh;
+        c.at_most(
+            "mesh.heartbeat_hz",
+            m.heartbeat_hz,
+            "mesh.rate_hz",
+            m.rate_hz,
+        );
 
         let s = &self.sensors;
-        c.range("sensors.debounce_ms", s.debounce_ms, 0.0, 100.0);
-        c.range(
-            "sensors.open_circuit_below_mv",
-            s.open_circuit_below_mv,
-            0.0,
-            1000.0,
-        );
-        c.range("sensors.rail_above_mv", s.rail_above_mv, 1000.0, 5000.0);
-        c.range("sensors.adc_timeout_ms", s.adc_timeout_ms, 1.0, 100.0);
-        c.range("sensors.stuck_band_mv", s.stuck_band_mv, 0.0, 100.0);
-        if s.stuck_window_samples < 10 || s.stuck_others_moving == 0 {
-            c.fail(
-                "sensors.stuck_window_samples",
-                format!(
-                    "must be at least 10 (got {}), with stuck_others_moving at least 1 (got {})",
-                    s.stuck_window_samples, s.stuck_others_moving
-                ),
-            );
-        }
         let a = &s.adc;
         let chips = a.chips();
         if !(1..=2).contains(&chips) {
@@ -863,15 +903,6 @@ impl Config {
                 ),
             );
         }
-        if !(10_000..=1_920_000).contains(&a.spi_hz) {
-            c.fail(
-                "sensors.adc.spi_hz",
-                format!(
-                    "must be within [10000, 1920000] (CLKIN / 4), got {}",
-                    a.spi_hz
-                ),
-            );
-        }
         if !ADS1256_DRATES.contains(&a.drate) {
             c.fail(
                 "sensors.adc.drate",
@@ -879,12 +910,6 @@ impl Config {
                     "0x{:02X} is no ADS1256 data rate code (0xF0 = 30 kSPS)",
                     a.drate
                 ),
-            );
-        }
-        if a.pga > 6 {
-            c.fail(
-                "sensors.adc.pga",
-                format!("must be 0..=6 (gain 1..64), got {}", a.pga),
             );
         }
         for (i, [chip, ain]) in a.channel_map.iter().enumerate() {
@@ -900,28 +925,20 @@ impl Config {
                 );
             }
         }
-        if s.frozen_after_samples < 2 {
-            c.fail(
-                "sensors.frozen_after_samples",
-                format!("must be at least 2, got {}", s.frozen_after_samples),
-            );
-        }
-
-        for (i, (z, k)) in self
-            .calibration
-            .zero_mv
-            .iter()
-            .zip(self.calibration.gain.iter())
-            .enumerate()
-        {
-            c.range(&format!("calibration.zero_mv[{i}]"), *z, 0.0, 5000.0);
-            c.range(&format!("calibration.gain[{i}]"), *k, 0.0, 100.0);
-        }
+        c.two_periods(
+            "sensors.adc_timeout_ms",
+            s.adc_timeout_ms,
+            m,
+            "or every late conversion invalidates the band",
+        );
+        c.less(
+            "sensors.open_circuit_below_mv",
+            s.open_circuit_below_mv,
+            "sensors.rail_above_mv",
+            s.rail_above_mv,
+        );
 
         let n = &self.intent;
-        for (i, p) in n.positions.iter().enumerate() {
-            c.range(&format!("intent.positions[{i}]"), *p, -100.0, 100.0);
-        }
         if n.positions
             .iter()
             .zip(n.positions.iter().skip(1))
@@ -932,10 +949,6 @@ impl Config {
                 "must increase strictly in bar order".into(),
             );
         }
-        c.range("intent.threshold_on", n.threshold_on, 1.0, 1e6);
-        c.range("intent.threshold_off", n.threshold_off, 0.0, 1e6);
-        c.range("intent.pressure_full", n.pressure_full, 1.0, 1e6);
-        c.range("intent.backward_release", n.backward_release, 0.0, 1e6);
         c.less(
             "intent.threshold_off",
             n.threshold_off,
@@ -948,109 +961,90 @@ impl Config {
             "intent.pressure_full",
             n.pressure_full,
         );
-        for (i, b) in n.bounds.iter().enumerate() {
-            c.range(&format!("intent.bounds[{i}]"), *b, -100.0, 100.0);
-        }
         let [pl2, pl1, pr1, pr2] = n.bounds;
         if !(pl2 < pl1 && pl1 < 0.0 && 0.0 < pr1 && pr1 < pr2) {
             c.fail(
                 "intent.bounds",
-                format!(
-                    "must be [left outer < left inner < 0 < right inner < right outer], got {:?}",
-                    n.bounds
-                ),
+                "must be [left outer < left inner < 0 < right inner < right outer]".into(),
             );
         }
-        c.range("intent.v_max_mps", n.v_max_mps, 0.0, 2.0);
-        c.range("intent.v_back_mps", n.v_back_mps, 0.0, 2.0);
-        c.range("intent.omega_max_radps", n.omega_max_radps, 0.0, 5.0);
-        c.range("intent.cutoff_hz", n.cutoff_hz, 0.1, 100.0);
-        c.range(
-            "intent.brake_pressure_per_mps2",
-            n.brake_pressure_per_mps2,
-            0.0,
-            5000.0,
-        );
         c.at_most(
             "intent.v_back_mps",
             n.v_back_mps,
             "intent.v_max_mps",
             n.v_max_mps,
         );
+        let nyquist = m.rate_hz / 2.0;
+        if c.ok(&["intent.cutoff_hz", "mesh.rate_hz"])
+            && n.cutoff_hz.is_finite()
+            && nyquist.is_finite()
+            && n.cutoff_hz >= nyquist
+        {
+            c.fail(
+                "intent.cutoff_hz",
+                format!("must be below half of mesh.rate_hz = {}", m.rate_hz),
+            );
+        }
 
         let f = &self.safety;
-        c.range("safety.a_stop_mps2", f.a_stop_mps2, 0.1, 1.5);
-        c.range("safety.alpha_stop_radps2", f.alpha_stop_radps2, 0.1, 10.0);
-        c.range("safety.a_max_mps2", f.a_max_mps2, 0.05, 3.0);
-        c.range("safety.alpha_max_radps2", f.alpha_max_radps2, 0.05, 10.0);
-        c.range("safety.v_max_mps", f.v_max_mps, 0.0, 2.0);
-        c.range("safety.v_back_mps", f.v_back_mps, 0.0, 2.0);
-        c.range("safety.omega_max_radps", f.omega_max_radps, 0.0, 5.0);
-        c.range("safety.neutral_hold_s", f.neutral_hold_s, 0.1, 10.0);
-        c.range("safety.neutral_v_mps", f.neutral_v_mps, 0.0, 0.2);
-        c.range(
-            "safety.neutral_omega_radps",
-            f.neutral_omega_radps,
-            0.0,
-            0.5,
-        );
-        c.range("safety.stale_ms", f.stale_ms, 1.0, 100.0);
-        c.range("safety.quick_stop_mps2", f.quick_stop_mps2, 0.1, 1.5);
+        // The mapper asks for no more than the supervisor allows: a lean past the supervisor's
+        // limit would only be clipped there, so the top of the mapping would be dead travel.
+        for (key, v, limit_key, limit) in [
+            (
+                "intent.v_max_mps",
+                n.v_max_mps,
+                "safety.v_max_mps",
+                f.v_max_mps,
+            ),
+            (
+                "intent.v_back_mps",
+                n.v_back_mps,
+                "safety.v_back_mps",
+                f.v_back_mps,
+            ),
+            (
+                "intent.omega_max_radps",
+                n.omega_max_radps,
+                "safety.omega_max_radps",
+                f.omega_max_radps,
+            ),
+        ] {
+            if c.ok(&[key, limit_key]) && v.is_finite() && limit.is_finite() && v > limit {
+                c.fail(
+                    key,
+                    format!(
+                        "must not exceed the supervisor's {limit_key} = {limit}, or the top of \
+                         the lean range is clipped"
+                    ),
+                );
+            }
+        }
         c.at_most(
             "safety.a_stop_mps2",
             f.a_stop_mps2,
             "safety.quick_stop_mps2",
             f.quick_stop_mps2,
         );
-        c.range("safety.max_transition_s", f.max_transition_s, 0.5, 60.0);
-        c.range(
-            "safety.brake_mismatch_ms",
-            f.brake_mismatch_ms,
-            10.0,
-            5000.0,
-        );
-        c.range(
-            "safety.wheel_divergence_mps",
-            f.wheel_divergence_mps,
-            0.01,
-            2.0,
-        );
-        c.range(
-            "safety.wheel_divergence_ms",
-            f.wheel_divergence_ms,
-            10.0,
-            5000.0,
-        );
-        c.range("safety.contact_pressure", f.contact_pressure, 0.0, 10000.0);
-        c.range("safety.user_absent_s", f.user_absent_s, 0.1, 60.0);
         c.at_most(
             "safety.v_back_mps",
             f.v_back_mps,
             "safety.v_max_mps",
             f.v_max_mps,
         );
-        let period_ms = 1e3 / m.rate_hz;
-        if f.stale_ms.is_finite() && period_ms.is_finite() && f.stale_ms < 2.0 * period_ms {
-            c.fail(
-                "safety.stale_ms",
-                format!(
-                    "= {} must be at least two control periods ({:.2} ms at mesh.rate_hz = {})",
-                    f.stale_ms,
-                    2.0 * period_ms,
-                    m.rate_hz
-                ),
-            );
-        }
+        c.two_periods("safety.stale_ms", f.stale_ms, m, "or every input is stale");
 
         let b = &f.brake_line;
-        c.range("safety.brake_line.pulse_ms", b.pulse_ms, 1.0, 50.0);
-        if b.pulse_ms.is_finite() && period_ms.is_finite() && b.pulse_ms <= 2.0 * period_ms {
+        let period_ms = 1e3 / m.rate_hz;
+        if c.ok(&["safety.brake_line.pulse_ms", "mesh.rate_hz"])
+            && b.pulse_ms.is_finite()
+            && period_ms.is_finite()
+            && b.pulse_ms <= 2.0 * period_ms
+        {
             c.fail(
                 "safety.brake_line.pulse_ms",
                 format!(
-                    "= {} must be longer than two control periods ({:.2} ms at mesh.rate_hz = {}): \
+                    "must be longer than two control periods ({:.2} ms at mesh.rate_hz = {}): \
                      the release line makes a rising edge every two periods",
-                    b.pulse_ms,
                     2.0 * period_ms,
                     m.rate_hz
                 ),
@@ -1065,7 +1059,6 @@ impl Config {
         // Every line of a chip has one user: a line claimed twice stops the second process at
         // start (EBUSY), and wired twice it would let one signal drive another (an ADC's
         // data-ready pulses retriggering the brake timer, say).
-        let a = &self.sensors.adc;
         let g = &self.sensors.gpio;
         let mut lines: Vec<(&str, &str, u32)> = Vec::new();
         for l in &a.cs_lines {
@@ -1101,23 +1094,8 @@ impl Config {
         if o.interface.is_empty() || o.interface.len() > 15 {
             c.fail(
                 "motor.interface",
-                format!(
-                    "must be a network interface name of 1 to 15 characters, got {:?}",
-                    o.interface
-                ),
+                "must be a network interface name of 1 to 15 characters".into(),
             );
-        }
-        for (key, id) in [
-            ("motor.node_left", o.node_left),
-            ("motor.node_right", o.node_right),
-            ("motor.master_node", o.master_node),
-        ] {
-            if !(1..=127).contains(&id) {
-                c.fail(
-                    key,
-                    format!("must be a CANopen node id in [1, 127], got {id}"),
-                );
-            }
         }
         if o.node_left == o.node_right
             || o.node_left == o.master_node
@@ -1131,56 +1109,34 @@ impl Config {
                 ),
             );
         }
-        c.range("motor.wheel_radius_m", o.wheel_radius_m, 0.01, 1.0);
-        c.range("motor.gear_ratio", o.gear_ratio, 0.01, 1000.0);
-        c.range("motor.half_track_m", o.half_track_m, 0.01, 2.0);
-        c.range("motor.rpm_per_unit", o.rpm_per_unit, 1e-6, 1e6);
-        c.range("motor.a_max_mps2", o.a_max_mps2, 0.1, 5.0);
-        c.range("motor.alpha_max_radps2", o.alpha_max_radps2, 0.1, 20.0);
-        c.range("motor.watchdog_ms", o.watchdog_ms, 1.0, 100.0);
-        c.range("motor.watchdog_decel_mps2", o.watchdog_decel_mps2, 0.1, 5.0);
-        c.range("motor.feedback_stale_ms", o.feedback_stale_ms, 1.0, 100.0);
-        c.range(
-            "motor.quick_stop_decel_mps2",
-            o.quick_stop_decel_mps2,
-            0.1,
-            5.0,
-        );
-        c.range("motor.v_max_mps", o.v_max_mps, 0.1, 3.0);
         // Leaving ramps from the top speed on the quick stop ramp, within the 3 s a process is
         // given to stop (qolo up, systemd TimeoutStopSec).
         let leave_s = o.v_max_mps / o.quick_stop_decel_mps2;
-        if leave_s.is_finite() && leave_s > 2.0 {
+        if c.ok(&["motor.v_max_mps", "motor.quick_stop_decel_mps2"])
+            && leave_s.is_finite()
+            && leave_s > 2.0
+        {
             c.fail(
                 "motor.v_max_mps",
                 format!(
-                    "= {} at motor.quick_stop_decel_mps2 = {} takes {leave_s:.1} s to stop; at most 2 s, or a stopping motor process is killed before its wheels are at rest",
-                    o.v_max_mps, o.quick_stop_decel_mps2
+                    "at motor.quick_stop_decel_mps2 = {} takes {leave_s:.1} s to stop; at most 2 s, or a stopping motor process is killed before its wheels are at rest",
+                    o.quick_stop_decel_mps2
                 ),
             );
         }
-        if o.v_max_mps.is_finite() && f.v_max_mps.is_finite() && o.v_max_mps < f.v_max_mps {
-            c.fail(
-                "motor.v_max_mps",
-                format!(
-                    "= {} must be at least safety.v_max_mps = {}, or the motor would clip a speed the supervisor allows",
-                    o.v_max_mps, f.v_max_mps
-                ),
-            );
-        }
-        c.range("motor.heartbeat_ms", o.heartbeat_ms, 5.0, 1000.0);
-        c.range("motor.drive_consumer_ms", o.drive_consumer_ms, 10.0, 1000.0);
-        c.range(
-            "motor.drive_heartbeat_ms",
-            o.drive_heartbeat_ms,
-            10.0,
-            1000.0,
+        c.at_least(
+            "motor.v_max_mps",
+            o.v_max_mps,
+            "safety.v_max_mps",
+            f.v_max_mps,
+            "or the motor would clip a speed the supervisor allows",
         );
-        c.range(
-            "motor.drive_heartbeat_timeout_ms",
-            o.drive_heartbeat_timeout_ms,
-            20.0,
-            5000.0,
+        c.at_least(
+            "motor.v_max_mps",
+            o.v_max_mps,
+            "safety.v_back_mps",
+            f.v_back_mps,
+            "or the motor would clip a speed the supervisor allows",
         );
         // A drive must hear at least two of our heartbeats within its consumer time, and we
         // at least two of its own within ours: one lost frame is no stop.
@@ -1197,88 +1153,95 @@ impl Config {
                 "motor.drive_heartbeat_timeout_ms",
                 o.drive_heartbeat_timeout_ms,
             ),
+            (
+                "motor.heartbeat_ms",
+                o.heartbeat_ms,
+                "sim.drive_timeout_ms",
+                self.sim.drive_timeout_ms,
+            ),
         ] {
-            if period.is_finite() && limit.is_finite() && 2.0 * period > limit {
+            if c.ok(&[key, limit_key])
+                && period.is_finite()
+                && limit.is_finite()
+                && 2.0 * period > limit
+            {
                 c.fail(
                     key,
-                    format!("= {period} must be at most half of {limit_key} = {limit}, or one lost heartbeat stops the wheels"),
+                    format!("must be at most half of {limit_key} = {limit}, or one lost heartbeat stops the wheels"),
                 );
             }
         }
-        if !(10_000..=1_000_000).contains(&o.bitrate) {
-            c.fail(
-                "motor.bitrate",
-                format!(
-                    "must be a CAN bit rate in [10000, 1000000] bit/s, got {}",
-                    o.bitrate
-                ),
-            );
-        }
-        if o.restart_ms > 60_000 {
-            c.fail(
-                "motor.restart_ms",
-                format!("must be within [0, 60000] ms, got {}", o.restart_ms),
-            );
-        }
-        if o.a_max_mps2.is_finite() && f.a_stop_mps2.is_finite() && o.a_max_mps2 < f.a_stop_mps2 {
-            c.fail(
-                "motor.a_max_mps2",
-                format!(
-                    "= {} must be at least safety.a_stop_mps2 = {}, or the motor would slow down a controlled stop",
-                    o.a_max_mps2, f.a_stop_mps2
-                ),
-            );
-        }
+        c.at_least(
+            "motor.a_max_mps2",
+            o.a_max_mps2,
+            "safety.a_stop_mps2",
+            f.a_stop_mps2,
+            "or the motor would slow down a controlled stop",
+        );
+        c.at_least(
+            "motor.alpha_max_radps2",
+            o.alpha_max_radps2,
+            "safety.alpha_stop_radps2",
+            f.alpha_stop_radps2,
+            "or the motor would slow down a controlled stop's turn",
+        );
+        c.two_periods(
+            "motor.watchdog_ms",
+            o.watchdog_ms,
+            m,
+            "or every drive command is late",
+        );
+        c.two_periods(
+            "motor.feedback_stale_ms",
+            o.feedback_stale_ms,
+            m,
+            "or all wheel feedback is stale",
+        );
 
         let p = &self.sim;
-        c.range("sim.drive_tau_s", p.drive_tau_s, 0.001, 1.0);
-        c.range("sim.drive_timeout_ms", p.drive_timeout_ms, 5.0, 1000.0);
-        c.range(
-            "sim.drive_quick_stop_mps2",
-            p.drive_quick_stop_mps2,
-            0.1,
-            20.0,
-        );
-        c.range("sim.brake_hold_ms", p.brake_hold_ms, 1.0, 1000.0);
-        c.range("sim.brake_decel_mps2", p.brake_decel_mps2, 0.1, 20.0);
-        c.range("sim.device_mass_kg", p.device_mass_kg, 10.0, 200.0);
-        c.range("sim.wheel_torque_max_nm", p.wheel_torque_max_nm, 1.0, 500.0);
-        c.range("sim.slope_deg", p.slope_deg, -20.0, 20.0);
-        c.range("sim.band_supply_mv", p.band_supply_mv, 1000.0, 5000.0);
-        for (i, (o, h)) in p.band_offset_mv.iter().zip(&p.band_half_ncm2).enumerate() {
-            c.range(&format!("sim.band_offset_mv[{i}]"), *o, 0.0, 5000.0);
+        for (i, o) in p.band_offset_mv.iter().enumerate() {
             c.less(
                 &format!("sim.band_offset_mv[{i}]"),
                 *o,
                 "sim.band_supply_mv",
                 p.band_supply_mv,
             );
-            c.range(&format!("sim.band_half_ncm2[{i}]"), *h, 0.001, 10.0);
         }
-        c.range("sim.band_noise_mv", p.band_noise_mv, 0.0, 100.0);
+        c.less(
+            "sim.band_supply_mv",
+            p.band_supply_mv,
+            "sensors.rail_above_mv",
+            self.sensors.rail_above_mv,
+        );
+        c.two_periods(
+            "sim.brake_hold_ms",
+            p.brake_hold_ms,
+            m,
+            "or the brakes engage between two refreshes",
+        );
 
         if self.logger.dir.is_empty() {
             c.fail("logger.dir", "must not be empty".into());
         }
-        let l = &self.logger;
-        c.range("logger.rotate_mb", l.rotate_mb as f64, 1.0, 1e6);
-        c.range("logger.rotate_s", l.rotate_s, 1.0, 86400.0);
-        c.range("logger.keep_mb", l.keep_mb as f64, 0.0, 1e9);
-
-        match c.errors.into_iter().next() {
-            Some(e) => Err(e),
-            None => Ok(()),
-        }
     }
 }
 
-/// toml's errors span several lines with a source excerpt; keep the message and the position.
-fn one_line(e: &toml::de::Error) -> String {
-    let msg = e.message().trim().replace('\n', " ");
-    match e.span() {
-        Some(span) => format!("{msg} (at byte {})", span.start),
-        None => msg,
+/// The value of `path` (`a.b` or `a.b[i]`) among `keys`.
+fn value_of(keys: &[Key], path: &str) -> Option<toml::Value> {
+    let (base, index) = match path.split_once('[') {
+        Some((p, rest)) => (p, rest.trim_end_matches(']').parse::<usize>().ok()),
+        None => (path, None),
+    };
+    let v = &keys.iter().find(|k| k.path == base)?.value;
+    match index {
+        Some(i) => v.as_array()?.get(i).cloned(),
+        None => Some(v.clone()),
     }
+}
+
+/// toml's errors span several lines with a source excerpt; keep the message.
+fn one_line(e: &toml::de::Error) -> String {
+    e.message().trim().replace('\n', " ")
 }
 
 #[cfg(test)]
@@ -1455,6 +1418,193 @@ mod tests {
         assert_eq!(c.pressure(3, 1314.0), 1000.0);
         assert!(c.pressure(3, f64::NAN).is_nan());
         assert!(c.pressure(42, 1.0).is_nan());
+    }
+
+    #[test]
+    fn the_shipped_device_file_is_what_the_description_generates() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/config/qolo.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        assert!(
+            text == Config::default_toml(),
+            "deploy/config/qolo.toml differs from the description: regenerate it with \
+             `cargo run -p qolo-config --example gen-config > deploy/config/qolo.toml`"
+        );
+    }
+
+    #[test]
+    fn the_generated_file_holds_every_described_key_at_its_default() {
+        let text = Config::default_toml();
+        assert_eq!(Config::from_toml_str(&text).unwrap(), Config::default());
+        let doc: toml::Table = text.parse().unwrap();
+        for k in Config::description() {
+            let mut v = toml::Value::Table(doc.clone());
+            for part in k.path.split('.') {
+                v = v
+                    .get(part)
+                    .unwrap_or_else(|| panic!("{} missing", k.path))
+                    .clone();
+            }
+            assert_eq!(v, k.value, "{}", k.path);
+            assert!(!k.doc.trim().is_empty(), "{} has no doc", k.path);
+        }
+    }
+
+    #[test]
+    fn every_described_default_is_within_its_range() {
+        for k in Config::description() {
+            let Some((lo, hi)) = k.range else { continue };
+            let nums: Vec<f64> = match &k.value {
+                toml::Value::Array(a) => a
+                    .iter()
+                    .filter_map(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))
+                    .collect(),
+                v => v
+                    .as_float()
+                    .or(v.as_integer().map(|i| i as f64))
+                    .into_iter()
+                    .collect(),
+            };
+            assert!(!nums.is_empty(), "{}: a range on a non-number", k.path);
+            for x in nums {
+                assert!(
+                    (lo..=hi).contains(&x),
+                    "{} = {x} outside [{lo}, {hi}]",
+                    k.path
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_file_with_three_errors_reports_all_three_with_line_and_column() {
+        let text = "[mesh]\nheartbeat_hz = 10.0\n\n[safety]\na_stop_mps2 = 2.0\nstale_ms = nan\n\n[motor]\nnode_left = 200\n";
+        let e = Config::parse_toml(text).unwrap_err();
+        let lines: Vec<String> = e.iter().map(|e| e.in_file("bad.toml")).collect();
+        assert_eq!(
+            lines,
+            [
+                "bad.toml:5:15: safety.a_stop_mps2 = 2.0: must be within [0.1, 1.5] m/s^2",
+                "bad.toml:6:12: safety.stale_ms = nan: must be a finite number",
+                "bad.toml:9:13: motor.node_left = 200: must be within [1, 127]",
+            ]
+        );
+        assert_eq!(report("bad.toml", &e), lines.join("\n"));
+    }
+
+    #[test]
+    fn unknown_keys_wrong_types_and_ranges_are_reported_together() {
+        let text =
+            "[intent]\nv_maxx_mps = 1.0\ncutoff_hz = \"fast\"\n[sensors.adc]\npga = 9\n[intnet]\n";
+        let e = Config::parse_toml(text).unwrap_err();
+        let keys: Vec<(&str, Option<(usize, usize)>)> =
+            e.iter().map(|e| (e.key.as_str(), e.at)).collect();
+        assert_eq!(
+            keys,
+            [
+                ("intent.v_maxx_mps", Some((2, 1))),
+                ("intent.cutoff_hz", Some((3, 13))),
+                ("sensors.adc.pga", Some((5, 7))),
+                ("intnet", Some((6, 2))),
+            ],
+            "{e:?}"
+        );
+        assert!(e[0].rule.contains("did you mean `v_max_mps`"), "{}", e[0]);
+        assert!(e[1].rule.contains("invalid type"), "{}", e[1]);
+    }
+
+    #[test]
+    fn an_element_of_a_list_is_pointed_at() {
+        let text = "[calibration]\ngain = [0.0, 1.03, 1.07, 1.0, 1.0, 1.0, 1.0, 1.2, 135.0, 0.0]\n";
+        let e = Config::parse_toml(text).unwrap_err();
+        assert_eq!(e.len(), 1, "{e:?}");
+        assert_eq!(e[0].key, "calibration.gain[8]");
+        assert_eq!(e[0].at, Some((2, 51)));
+        assert_eq!(e[0].value.as_deref(), Some("135.0"));
+    }
+
+    #[test]
+    fn a_rule_broken_by_a_default_names_the_key_without_a_position() {
+        // 200 Hz: the default 6 ms pulse is too short; the file does not name it
+        let e = Config::parse_toml("[mesh]\nrate_hz = 200.0\n").unwrap_err();
+        assert_eq!(e.len(), 1, "{e:?}");
+        assert_eq!(e[0].at, None);
+        assert_eq!(
+            e[0].in_file("f.toml"),
+            "f.toml: safety.brake_line.pulse_ms = 6.0: must be longer than two control periods \
+             (10.00 ms at mesh.rate_hz = 200): the release line makes a rising edge every two periods"
+        );
+    }
+
+    #[test]
+    fn an_out_of_range_value_is_not_reported_again_by_the_rules_it_takes_part_in() {
+        // 2.0 also exceeds quick_stop_mps2 and motor.a_max_mps2: one error, not three
+        let e = Config::parse_toml("[safety]\na_stop_mps2 = 2.0\n").unwrap_err();
+        assert_eq!(e.len(), 1, "{e:?}");
+    }
+
+    #[test]
+    fn the_intent_asks_for_no_more_than_the_supervisor_allows() {
+        for (text, key) in [
+            ("[intent]\nv_max_mps = 1.1\n", "intent.v_max_mps"),
+            ("[safety]\nv_back_mps = 0.2\n", "intent.v_back_mps"),
+            (
+                "[intent]\nomega_max_radps = 1.3\n",
+                "intent.omega_max_radps",
+            ),
+        ] {
+            let e = err(text);
+            assert_eq!(e.key, key, "{text}");
+            assert!(e.rule.contains("supervisor's safety."), "{e}");
+        }
+        assert!(
+            Config::from_toml_str("[intent]\nv_max_mps = 1.0\nomega_max_radps = 1.2\n").is_ok()
+        );
+    }
+
+    #[test]
+    fn timeouts_cover_two_control_periods_and_rates_agree() {
+        for (text, key) in [
+            ("[motor]\nwatchdog_ms = 4.0\n", "motor.watchdog_ms"),
+            (
+                "[motor]\nfeedback_stale_ms = 4.0\n",
+                "motor.feedback_stale_ms",
+            ),
+            (
+                "[sensors]\nadc_timeout_ms = 4.0\n",
+                "sensors.adc_timeout_ms",
+            ),
+            ("[safety]\nstale_ms = 4.0\n", "safety.stale_ms"),
+            ("[sim]\nbrake_hold_ms = 4.0\n", "sim.brake_hold_ms"),
+            ("[sim]\ndrive_timeout_ms = 15.0\n", "motor.heartbeat_ms"),
+            (
+                "[mesh]\nrate_hz = 50.0\nheartbeat_hz = 50.0\n[intent]\ncutoff_hz = 30.0\n",
+                "intent.cutoff_hz",
+            ),
+            (
+                "[motor]\nalpha_max_radps2 = 1.0\n",
+                "motor.alpha_max_radps2",
+            ),
+            ("[sim]\nband_supply_mv = 4960.0\n", "sim.band_supply_mv"),
+        ] {
+            let e = Config::parse_toml(text).unwrap_err();
+            assert!(e.iter().any(|e| e.key == key), "{text}: {e:?}");
+        }
+    }
+
+    #[test]
+    fn validate_collects_every_error() {
+        let mut c = Config::default();
+        c.mesh.heartbeat_hz = 0.0;
+        c.logger.dir = String::new();
+        c.motor.node_right = 1;
+        let keys: Vec<String> = c.errors().into_iter().map(|e| e.key).collect();
+        assert_eq!(keys, ["mesh.heartbeat_hz", "motor.node_left", "logger.dir"]);
+        assert_eq!(c.validate().unwrap_err().key, "mesh.heartbeat_hz");
+    }
+
+    #[test]
+    fn channels_is_the_message_contracts() {
+        assert_eq!(CHANNELS, qolo_msg::CHANNELS);
     }
 
     proptest::proptest! {
