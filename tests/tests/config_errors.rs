@@ -1,9 +1,15 @@
-//! Bad config and bad command lines: one clear line, exit status 2, nothing starts.
+//! Bad config and bad command lines: one clear line per error, exit status 2, nothing starts.
 
 mod common;
 use common::*;
 
 fn bad_config(text: &str, expect: &str) {
+    bad_config_lines(text, &[expect]);
+}
+
+/// `text` stops every process with one line per error, in file order, each naming the file and
+/// containing its `expect`.
+fn bad_config_lines(text: &str, expect: &[&str]) {
     // tests run in parallel: each gets its own file
     static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
     let n = N.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
@@ -30,15 +36,18 @@ fn bad_config(text: &str, expect: &str) {
         );
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{bin}: {err}");
+        let lines: Vec<&str> = err.trim_end().lines().collect();
         assert_eq!(
-            err.trim_end().lines().count(),
-            1,
-            "{bin}: one line, got {err:?}"
+            lines.len(),
+            expect.len(),
+            "{bin}: one line per error, got {err:?}"
         );
-        assert!(
-            err.contains("bad.toml") && err.contains(expect),
-            "{bin}: {err}"
-        );
+        for (line, expect) in lines.iter().zip(expect) {
+            assert!(
+                line.contains("bad.toml") && line.contains(expect),
+                "{bin}: {line:?} should say {expect:?}: {err}"
+            );
+        }
     }
     let out = run(
         "qolo",
@@ -57,7 +66,8 @@ fn bad_config(text: &str, expect: &str) {
         ],
     );
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains(expect));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(expect.iter().all(|e| err.contains(e)), "{err}");
     assert!(shm_leftovers(&inst).is_empty(), "nothing may start");
 }
 
@@ -94,8 +104,28 @@ fn out_of_range() {
 #[test]
 fn inconsistent_pair() {
     bad_config(
-        "[intent]\nv_max_mps = 0.5\nv_back_mps = 0.7\n",
+        "[intent]\nv_max_mps = 0.3\nv_back_mps = 0.35\n",
         "intent.v_back_mps",
+    );
+    // 0.7 is also above the supervisor's backward limit: both said
+    bad_config_lines(
+        "[intent]\nv_max_mps = 0.5\nv_back_mps = 0.7\n",
+        &[
+            "bad.toml:3:14: intent.v_back_mps = 0.7: must not exceed intent.v_max_mps = 0.5",
+            "bad.toml:3:14: intent.v_back_mps = 0.7: must not exceed the supervisor's safety.v_back_mps = 0.4",
+        ],
+    );
+}
+
+#[test]
+fn every_error_of_a_file_is_reported_at_once_with_line_and_column() {
+    bad_config_lines(
+        "[mesh]\nheartbeat_hz = 10.0\n\n[safety]\na_stop_mps2 = 2.0\nstale_ms = nan\n\n[motor]\nnode_left = 200\n",
+        &[
+            "bad.toml:5:15: safety.a_stop_mps2 = 2.0: must be within [0.1, 1.5] m/s^2",
+            "bad.toml:6:12: safety.stale_ms = nan: must be a finite number",
+            "bad.toml:9:13: motor.node_left = 200: must be within [1, 127]",
+        ],
     );
 }
 

@@ -160,15 +160,20 @@ fn scenario(name: &str) {
     }
     if name == "stand-drive-sit" {
         // and they do not when a gain or a limit changed: the mapper's top speed 0.7 m/s
-        // instead of 0.8, the supervisor's limit 0.3 m/s instead of 1.0
+        // instead of 0.8, the supervisor's limit 0.3 m/s instead of 1.0 (with the mapper's
+        // lowered to match: a config whose intent asks for more than the supervisor allows
+        // is refused)
         let vm = std::fs::read_to_string(root().join("deploy/config/vm.toml")).unwrap();
         for (core, text) in [
             ("intent", format!("{vm}\n[intent]\nv_max_mps = 0.7\n")),
             (
                 "safety",
-                vm.replace(
-                    "[safety]\n",
-                    "[safety]\nv_max_mps = 0.3\nv_back_mps = 0.2\n",
+                format!(
+                    "{}\n[intent]\nv_max_mps = 0.3\nv_back_mps = 0.2\n",
+                    vm.replace(
+                        "[safety]\n",
+                        "[safety]\nv_max_mps = 0.3\nv_back_mps = 0.2\n",
+                    )
                 ),
             ),
         ] {

@@ -27,7 +27,9 @@ fn parse_instance(s: &str) -> Result<String, String> {
 /// Where the device's config lives when none is named.
 pub const SYSTEM_CONFIG: &str = "/etc/qolo/qolo.toml";
 
-/// Reads and validates the config. The error is one line naming the file, the key and the rule.
+/// Reads and validates the config. The error names every broken rule of the file, one line
+/// each (`config FILE:LINE:COL: KEY = VALUE: RULE`), the first nearest the top of the file; a
+/// file with one error gives one line.
 pub fn load_config(path: Option<&Path>) -> Result<Config, String> {
     let path = match path {
         Some(p) => p.to_path_buf(),
@@ -36,8 +38,14 @@ pub fn load_config(path: Option<&Path>) -> Result<Config, String> {
     };
     let text = std::fs::read_to_string(&path)
         .map_err(|e| format!("config {}: cannot read: {e}", path.display()))?;
-    let cfg =
-        Config::from_toml_str(&text).map_err(|e| format!("config {}: {e}", path.display()))?;
+    let file = path.display().to_string();
+    let cfg = Config::parse_toml(&text).map_err(|errors| {
+        errors
+            .iter()
+            .map(|e| format!("config {}", e.in_file(&file)))
+            .collect::<Vec<_>>()
+            .join("\n")
+    })?;
     with_user_calibration(cfg)
 }
 
@@ -52,13 +60,13 @@ pub fn with_user_calibration(cfg: Config) -> Result<Config, String> {
         .map_err(|e| format!("calibration {}: cannot read: {e}", path.display()))?;
     cfg.with_user_calibration(&text).map_err(|e| {
         format!(
-            "calibration {}: {e} (run qolo calibrate again, or move the file away)",
-            path.display()
+            "calibration {} (run qolo calibrate again, or move the file away)",
+            e.in_file(&path.display().to_string())
         )
     })
 }
 
-/// Loads the config or ends the process with exit status 2 and one line on stderr.
+/// Loads the config or ends the process with exit status 2 and one line per error on stderr.
 pub fn load_or_exit(args: &CommonArgs, program: &str) -> Config {
     match load_config(args.config.as_deref()) {
         Ok(c) => c,
@@ -69,7 +77,7 @@ pub fn load_or_exit(args: &CommonArgs, program: &str) -> Config {
     }
 }
 
-/// The `main` of every service: load the config (one line and exit 2 if it is bad), set up
+/// The `main` of every service: load the config (one line per error and exit 2 if it is bad), set up
 /// tracing, run, and turn a failure into one logged line and exit status 1.
 pub fn service_main(
     program: &str,
