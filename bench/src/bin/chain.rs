@@ -58,6 +58,11 @@
 //! `--fifo-priority N` makes every child SCHED_FIFO N (each says on stderr if refused; the
 //! report then says 0).
 
+// The bare chain is raw system calls by design (the pre-exec hook, inherited descriptors,
+// socketpair, sigaction, the scheduler): each unsafe block says why it holds (SAFETY). This
+// benchmark binary alone allows them; the workspace denies unsafe code everywhere else.
+#![allow(unsafe_code)]
+
 use clap::Parser;
 
 #[path = "../chain/mod.rs"]
