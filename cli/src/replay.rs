@@ -422,7 +422,7 @@ pub fn run(args: ReplayArgs) -> ExitCode {
         }
     };
     let cfg = match &args.config {
-        Some(p) => qolo_mesh::load_config(Some(p)),
+        Some(p) => qolo_mesh::load_config(Some(p)).map_err(String::from),
         None => match rec.metadata.get("config") {
             Some(text) if !text.is_empty() => qolo_config::Config::from_toml_str(text)
                 .map_err(|e| format!("the recorded config: {e}")),

@@ -1,6 +1,7 @@
 //! Config loading and the command-line options every Qolo process shares.
 
-use qolo_config::Config;
+use qolo_config::{Config, ConfigError};
+use std::fmt;
 use std::path::{Path, PathBuf};
 
 /// Options shared by every process.
@@ -27,35 +28,121 @@ fn parse_instance(s: &str) -> Result<String, String> {
 /// Where the device's config lives when none is named.
 pub const SYSTEM_CONFIG: &str = "/etc/qolo/qolo.toml";
 
+/// Why the config, or the user's calibration it names, could not be loaded. Its message is
+/// one line naming the file, the key and the rule.
+#[derive(Debug)]
+pub enum LoadError {
+    /// The config file could not be read.
+    ReadConfig {
+        /// The config file.
+        path: PathBuf,
+        /// What reading it said.
+        source: std::io::Error,
+    },
+    /// The config file does not parse, or breaks a rule.
+    Config {
+        /// The config file.
+        path: PathBuf,
+        /// The key and the rule.
+        source: ConfigError,
+    },
+    /// The calibration file exists but could not be read.
+    ReadCalibration {
+        /// The calibration file (`calibration.file`).
+        path: PathBuf,
+        /// What reading it said.
+        source: std::io::Error,
+    },
+    /// The calibration file does not parse, or breaks a rule.
+    Calibration {
+        /// The calibration file (`calibration.file`).
+        path: PathBuf,
+        /// The key and the rule.
+        source: ConfigError,
+    },
+}
+
+impl LoadError {
+    /// The rule broken, when the file was read but is wrong.
+    pub fn config_error(&self) -> Option<&ConfigError> {
+        match self {
+            LoadError::Config { source, .. } | LoadError::Calibration { source, .. } => {
+                Some(source)
+            }
+            LoadError::ReadConfig { .. } | LoadError::ReadCalibration { .. } => None,
+        }
+    }
+}
+
+impl fmt::Display for LoadError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LoadError::ReadConfig { path, source } => {
+                write!(f, "config {}: cannot read: {source}", path.display())
+            }
+            LoadError::Config { path, source } => write!(f, "config {}: {source}", path.display()),
+            LoadError::ReadCalibration { path, source } => {
+                write!(f, "calibration {}: cannot read: {source}", path.display())
+            }
+            LoadError::Calibration { path, source } => write!(
+                f,
+                "calibration {}: {source} (run qolo calibrate again, or move the file away)",
+                path.display()
+            ),
+        }
+    }
+}
+
+impl std::error::Error for LoadError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            LoadError::ReadConfig { source, .. } | LoadError::ReadCalibration { source, .. } => {
+                Some(source)
+            }
+            LoadError::Config { source, .. } | LoadError::Calibration { source, .. } => {
+                Some(source)
+            }
+        }
+    }
+}
+
+impl From<LoadError> for String {
+    fn from(e: LoadError) -> String {
+        e.to_string()
+    }
+}
+
 /// Reads and validates the config. The error is one line naming the file, the key and the rule.
-pub fn load_config(path: Option<&Path>) -> Result<Config, String> {
+pub fn load_config(path: Option<&Path>) -> Result<Config, LoadError> {
     let path = match path {
         Some(p) => p.to_path_buf(),
         None if Path::new(SYSTEM_CONFIG).exists() => PathBuf::from(SYSTEM_CONFIG),
         None => return with_user_calibration(Config::default()),
     };
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| format!("config {}: cannot read: {e}", path.display()))?;
-    let cfg =
-        Config::from_toml_str(&text).map_err(|e| format!("config {}: {e}", path.display()))?;
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(source) => return Err(LoadError::ReadConfig { path, source }),
+    };
+    let cfg = match Config::from_toml_str(&text) {
+        Ok(c) => c,
+        Err(source) => return Err(LoadError::Config { path, source }),
+    };
     with_user_calibration(cfg)
 }
 
 /// Applies `calibration.file` when it exists. A file that exists but does not parse or
 /// breaks a rule is an error: better stopped than driving on someone else's calibration.
-pub fn with_user_calibration(cfg: Config) -> Result<Config, String> {
+pub fn with_user_calibration(cfg: Config) -> Result<Config, LoadError> {
     let path = PathBuf::from(&cfg.calibration.file);
     if cfg.calibration.file.is_empty() || !path.exists() {
         return Ok(cfg);
     }
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| format!("calibration {}: cannot read: {e}", path.display()))?;
-    cfg.with_user_calibration(&text).map_err(|e| {
-        format!(
-            "calibration {}: {e} (run qolo calibrate again, or move the file away)",
-            path.display()
-        )
-    })
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(source) => return Err(LoadError::ReadCalibration { path, source }),
+    };
+    cfg.with_user_calibration(&text)
+        .map_err(|source| LoadError::Calibration { path, source })
 }
 
 /// Loads the config or ends the process with exit status 2 and one line on stderr.
@@ -94,9 +181,29 @@ pub fn service_main(
     }
 }
 
+/// `realtime.required` and the kernel refused some of what `[realtime]` asks.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RealtimeError {
+    /// How many of the asked settings were refused (each said in the log).
+    pub refused: usize,
+}
+
+impl fmt::Display for RealtimeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "realtime.required: {} of what [realtime] asks was refused (see above); \
+             stopping rather than running the control chain without it",
+            self.refused
+        )
+    }
+}
+
+impl std::error::Error for RealtimeError {}
+
 /// Applies `[realtime]` to this process, saying once what was refused and what was granted;
 /// an error if something was refused and `realtime.required`.
-pub fn realtime(node: &str, cfg: &Config) -> Result<(), String> {
+pub fn realtime(node: &str, cfg: &Config) -> Result<(), RealtimeError> {
     let refused = crate::realtime::apply(node, &cfg.realtime);
     for line in &refused {
         tracing::warn!("realtime: {line}");
@@ -109,11 +216,42 @@ pub fn realtime(node: &str, cfg: &Config) -> Result<(), String> {
     };
     tracing::info!("scheduling: {policy} priority {priority}");
     if cfg.realtime.required && !refused.is_empty() {
-        return Err(format!(
-            "realtime.required: {} of what [realtime] asks was refused (see above); \
-             stopping rather than running the control chain without it",
-            refused.len()
-        ));
+        return Err(RealtimeError {
+            refused: refused.len(),
+        });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn load_errors_name_the_file_and_keep_their_words() {
+        let dir = std::env::temp_dir().join(format!("qolo-load-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let missing = dir.join("missing.toml");
+        let e = load_config(Some(&missing)).unwrap_err();
+        assert!(matches!(e, LoadError::ReadConfig { .. }), "{e:?}");
+        assert!(
+            e.to_string()
+                .starts_with(&format!("config {}: cannot read: ", missing.display())),
+            "{e}"
+        );
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, "[mesh]\nno_such_key = 1\n").unwrap();
+        let e = load_config(Some(&bad)).unwrap_err();
+        let rule = e.config_error().expect("a broken rule").to_string();
+        assert_eq!(e.to_string(), format!("config {}: {rule}", bad.display()));
+        let s: String = e.into();
+        assert!(s.starts_with("config "), "{s}");
+        assert_eq!(
+            RealtimeError { refused: 2 }.to_string(),
+            "realtime.required: 2 of what [realtime] asks was refused (see above); stopping \
+             rather than running the control chain without it"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

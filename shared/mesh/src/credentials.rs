@@ -9,18 +9,71 @@ use std::path::{Path, PathBuf};
 /// The environment variable that names the credentials folder (systemd's `LoadCredential=`).
 pub const CREDENTIALS_ENV: &str = "CREDENTIALS_DIRECTORY";
 
+/// Why the command key handed to this process could not be loaded. Each says what to do.
+#[derive(Debug)]
+pub enum LoadKeyError {
+    /// `$CREDENTIALS_DIRECTORY` is not set: nobody handed us a key.
+    NotHanded,
+    /// The key file could not be read.
+    Read {
+        /// The key file.
+        path: PathBuf,
+        /// What reading it said.
+        source: std::io::Error,
+    },
+    /// The key file holds no valid key.
+    Invalid {
+        /// The key file.
+        path: PathBuf,
+        /// What is wrong with its contents.
+        source: qolo_auth::KeyError,
+    },
+}
+
+impl std::fmt::Display for LoadKeyError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LoadKeyError::NotHanded => write!(
+                f,
+                "no command key: ${CREDENTIALS_ENV} is not set; `qolo up` hands it to safety, \
+                 motor and sim, and on the device their units load it \
+                 (LoadCredential={KEY_NAME}:...)"
+            ),
+            LoadKeyError::Read { path, source } => {
+                write!(f, "command key {}: cannot read: {source}", path.display())
+            }
+            LoadKeyError::Invalid { path, source } => {
+                write!(f, "command key {}: {source}", path.display())
+            }
+        }
+    }
+}
+
+impl std::error::Error for LoadKeyError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            LoadKeyError::NotHanded => None,
+            LoadKeyError::Read { source, .. } => Some(source),
+            LoadKeyError::Invalid { source, .. } => Some(source),
+        }
+    }
+}
+
+impl From<LoadKeyError> for String {
+    fn from(e: LoadKeyError) -> String {
+        e.to_string()
+    }
+}
+
 /// Reads the command key handed to this process. The error is one line saying what to do.
-pub fn load_command_key() -> Result<CommandKey, String> {
-    let dir = std::env::var_os(CREDENTIALS_ENV).ok_or_else(|| {
-        format!(
-            "no command key: ${CREDENTIALS_ENV} is not set; `qolo up` hands it to safety, motor \
-             and sim, and on the device their units load it (LoadCredential={KEY_NAME}:...)"
-        )
-    })?;
+pub fn load_command_key() -> Result<CommandKey, LoadKeyError> {
+    let dir = std::env::var_os(CREDENTIALS_ENV).ok_or(LoadKeyError::NotHanded)?;
     let path = PathBuf::from(dir).join(KEY_NAME);
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| format!("command key {}: cannot read: {e}", path.display()))?;
-    CommandKey::from_hex(&text).map_err(|e| format!("command key {}: {e}", path.display()))
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(source) => return Err(LoadKeyError::Read { path, source }),
+    };
+    CommandKey::from_hex(&text).map_err(|source| LoadKeyError::Invalid { path, source })
 }
 
 /// A fresh random key from the kernel.

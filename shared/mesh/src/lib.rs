@@ -22,9 +22,9 @@ pub mod realtime;
 pub mod stats;
 
 pub use clock::{now_ns, Tick};
-pub use config::{load_config, load_or_exit, service_main, CommonArgs};
+pub use config::{load_config, load_or_exit, service_main, CommonArgs, LoadError, RealtimeError};
 pub use credentials::{
-    generate_command_key, load_command_key, write_credentials, CredentialsGuard,
+    generate_command_key, load_command_key, write_credentials, CredentialsGuard, LoadKeyError,
 };
 pub use freshness::{Freshness, Received};
 pub use launch::{
