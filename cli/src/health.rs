@@ -362,9 +362,9 @@ pub fn judge(
                     restarts: s.restarts,
                     build_mismatch: build != exp.build,
                     build,
-                    state: json::NODE_STATE_NAMES
-                        .get(hb.state as usize)
-                        .map(|s| s.to_string())
+                    state: hb
+                        .node_state()
+                        .map(|s| s.name().to_string())
                         .unwrap_or_else(|| hb.state.to_string()),
                     heartbeat_age_ms: Some(ms(age_ns)),
                     cycle_hz: (dt_ns > 0).then(|| {
@@ -410,7 +410,7 @@ pub fn judge(
                     r.build, exp.build
                 ));
             }
-            if r.state != "running" {
+            if r.state != NodeState::Running.name() {
                 problems.push(format!("{name}: {}", r.state));
             }
         }
@@ -470,13 +470,11 @@ pub fn judge(
         }
     }
     if let Some(w) = &obs.wheels {
-        if w.bus_state > 0 {
+        let bus = w.bus();
+        if bus != Some(BusState::ErrorActive) {
             problems.push(format!(
                 "motor: CAN bus {} (tx errors {}, error frames {})",
-                json::BUS_STATE_NAMES
-                    .get(w.bus_state as usize)
-                    .copied()
-                    .unwrap_or("?"),
+                bus.map_or("?", BusState::name),
                 w.tx_errors,
                 w.bus_errors
             ));

@@ -5,6 +5,7 @@
 //! a dead process never sized. The control processes come and go under systemd around it.
 
 use qolo_mesh::{load_config, now_ns, HeartbeatTx, LoopStats, Mesh};
+use qolo_msg::NodeState;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -75,7 +76,7 @@ pub fn run(args: MeshArgs) -> ExitCode {
         let now = now_ns();
         stats.cycle(0);
         // READY after the first round, then the watchdog from this loop
-        heartbeat.maybe_send(now, 1, &mut stats);
+        heartbeat.maybe_send(now, NodeState::Running, &mut stats);
     }
     tracing::info!("mesh owner stopping; the key stays for the processes that hold it");
     ExitCode::SUCCESS

@@ -4,10 +4,10 @@
 //! is running (the motor: its drives configured and answering).
 
 use clap::Parser;
-use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Tick};
+use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError, Tick};
 use qolo_msg::{
-    node, CanToDrives, CanToMaster, Header, Heartbeat, Posture, SimAdc, SimBrake, SimCanFrame,
-    SimGpio, SimTruth,
+    node, CanToDrives, CanToMaster, Header, Heartbeat, NodeState, Posture, SimAdc, SimBrake,
+    SimCanFrame, SimGpio, SimTruth,
 };
 use qolo_sim::inject::Injector;
 use qolo_sim::plant::Plant;
@@ -133,13 +133,16 @@ fn run(
         scenario = scenario.as_ref().map(|s| s.name.as_str()).unwrap_or("none"),
         "sim running"
     );
-    while mesh.running() {
+    // A failed publish ends the loop through the exit below (the truth trace flushed), never
+    // past it.
+    let mut failure: Option<MeshError> = None;
+    'cycle: while mesh.running() {
         let deadline = tick.wait();
         let now = now_ns();
         if start_ns.is_none() {
             // a process still starting (the motor configuring its drives) is not up yet
             heartbeats.drain(|hb| {
-                if hb.state != 0 {
+                if hb.node_state() != Some(NodeState::Starting) {
                     seen.insert(hb.node_name().to_string());
                 }
             });
@@ -207,10 +210,13 @@ fn run(
                 len: f.len,
                 data: f.data,
             });
-            can_tx.publish_quiet(msg, now)?;
+            if let Err(e) = can_tx.publish_quiet(msg, now) {
+                failure = Some(e);
+                break 'cycle;
+            }
         }
         let stamp = now_ns();
-        gpio_tx.publish_quiet(
+        if let Err(e) = gpio_tx.publish_quiet(
             SimGpio {
                 header: Header::default(),
                 lever_locked: io.lever_locked,
@@ -221,15 +227,21 @@ fn run(
                 brake_engaged: io.brake_engaged,
             },
             stamp,
-        )?;
+        ) {
+            failure = Some(e);
+            break;
+        }
         // Published last: this is the ADC's data-ready that wakes the sensors.
-        adc_tx.publish(
+        if let Err(e) = adc_tx.publish(
             SimAdc {
                 header: Header::default(),
                 channel_mv: io.channel_mv,
             },
             stamp,
-        )?;
+        ) {
+            failure = Some(e);
+            break;
+        }
         let tr = plant.truth();
         let posture = tr.posture.unwrap_or(Posture::Unknown);
         let msg = SimTruth {
@@ -253,7 +265,10 @@ fn run(
             band_force_n: tr.band_force_n,
             accel_mps2: tr.accel_mps2,
         };
-        truth_tx.publish_quiet(msg, stamp)?;
+        if let Err(e) = truth_tx.publish_quiet(msg, stamp) {
+            failure = Some(e);
+            break;
+        }
         if let Some(w) = truth_csv.as_mut() {
             let row = writeln!(
                 w,
@@ -288,11 +303,11 @@ fn run(
         }
         stats.deadline_misses = tick.misses();
         stats.cycle(now_ns().saturating_sub(now));
-        heartbeat.maybe_send(now_ns(), 1, &mut stats);
+        heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
     }
     if let Some(mut w) = truth_csv {
         let _ = w.flush();
     }
     tracing::info!("sim stopped");
-    Ok(())
+    failure.map_or(Ok(()), |e| Err(e.into()))
 }

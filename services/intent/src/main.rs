@@ -7,8 +7,8 @@ qolo_mesh::count_allocations!();
 use clap::{Parser, Subcommand};
 use qolo_config::{CalibrationConfig, IntentConfig, Profile, CHANNELS};
 use qolo_intent::Mapper;
-use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh};
-use qolo_msg::{node, Header, Intent, TorsoSample};
+use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError};
+use qolo_msg::{node, Header, Intent, NodeState, TorsoSample};
 use std::io::{BufRead, Write};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -131,6 +131,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut mapper = Mapper::for_mesh(cfg);
     let mut stats = LoopStats::default();
+    let mut failure: Option<MeshError> = None;
     tracing::info!(profile = ?cfg.intent.profile, "intent running");
     while mesh.running() {
         // Woken by each torso sample; the timeout only keeps the heartbeat going without one.
@@ -159,14 +160,18 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 flags: m.flags,
                 ..Intent::default()
             };
-            intent.publish(msg, now_ns())?;
+            // A failed publish ends the loop through the exit below, never past it.
+            if let Err(e) = intent.publish(msg, now_ns()) {
+                failure = Some(e);
+                break;
+            }
             stats
                 .latency
                 .record(now_ns().saturating_sub(t.header.stamp_ns));
             stats.cycle(now_ns().saturating_sub(now));
         }
-        heartbeat.maybe_send(now_ns(), 1, &mut stats);
+        heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
     }
     tracing::info!("intent stopped");
-    Ok(())
+    failure.map_or(Ok(()), |e| Err(e.into()))
 }

@@ -492,7 +492,7 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
         tracing::info!("logger.enabled = false: not recording");
         while mesh.running() {
             tick.wait();
-            heartbeat.maybe_send(now_ns(), 1, &mut stats);
+            heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
         }
         return Ok(());
     }
@@ -633,7 +633,7 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
         }
         stats.deadline_misses = tick.misses();
         stats.cycle(now_ns().saturating_sub(now));
-        heartbeat.maybe_send(now_ns(), if seg.is_some() { 1 } else { 2 }, &mut stats);
+        heartbeat.maybe_send(now_ns(), NodeState::running_if(seg.is_some()), &mut stats);
     }
     if let Some(s) = seg {
         let done = close_segment(s)?;

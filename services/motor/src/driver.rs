@@ -6,9 +6,20 @@ use crate::master::cia402::{Cia402Master, AT_REST_MPS};
 use crate::master::{yamaha_jw::JwMaster, Master};
 use crate::motion::{self, Motion, Setpoint};
 use qolo_config::{CanProfile, MotorConfig};
-use qolo_msg::{DriveCommand, WheelState};
+use qolo_msg::{BusState, DriveCommand, WheelState};
 use qolo_wheelbus::errframe::{self, BusLevel};
 use qolo_wheelbus::{BusError, CanFrame, FrameBuf, Received};
+
+/// The wheel bus's controller level as the message contract names it. Matched exhaustively:
+/// a level added to the bus layer must be given a state here.
+pub fn bus_state(level: BusLevel) -> BusState {
+    match level {
+        BusLevel::Active => BusState::ErrorActive,
+        BusLevel::Warning => BusState::ErrorWarning,
+        BusLevel::Passive => BusState::ErrorPassive,
+        BusLevel::Off => BusState::BusOff,
+    }
+}
 
 /// A frame carrying one of our own ids keeps `spoofing` set this long [ns].
 const SPOOF_HOLD_NS: u64 = 1_000_000_000;
@@ -200,7 +211,7 @@ impl Driver {
             wheel: wheels,
             measured_v_mps,
             measured_omega_radps,
-            bus_state: self.bus_level() as u8,
+            bus_state: bus_state(self.bus_level()).as_u8(),
             watchdog_active: !sp.fresh,
             tx_errors: self.tx_errors,
             rx_rejected: self.rx_rejected,
@@ -323,6 +334,23 @@ mod tests {
         d.sent(&Ok(()));
         let (_, ws) = d.step(None, 2);
         assert_eq!((ws.bus_state, ws.tx_errors), (0, 2));
+    }
+
+    #[test]
+    fn bus_levels_keep_their_codes_and_order_as_bus_states() {
+        let levels = [
+            BusLevel::Active,
+            BusLevel::Warning,
+            BusLevel::Passive,
+            BusLevel::Off,
+        ];
+        for (l, s) in levels.into_iter().zip(BusState::ALL) {
+            assert_eq!((bus_state(l), bus_state(l).as_u8()), (s, l as u8));
+        }
+        assert_eq!(
+            bus_state(BusLevel::Off).name(),
+            qolo_msg::json::BUS_STATE_NAMES[3]
+        );
     }
 
     fn jw_cfg() -> MotorConfig {

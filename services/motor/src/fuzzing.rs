@@ -7,8 +7,8 @@ use qolo_config::{CanProfile, MotorConfig};
 use qolo_msg::{DriveCommand, DriveMode, Header};
 use qolo_wheelbus::{cia402, errframe, yamaha_jw, CanFrame, Received};
 
-/// `bus_state` from passive up ([`errframe::BusLevel::Passive`]).
-const PASSIVE: u8 = errframe::BusLevel::Passive as u8;
+/// `bus_state` from passive up ([`qolo_msg::BusState::ErrorPassive`]).
+const PASSIVE: u8 = qolo_msg::BusState::ErrorPassive.as_u8();
 
 fn take<const N: usize>(data: &mut &[u8]) -> Option<[u8; N]> {
     let (head, rest) = data.split_first_chunk::<N>()?;

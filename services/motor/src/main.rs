@@ -8,7 +8,9 @@ use clap::Parser;
 use qolo_config::Backend;
 use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub, Sub};
 use qolo_motor::{BusError, CanBus, CanFrame, Driver, Received};
-use qolo_msg::{node, CanToDrives, CanToMaster, DriveCommand, Header, SimCanFrame, WheelState};
+use qolo_msg::{
+    node, CanToDrives, CanToMaster, DriveCommand, Header, NodeState, SimCanFrame, WheelState,
+};
 use qolo_wheelbus::candump::Candump;
 use qolo_wheelbus::socketcan_bus::SocketCanBus;
 use std::process::ExitCode;
@@ -250,7 +252,12 @@ fn run(
                 }
             }
         }
-        heartbeat.maybe_send(now_ns(), u8::from(drives_up), &mut stats);
+        let state = if drives_up {
+            NodeState::Running
+        } else {
+            NodeState::Starting
+        };
+        heartbeat.maybe_send(now_ns(), state, &mut stats);
     }
     let limit_ns = (qolo_motor::motion::leave_limit_s(&cfg.motor) * 1e9) as u64;
     leave(

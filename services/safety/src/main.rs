@@ -7,10 +7,13 @@ qolo_mesh::count_allocations!();
 use clap::Parser;
 use linux_embedded_hal::gpio_cdev;
 use qolo_config::Backend;
-use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub};
-use qolo_msg::{node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState};
+use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError, Pub};
+use qolo_msg::{
+    node, DriveCommand, Header, Intent, NodeState, SafetyStatus, SimBrake, Switches, WheelState,
+};
 use qolo_safety::brake::ReleaseLine;
 use qolo_safety::{fault_names, inhibit_names, Inputs, Supervisor};
+use std::fmt;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -29,8 +32,28 @@ enum BrakeLine {
     Gpio(CdevRelease),
 }
 
+/// Why the brake-release line could not be set.
+#[derive(Debug)]
+enum BrakeError {
+    /// The plant's brake line (sim backend): its publish failed.
+    Sim(MeshError),
+    /// The GPIO release line: what the line said.
+    Gpio(String),
+}
+
+impl fmt::Display for BrakeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            BrakeError::Sim(e) => write!(f, "{e}"),
+            BrakeError::Gpio(e) => f.write_str(e),
+        }
+    }
+}
+
+impl std::error::Error for BrakeError {}
+
 impl BrakeLine {
-    fn set(&mut self, release: bool, now: u64) -> Result<(), String> {
+    fn set(&mut self, release: bool, now: u64) -> Result<(), BrakeError> {
         match self {
             BrakeLine::Sim(p) => p
                 .publish_quiet(
@@ -41,8 +64,43 @@ impl BrakeLine {
                     now,
                 )
                 .map(|_| ())
-                .map_err(|e| e.to_string()),
-            BrakeLine::Gpio(line) => qolo_safety::brake::drive(line, release),
+                .map_err(BrakeError::Sim),
+            BrakeLine::Gpio(line) => {
+                qolo_safety::brake::drive(line, release).map_err(BrakeError::Gpio)
+            }
+        }
+    }
+}
+
+/// What ended the supervisor's loop before it was asked to stop. Each is returned only after
+/// the safe exit ran (brakes engaged, a disabled drive command).
+#[derive(Debug)]
+enum LoopError {
+    /// The drive command could not be published.
+    Drive(MeshError),
+    /// The brake-release line could not be set: never assume the brakes are released.
+    Brake(BrakeError),
+    /// The safety status could not be published.
+    Status(MeshError),
+}
+
+impl fmt::Display for LoopError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LoopError::Drive(e) | LoopError::Status(e) => write!(f, "{e}"),
+            LoopError::Brake(e) => write!(
+                f,
+                "brake release line: {e}; drives disabled, supervisor stopping"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for LoopError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            LoopError::Drive(e) | LoopError::Status(e) => Some(e),
+            LoopError::Brake(e) => Some(e),
         }
     }
 }
@@ -135,6 +193,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let stale = (cfg.safety.stale_ms * 1e6) as u64;
     let mut last_cycle = now_ns();
     let mut last_why = (u32::MAX, u32::MAX, u32::MAX);
+    let mut failure: Option<LoopError> = None;
     tracing::info!("safety running, brakes engaged");
     while mesh.running() {
         let now = now_ns();
@@ -173,16 +232,19 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             auth_tag: [0; qolo_msg::AUTH_TAG_LEN],
         };
         let stamp = now_ns();
-        drive.publish(cmd, stamp)?;
+        // No error leaves the loop but through the safe exit below: each is kept, the loop
+        // ends, and the exit engages the brakes and disables the drives before it is returned.
+        if let Err(e) = drive.publish(cmd, stamp) {
+            failure = Some(LoopError::Drive(e));
+            break;
+        }
         if let Err(e) = brake.set(out.brake_release, stamp) {
             // Never assume the brakes are released: stop the drives and go (the keep-alive
             // stops with us, and the brakes engage on the board's own timer).
-            let _ = drive.publish(DriveCommand::default(), now_ns());
-            return Err(
-                format!("brake release line: {e}; drives disabled, supervisor stopping").into(),
-            );
+            failure = Some(LoopError::Brake(e));
+            break;
         }
-        status.publish_quiet(
+        if let Err(e) = status.publish_quiet(
             SafetyStatus {
                 header: Header::default(),
                 state: out.state as u8,
@@ -204,7 +266,10 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 ..SafetyStatus::default()
             },
             stamp,
-        )?;
+        ) {
+            failure = Some(LoopError::Status(e));
+            break;
+        }
         if out.latched_faults != latch_saved {
             match save_latched(&latch_path, out.latched_faults) {
                 Ok(()) => latch_saved = out.latched_faults,
@@ -252,13 +317,20 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         }
         last_cycle = start;
         stats.cycle(now_ns().saturating_sub(start));
-        heartbeat.maybe_send(now_ns(), 1, &mut stats);
+        heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
     }
-    // Last word before exit: brakes engaged, no motion.
+    // Last word before exit, however the loop ended: no motion, brakes engaged. The stop goes
+    // first when the brake line is what failed (the brakes then engage on the board's timer).
+    if matches!(failure, Some(LoopError::Brake(_))) {
+        let _ = drive.publish(DriveCommand::default(), now_ns());
+    }
     let _ = brake.set(false, now_ns());
     let _ = drive.publish(DriveCommand::default(), now_ns());
     tracing::info!("safety stopped, brakes engaged");
-    Ok(())
+    match failure {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
 }
 
 /// Writes the latched faults atomically (a crash mid-write must leave the old value).
@@ -280,6 +352,20 @@ fn save_latched(path: &std::path::Path, bits: u32) -> std::io::Result<()> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_brake_line_failure_says_the_drives_were_disabled() {
+        let e = super::LoopError::Brake(super::BrakeError::Gpio(
+            "setting the release line: gone".into(),
+        ));
+        assert_eq!(
+            e.to_string(),
+            "brake release line: setting the release line: gone; drives disabled, supervisor \
+             stopping"
+        );
+        let e = super::LoopError::Status(qolo_mesh::MeshError("full".into()));
+        assert_eq!(e.to_string(), "full");
+    }
+
     #[test]
     fn latched_faults_are_kept_for_the_group_only_and_replaced_whole() {
         use std::os::unix::fs::PermissionsExt;

@@ -6,8 +6,8 @@
 //! device ([`EdgeWait`], by level if the controller has no edge events), t6 and t11 by a spin
 //! on CLOCK_MONOTONIC ([`ClockDelay`]), timeouts measured on that clock.
 
-use crate::ads1256::Ads1256;
-use crate::ads1256_emu::{board, drivers, EmuDelay, EmuDrdy, EmuSpi, SharedBoard};
+use crate::ads1256::{Ads1256, AdsError};
+use crate::ads1256_emu::{board, drivers, EmuDelay, EmuDrdy, EmuError, EmuSpi, SharedBoard};
 use crate::edge::{EdgeLine, EdgeStats, EdgeWait};
 use crate::sweep::{plan, Band};
 use crate::wait::{ClockDelay, MonotonicClock, SleepGranularity};
@@ -24,9 +24,37 @@ use std::os::fd::{AsFd, BorrowedFd};
 
 /// One sweep of the bar channels, as raw codes in bar order.
 pub trait TorsoAdc {
+    /// What a failed sweep says: which chip, and what to check.
+    type Error: std::fmt::Display + std::fmt::Debug;
     /// Converts every channel once; the error says which chip and what to check.
-    fn sweep(&mut self) -> Result<[i32; CHANNELS], String>;
+    fn sweep(&mut self) -> Result<[i32; CHANNELS], Self::Error>;
 }
+
+/// A sweep failed on one chip of a board. Made without allocating (a failing board fails
+/// every cycle), said as `BOARD CHIP: what happened`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SweepFailed<E> {
+    /// Which board: `"ADS1256"` or `"emulated ADS1256"`.
+    pub board: &'static str,
+    /// Which chip, from 0.
+    pub chip: usize,
+    /// What happened.
+    pub error: AdsError<E>,
+}
+
+impl<E: std::fmt::Debug> std::fmt::Display for SweepFailed<E> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {}: {}", self.board, self.chip, self.error)
+    }
+}
+
+impl<E: std::fmt::Debug> std::error::Error for SweepFailed<E> {}
+
+/// A failed sweep of the emulated board.
+pub type EmulatedSweepFailed = SweepFailed<EmuError>;
+
+/// A failed sweep of the real board.
+pub type HardwareSweepFailed = SweepFailed<<HwSpi as embedded_hal::spi::ErrorType>::Error>;
 
 /// The switch lines' electrical levels (true = high), in `Lines` order.
 pub trait SwitchLines {
@@ -83,10 +111,15 @@ impl EmulatedAdc {
 }
 
 impl TorsoAdc for EmulatedAdc {
-    fn sweep(&mut self) -> Result<[i32; CHANNELS], String> {
+    type Error = EmulatedSweepFailed;
+    fn sweep(&mut self) -> Result<[i32; CHANNELS], EmulatedSweepFailed> {
         self.band
             .sweep(&mut self.delay, self.timeout_us)
-            .map_err(|e| format!("emulated ADS1256 {}: {}", e.chip, e.error))
+            .map_err(|e| SweepFailed {
+                board: "emulated ADS1256",
+                chip: e.chip,
+                error: e.error,
+            })
     }
 }
 
@@ -311,10 +344,15 @@ impl HardwareAdc {
 }
 
 impl TorsoAdc for HardwareAdc {
-    fn sweep(&mut self) -> Result<[i32; CHANNELS], String> {
+    type Error = HardwareSweepFailed;
+    fn sweep(&mut self) -> Result<[i32; CHANNELS], HardwareSweepFailed> {
         self.band
             .sweep(&mut self.wait, self.timeout_us)
-            .map_err(|e| format!("ADS1256 {}: {}", e.chip, e.error))
+            .map_err(|e| SweepFailed {
+                board: "ADS1256",
+                chip: e.chip,
+                error: e.error,
+            })
     }
 }
 

@@ -6,9 +6,11 @@ qolo_mesh::count_allocations!();
 
 use clap::Parser;
 use qolo_config::Backend;
-use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Tick};
-use qolo_msg::{node, AdcStatus, SimAdc, SimGpio, Switches, TorsoSample};
-use qolo_sensors::backend::{CdevLines, EmulatedAdc, HardwareAdc, SwitchLines, TorsoAdc};
+use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError, Tick};
+use qolo_msg::{node, AdcStatus, NodeState, SimAdc, SimGpio, Switches, TorsoSample};
+use qolo_sensors::backend::{
+    CdevLines, EmulatedAdc, HardwareAdc, HardwareSweepFailed, SwitchLines, TorsoAdc,
+};
 use qolo_sensors::throttle::{repeats, Throttle, ONCE_PER_S};
 use qolo_sensors::{Acquisition, Lines};
 use std::process::ExitCode;
@@ -50,6 +52,8 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mut adc_silent = false;
     let mut sweep_errors = Throttle::new(ONCE_PER_S);
     let mut last_conversion_ns = now_ns();
+    // A failed publish ends the loop through the exit below (see `run_hardware`).
+    let mut failure: Option<MeshError> = None;
     tracing::info!("sensors running (sim backend)");
     while mesh.running() {
         // The ADC's data-ready paces us: here, the plant's sample event.
@@ -70,7 +74,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         // only the age of the last conversion is.
         let sample = adc.latest();
         if sample.is_none() && now.saturating_sub(last_conversion_ns) < timeout.as_nanos() as u64 {
-            heartbeat.maybe_send(now_ns(), 1, &mut stats);
+            heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
             continue;
         }
         match sample {
@@ -99,10 +103,16 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                         }
                     }
                 };
-                torso_tx.publish(torso, now)?;
+                if let Err(e) = torso_tx.publish(torso, now) {
+                    failure = Some(e);
+                    break;
+                }
                 if let Some(l) = lines {
                     let sw = acq.switches(&l, now);
-                    switches_tx.publish_quiet(sw, now)?;
+                    if let Err(e) = switches_tx.publish_quiet(sw, now) {
+                        failure = Some(e);
+                        break;
+                    }
                 }
                 stats.cycle(now_ns().saturating_sub(now));
             }
@@ -117,13 +127,34 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                     adc_status: AdcStatus::Timeout as u8,
                     ..TorsoSample::default()
                 };
-                torso_tx.publish(torso, now)?;
+                if let Err(e) = torso_tx.publish(torso, now) {
+                    failure = Some(e);
+                    break;
+                }
             }
         }
-        heartbeat.maybe_send(now_ns(), if adc_silent { 2 } else { 1 }, &mut stats);
+        heartbeat.maybe_send(now_ns(), NodeState::running_if(!adc_silent), &mut stats);
     }
     tracing::info!("sensors stopped");
-    Ok(())
+    failure.map_or(Ok(()), |e| Err(e.into()))
+}
+
+/// Why the real board gave no sweep this cycle.
+#[derive(Debug)]
+enum SweepFault {
+    /// The chips are down (their restart failed): nothing was asked.
+    NotStarted,
+    /// The sweep failed.
+    Failed(HardwareSweepFailed),
+}
+
+impl std::fmt::Display for SweepFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SweepFault::NotStarted => f.write_str("ADC not started"),
+            SweepFault::Failed(e) => write!(f, "{e}"),
+        }
+    }
 }
 
 /// The real board, paced by the mesh's absolute-deadline tick. A failed sweep publishes every
@@ -161,13 +192,14 @@ fn run_hardware(
         Throttle::new(ONCE_PER_S),
         Throttle::new(ONCE_PER_S),
     );
+    let mut failure: Option<MeshError> = None;
     tracing::info!("sensors running (ADS1256 x{} over spidev)", s.adc.chips());
     while mesh.running() {
         tick.wait();
         let now = now_ns();
         let swept = match adc.as_mut() {
-            Some(a) => a.sweep(),
-            None => Err("ADC not started".into()),
+            Some(a) => a.sweep().map_err(SweepFault::Failed),
+            None => Err(SweepFault::NotStarted),
         };
         let torso = match swept {
             Ok(codes) => {
@@ -202,7 +234,13 @@ fn run_hardware(
                 }
             }
         };
-        torso_tx.publish(torso, now)?;
+        // A failed publish ends the loop, never the function from inside it: the exit below
+        // always runs (the DRDY report; then the chips and lines are let go of, and the
+        // consumers see our samples go stale, which stops the device within 10 ms).
+        if let Err(e) = torso_tx.publish(torso, now) {
+            failure = Some(e);
+            break;
+        }
         let l = match lines.levels() {
             Ok(levels) => {
                 let n = line_errors.clear();
@@ -218,11 +256,14 @@ fn run_hardware(
                 Lines::unsafe_state()
             }
         };
-        switches_tx.publish_quiet(acq.switches(&l, now), now)?;
+        if let Err(e) = switches_tx.publish_quiet(acq.switches(&l, now), now) {
+            failure = Some(e);
+            break;
+        }
         stats.deadline_misses = tick.misses();
         stats.cycle(now_ns().saturating_sub(now));
         let healthy = failing_since.is_none();
-        heartbeat.maybe_send(now_ns(), if healthy { 1 } else { 2 }, &mut stats);
+        heartbeat.maybe_send(now_ns(), NodeState::running_if(healthy), &mut stats);
     }
     if let Some(a) = &adc {
         let e = a.edge_stats();
@@ -236,5 +277,5 @@ fn run_hardware(
         );
     }
     tracing::info!("sensors stopped");
-    Ok(())
+    failure.map_or(Ok(()), |e| Err(e.into()))
 }

@@ -2,7 +2,7 @@
 
 use crate::mesh::{Mesh, MeshError, Pub};
 use crate::notify::ServiceManager;
-use qolo_msg::{fixed_str, Header, Heartbeat};
+use qolo_msg::{fixed_str, Header, Heartbeat, NodeState};
 
 /// Log-linear latency histogram with fixed storage (no allocation in the loop): 1 us buckets
 /// up to 1 ms, then 10 us buckets up to 10 ms, then one overflow bucket.
@@ -146,7 +146,7 @@ impl HeartbeatTx {
     }
 
     /// Publishes if a heartbeat is due at `now_ns`, then starts a new statistics window.
-    pub fn maybe_send(&mut self, now_ns: u64, state: u8, stats: &mut LoopStats) {
+    pub fn maybe_send(&mut self, now_ns: u64, state: NodeState, stats: &mut LoopStats) {
         if now_ns < self.next_ns {
             return;
         }
@@ -155,7 +155,7 @@ impl HeartbeatTx {
             header: Header::default(),
             node: self.node,
             pid: std::process::id(),
-            state,
+            state: state.as_u8(),
             build: fixed_str(env!("CARGO_PKG_VERSION")),
             cycles: stats.cycles,
             deadline_misses: stats.deadline_misses,

@@ -47,10 +47,9 @@ pub const CHANNEL_NAMES: [&str; CHANNELS] = [
 /// Names of the [`Intent::flags`] bits, in bit order.
 pub const INTENT_FLAG_NAMES: [&str; 2] = ["ambiguous", "input_invalid"];
 /// Names of [`WheelState::bus_state`] codes.
-pub const BUS_STATE_NAMES: [&str; 4] =
-    ["error_active", "error_warning", "error_passive", "bus_off"];
+pub const BUS_STATE_NAMES: [&str; 4] = BusState::NAMES;
 /// Names of [`Heartbeat::state`] codes.
-pub const NODE_STATE_NAMES: [&str; 4] = ["starting", "running", "degraded", "stopping"];
+pub const NODE_STATE_NAMES: [&str; 4] = NodeState::NAMES;
 
 impl Recorded for TorsoSample {
     const CODED: &'static [Field] = &[
@@ -610,6 +609,24 @@ mod tests {
         for (i, n) in Posture::NAMES.iter().enumerate() {
             assert_eq!(Posture::from_u8(i as u8).name(), *n);
         }
+        for (i, n) in BusState::NAMES.iter().enumerate() {
+            let s = BusState::from_u8(i as u8).unwrap();
+            assert_eq!(format!("{s:?}").to_lowercase(), n.replace('_', ""));
+            assert_eq!((s.name(), s.as_u8(), BusState::ALL[i]), (*n, i as u8, s));
+            assert_eq!(BusState::try_from(i as u8), Ok(s));
+        }
+        for (i, n) in NodeState::NAMES.iter().enumerate() {
+            let s = NodeState::from_u8(i as u8).unwrap();
+            assert_eq!(format!("{s:?}").to_lowercase(), *n);
+            assert_eq!((s.name(), s.as_u8(), NodeState::ALL[i]), (*n, i as u8, s));
+            assert_eq!(NodeState::try_from(i as u8), Ok(s));
+        }
+        assert_eq!(BusState::from_u8(4), None);
+        assert_eq!(
+            NodeState::try_from(9).unwrap_err().to_string(),
+            "unknown node state code 9"
+        );
+        assert!(BusState::ErrorPassive > BusState::ErrorWarning);
         assert_eq!(ChannelFault::NAMES[ChannelFault::Stuck as usize], "stuck");
         assert_eq!(AdcStatus::NAMES[AdcStatus::BusError as usize], "bus_error");
         assert_eq!(

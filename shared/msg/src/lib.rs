@@ -530,6 +530,89 @@ impl DriveState {
     }
 }
 
+/// A wire code that names no variant of the enum it should decode to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnknownCode {
+    /// What the code should have named (`"bus state"`, `"node state"`).
+    pub what: &'static str,
+    /// The code as received.
+    pub code: u8,
+}
+
+impl core::fmt::Display for UnknownCode {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "unknown {} code {}", self.what, self.code)
+    }
+}
+
+impl std::error::Error for UnknownCode {}
+
+/// State of the wheels' CAN bus as published in [`WheelState::bus_state`]: the CAN
+/// controller's error levels, worst last (the order compares: `>= ErrorPassive` is a fault).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize)]
+#[repr(u8)]
+pub enum BusState {
+    /// Error active: healthy.
+    #[default]
+    ErrorActive = 0,
+    /// Error counters past the warning level.
+    ErrorWarning = 1,
+    /// Error passive: the controller may no longer flag errors; frames may be lost.
+    ErrorPassive = 2,
+    /// Bus off, or the interface is down: nothing is sent.
+    BusOff = 3,
+}
+
+impl BusState {
+    /// Every state, in code order.
+    pub const ALL: [BusState; 4] = [
+        BusState::ErrorActive,
+        BusState::ErrorWarning,
+        BusState::ErrorPassive,
+        BusState::BusOff,
+    ];
+    /// Names of the codes, in code order (what recordings and status lines say).
+    pub const NAMES: [&'static str; 4] =
+        ["error_active", "error_warning", "error_passive", "bus_off"];
+
+    /// The wire value.
+    pub const fn as_u8(self) -> u8 {
+        self as u8
+    }
+
+    /// Decodes a wire value; `None` for a code no state has.
+    pub const fn from_u8(v: u8) -> Option<BusState> {
+        match v {
+            0 => Some(BusState::ErrorActive),
+            1 => Some(BusState::ErrorWarning),
+            2 => Some(BusState::ErrorPassive),
+            3 => Some(BusState::BusOff),
+            _ => None,
+        }
+    }
+
+    /// The state's name, as in [`BusState::NAMES`].
+    pub const fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+}
+
+impl From<BusState> for u8 {
+    fn from(s: BusState) -> u8 {
+        s.as_u8()
+    }
+}
+
+impl TryFrom<u8> for BusState {
+    type Error = UnknownCode;
+    fn try_from(code: u8) -> Result<BusState, UnknownCode> {
+        BusState::from_u8(code).ok_or(UnknownCode {
+            what: "bus state",
+            code,
+        })
+    }
+}
+
 /// Index of the left wheel in [`WheelState::wheel`].
 pub const LEFT: usize = 0;
 /// Index of the right wheel in [`WheelState::wheel`].
@@ -558,8 +641,9 @@ pub struct WheelState {
     pub measured_v_mps: f64,
     /// Base yaw rate from the measured wheel speeds [rad/s].
     pub measured_omega_radps: f64,
-    /// 0 error-active (healthy), 1 error-warning, 2 error-passive, 3 bus-off or interface
-    /// down. After 2 or worse it stays reported until motion is off, even if the bus recovers.
+    /// [`BusState`] as u8: 0 error-active (healthy), 1 error-warning, 2 error-passive, 3
+    /// bus-off or interface down. After 2 or worse it stays reported until motion is off, even
+    /// if the bus recovers.
     pub bus_state: u8,
     /// The motor's own command watchdog is ramping or holding the wheels at zero.
     pub watchdog_active: bool,
@@ -578,6 +662,13 @@ pub struct WheelState {
     pub refused_commands: u32,
     /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
     pub auth_tag: [u8; AUTH_TAG_LEN],
+}
+
+impl WheelState {
+    /// The bus state; `None` for a code no state has.
+    pub fn bus(&self) -> Option<BusState> {
+        BusState::from_u8(self.bus_state)
+    }
 }
 
 /// Maximum length of a node name in a heartbeat.
@@ -605,7 +696,7 @@ pub struct Heartbeat {
     pub node: [u8; NODE_NAME_LEN],
     /// Process id.
     pub pid: u32,
-    /// Own state: 0 starting, 1 running, 2 degraded, 3 stopping.
+    /// [`NodeState`] as u8: 0 starting, 1 running, 2 degraded, 3 stopping.
     pub state: u8,
     /// Build id: the crate version, NUL padded.
     pub build: [u8; 16],
@@ -636,7 +727,86 @@ pub struct Heartbeat {
     pub lost_samples: u64,
 }
 
+/// A node's own state as published in [`Heartbeat::state`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize)]
+#[repr(u8)]
+pub enum NodeState {
+    /// Up, but not yet doing its job (the motor: its drives have not answered yet).
+    #[default]
+    Starting = 0,
+    /// Doing its job.
+    Running = 1,
+    /// Running on with a problem it reports itself (an ADC that does not deliver, a logger
+    /// that cannot write).
+    Degraded = 2,
+    /// Leaving: its loop ended and its safe exit runs.
+    Stopping = 3,
+}
+
+impl NodeState {
+    /// Every state, in code order.
+    pub const ALL: [NodeState; 4] = [
+        NodeState::Starting,
+        NodeState::Running,
+        NodeState::Degraded,
+        NodeState::Stopping,
+    ];
+    /// Names of the codes, in code order (what recordings and `qolo health` say).
+    pub const NAMES: [&'static str; 4] = ["starting", "running", "degraded", "stopping"];
+
+    /// The wire value.
+    pub const fn as_u8(self) -> u8 {
+        self as u8
+    }
+
+    /// Decodes a wire value; `None` for a code no state has.
+    pub const fn from_u8(v: u8) -> Option<NodeState> {
+        match v {
+            0 => Some(NodeState::Starting),
+            1 => Some(NodeState::Running),
+            2 => Some(NodeState::Degraded),
+            3 => Some(NodeState::Stopping),
+            _ => None,
+        }
+    }
+
+    /// The state's name, as in [`NodeState::NAMES`].
+    pub const fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+
+    /// `Running`, or `Degraded` when `healthy` is false.
+    pub const fn running_if(healthy: bool) -> NodeState {
+        if healthy {
+            NodeState::Running
+        } else {
+            NodeState::Degraded
+        }
+    }
+}
+
+impl From<NodeState> for u8 {
+    fn from(s: NodeState) -> u8 {
+        s.as_u8()
+    }
+}
+
+impl TryFrom<u8> for NodeState {
+    type Error = UnknownCode;
+    fn try_from(code: u8) -> Result<NodeState, UnknownCode> {
+        NodeState::from_u8(code).ok_or(UnknownCode {
+            what: "node state",
+            code,
+        })
+    }
+}
+
 impl Heartbeat {
+    /// The node's own state; `None` for a code no state has.
+    pub fn node_state(&self) -> Option<NodeState> {
+        NodeState::from_u8(self.state)
+    }
+
     /// The node name as text.
     pub fn node_name(&self) -> &str {
         let end = self
