@@ -14,14 +14,16 @@
 
 /// Where the level goes: the GPIO line on the device, a recorder in tests.
 pub trait ReleaseLine {
+    /// What a failed write says.
+    type Error;
     /// Drives the line to `high`.
-    fn set_level(&mut self, high: bool) -> Result<(), String>;
+    fn set_level(&mut self, high: bool) -> Result<(), Self::Error>;
 }
 
 /// Drives `line` for one cycle: low then high (a rising edge) while `release` is wanted, low
 /// otherwise. An error leaves the line where it was: at worst constant, which the monostable
 /// turns into engaged brakes.
-pub fn drive(line: &mut impl ReleaseLine, release: bool) -> Result<(), String> {
+pub fn drive<L: ReleaseLine>(line: &mut L, release: bool) -> Result<(), L::Error> {
     line.set_level(false)?;
     if release {
         line.set_level(true)?;
@@ -76,6 +78,7 @@ mod tests {
     }
 
     impl ReleaseLine for Recorder {
+        type Error = String;
         fn set_level(&mut self, high: bool) -> Result<(), String> {
             if self.fail {
                 return Err("gpio: line lost".into());

@@ -38,14 +38,14 @@ enum BrakeError {
     /// The plant's brake line (sim backend): its publish failed.
     Sim(MeshError),
     /// The GPIO release line: what the line said.
-    Gpio(String),
+    Gpio(ReleaseLineError),
 }
 
 impl fmt::Display for BrakeError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             BrakeError::Sim(e) => write!(f, "{e}"),
-            BrakeError::Gpio(e) => f.write_str(e),
+            BrakeError::Gpio(e) => write!(f, "{e}"),
         }
     }
 }
@@ -132,11 +132,20 @@ impl CdevRelease {
     }
 }
 
+/// Setting the GPIO release line failed.
+#[derive(Debug)]
+struct ReleaseLineError(gpio_cdev::Error);
+
+impl fmt::Display for ReleaseLineError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "setting the release line: {}", self.0)
+    }
+}
+
 impl ReleaseLine for CdevRelease {
-    fn set_level(&mut self, high: bool) -> Result<(), String> {
-        self.0
-            .set_value(u8::from(high))
-            .map_err(|e| format!("setting the release line: {e}"))
+    type Error = ReleaseLineError;
+    fn set_level(&mut self, high: bool) -> Result<(), ReleaseLineError> {
+        self.0.set_value(u8::from(high)).map_err(ReleaseLineError)
     }
 }
 
@@ -354,12 +363,12 @@ fn save_latched(path: &std::path::Path, bits: u32) -> std::io::Result<()> {
 mod tests {
     #[test]
     fn a_brake_line_failure_says_the_drives_were_disabled() {
-        let e = super::LoopError::Brake(super::BrakeError::Gpio(
-            "setting the release line: gone".into(),
-        ));
+        let e = super::LoopError::Brake(super::BrakeError::Sim(qolo_mesh::MeshError(
+            "publish qolo/sim/brake: gone".into(),
+        )));
         assert_eq!(
             e.to_string(),
-            "brake release line: setting the release line: gone; drives disabled, supervisor \
+            "brake release line: publish qolo/sim/brake: gone; drives disabled, supervisor \
              stopping"
         );
         let e = super::LoopError::Status(qolo_mesh::MeshError("full".into()));
