@@ -93,6 +93,12 @@ fn bench_runs_the_mesh_its_floors_and_its_peer_and_judges_the_targets() {
         stdout.contains("targets (ratios of this run's figures)"),
         "{stdout}"
     );
+    // the throwaway mesh instance is gone from /dev/shm
+    assert_eq!(
+        leftovers(),
+        before,
+        "the bench left iceoryx2 files or a lock in /dev/shm"
+    );
 }
 
 #[test]

@@ -1,6 +1,7 @@
 //! Config loading and the command-line options every Qolo process shares.
 
-use qolo_config::Config;
+use qolo_config::{Config, ConfigError};
+use std::fmt;
 use std::path::{Path, PathBuf};
 
 /// Options shared by every process.
@@ -27,46 +28,134 @@ fn parse_instance(s: &str) -> Result<String, String> {
 /// Where the device's config lives when none is named.
 pub const SYSTEM_CONFIG: &str = "/etc/qolo/qolo.toml";
 
+/// Why the config, or the user's calibration it names, could not be loaded. Its message is
+/// line per broken rule, each naming the file, the key and the rule.
+#[derive(Debug)]
+pub enum LoadError {
+    /// The config file could not be read.
+    ReadConfig {
+        /// The config file.
+        path: PathBuf,
+        /// What reading it said.
+        source: std::io::Error,
+    },
+    /// The config file does not parse, or breaks rules: every one of them, in file order.
+    Config {
+        /// The config file.
+        path: PathBuf,
+        /// Each broken rule with its line and column (never empty).
+        errors: Vec<ConfigError>,
+    },
+    /// The calibration file exists but could not be read.
+    ReadCalibration {
+        /// The calibration file (`calibration.file`).
+        path: PathBuf,
+        /// What reading it said.
+        source: std::io::Error,
+    },
+    /// The calibration file does not parse, or breaks a rule.
+    Calibration {
+        /// The calibration file (`calibration.file`).
+        path: PathBuf,
+        /// The key and the rule.
+        source: ConfigError,
+    },
+}
+
+impl LoadError {
+    /// The first rule broken, when the file was read but is wrong.
+    pub fn config_error(&self) -> Option<&ConfigError> {
+        match self {
+            LoadError::Config { errors, .. } => errors.first(),
+            LoadError::Calibration { source, .. } => Some(source),
+            LoadError::ReadConfig { .. } | LoadError::ReadCalibration { .. } => None,
+        }
+    }
+}
+
+impl fmt::Display for LoadError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LoadError::ReadConfig { path, source } => {
+                write!(f, "config {}: cannot read: {source}", path.display())
+            }
+            // one line per error: `config FILE:LINE:COL: KEY = VALUE: RULE`
+            LoadError::Config { path, errors } => {
+                let file = path.display().to_string();
+                let lines: Vec<String> = errors
+                    .iter()
+                    .map(|e| format!("config {}", e.in_file(&file)))
+                    .collect();
+                f.write_str(&lines.join("\n"))
+            }
+            LoadError::ReadCalibration { path, source } => {
+                write!(f, "calibration {}: cannot read: {source}", path.display())
+            }
+            LoadError::Calibration { path, source } => write!(
+                f,
+                "calibration {} (run qolo calibrate again, or move the file away)",
+                source.in_file(&path.display().to_string())
+            ),
+        }
+    }
+}
+
+impl std::error::Error for LoadError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            LoadError::ReadConfig { source, .. } | LoadError::ReadCalibration { source, .. } => {
+                Some(source)
+            }
+            LoadError::Config { errors, .. } => errors
+                .first()
+                .map(|e| e as &(dyn std::error::Error + 'static)),
+            LoadError::Calibration { source, .. } => Some(source),
+        }
+    }
+}
+
+impl From<LoadError> for String {
+    fn from(e: LoadError) -> String {
+        e.to_string()
+    }
+}
+
 /// Reads and validates the config. The error names every broken rule of the file, one line
 /// each (`config FILE:LINE:COL: KEY = VALUE: RULE`), the first nearest the top of the file; a
 /// file with one error gives one line.
-pub fn load_config(path: Option<&Path>) -> Result<Config, String> {
+pub fn load_config(path: Option<&Path>) -> Result<Config, LoadError> {
     let path = match path {
         Some(p) => p.to_path_buf(),
         None if Path::new(SYSTEM_CONFIG).exists() => PathBuf::from(SYSTEM_CONFIG),
         None => return with_user_calibration(Config::default()),
     };
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| format!("config {}: cannot read: {e}", path.display()))?;
-    let file = path.display().to_string();
-    let cfg = Config::parse_toml(&text).map_err(|errors| {
-        errors
-            .iter()
-            .map(|e| format!("config {}", e.in_file(&file)))
-            .collect::<Vec<_>>()
-            .join("\n")
-    })?;
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(source) => return Err(LoadError::ReadConfig { path, source }),
+    };
+    let cfg = match Config::parse_toml(&text) {
+        Ok(c) => c,
+        Err(errors) => return Err(LoadError::Config { path, errors }),
+    };
     with_user_calibration(cfg)
 }
 
 /// Applies `calibration.file` when it exists. A file that exists but does not parse or
 /// breaks a rule is an error: better stopped than driving on someone else's calibration.
-pub fn with_user_calibration(cfg: Config) -> Result<Config, String> {
+pub fn with_user_calibration(cfg: Config) -> Result<Config, LoadError> {
     let path = PathBuf::from(&cfg.calibration.file);
     if cfg.calibration.file.is_empty() || !path.exists() {
         return Ok(cfg);
     }
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| format!("calibration {}: cannot read: {e}", path.display()))?;
-    cfg.with_user_calibration(&text).map_err(|e| {
-        format!(
-            "calibration {} (run qolo calibrate again, or move the file away)",
-            e.in_file(&path.display().to_string())
-        )
-    })
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(source) => return Err(LoadError::ReadCalibration { path, source }),
+    };
+    cfg.with_user_calibration(&text)
+        .map_err(|source| LoadError::Calibration { path, source })
 }
 
-/// Loads the config or ends the process with exit status 2 and one line per error on stderr.
+/// Loads the config or ends the process with exit status 2 and one line on stderr.
 pub fn load_or_exit(args: &CommonArgs, program: &str) -> Config {
     match load_config(args.config.as_deref()) {
         Ok(c) => c,
@@ -77,7 +166,7 @@ pub fn load_or_exit(args: &CommonArgs, program: &str) -> Config {
     }
 }
 
-/// The `main` of every service: load the config (one line per error and exit 2 if it is bad), set up
+/// The `main` of every service: load the config (one line and exit 2 if it is bad), set up
 /// tracing, run, and turn a failure into one logged line and exit status 1.
 pub fn service_main(
     program: &str,
@@ -102,9 +191,29 @@ pub fn service_main(
     }
 }
 
+/// `realtime.required` and the kernel refused some of what `[realtime]` asks.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RealtimeError {
+    /// How many of the asked settings were refused (each said in the log).
+    pub refused: usize,
+}
+
+impl fmt::Display for RealtimeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "realtime.required: {} of what [realtime] asks was refused (see above); \
+             stopping rather than running the control chain without it",
+            self.refused
+        )
+    }
+}
+
+impl std::error::Error for RealtimeError {}
+
 /// Applies `[realtime]` to this process, saying once what was refused and what was granted;
 /// an error if something was refused and `realtime.required`.
-pub fn realtime(node: &str, cfg: &Config) -> Result<(), String> {
+pub fn realtime(node: &str, cfg: &Config) -> Result<(), RealtimeError> {
     let refused = crate::realtime::apply(node, &cfg.realtime);
     for line in &refused {
         tracing::warn!("realtime: {line}");
@@ -117,11 +226,47 @@ pub fn realtime(node: &str, cfg: &Config) -> Result<(), String> {
     };
     tracing::info!("scheduling: {policy} priority {priority}");
     if cfg.realtime.required && !refused.is_empty() {
-        return Err(format!(
-            "realtime.required: {} of what [realtime] asks was refused (see above); \
-             stopping rather than running the control chain without it",
-            refused.len()
-        ));
+        return Err(RealtimeError {
+            refused: refused.len(),
+        });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn load_errors_name_the_file_and_keep_their_words() {
+        let dir = std::env::temp_dir().join(format!("qolo-load-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let missing = dir.join("missing.toml");
+        let e = load_config(Some(&missing)).unwrap_err();
+        assert!(matches!(e, LoadError::ReadConfig { .. }), "{e:?}");
+        assert!(
+            e.to_string()
+                .starts_with(&format!("config {}: cannot read: ", missing.display())),
+            "{e}"
+        );
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, "[mesh]\nno_such_key = 1\n").unwrap();
+        let e = load_config(Some(&bad)).unwrap_err();
+        let rule = e.config_error().expect("a broken rule");
+        let file = bad.display().to_string();
+        assert_eq!(e.to_string(), format!("config {}", rule.in_file(&file)));
+        assert!(
+            e.to_string().starts_with(&format!("config {file}:2:1: ")),
+            "{e}"
+        );
+        let s: String = e.into();
+        assert!(s.starts_with("config "), "{s}");
+        assert_eq!(
+            RealtimeError { refused: 2 }.to_string(),
+            "realtime.required: 2 of what [realtime] asks was refused (see above); stopping \
+             rather than running the control chain without it"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
