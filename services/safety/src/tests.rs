@@ -3,7 +3,11 @@
 
 use super::*;
 use proptest::prelude::*;
-use qolo_msg::{Wheel, INTENT_AMBIGUOUS, INTENT_INPUT_INVALID};
+use qolo_config::SafetyConfig;
+use qolo_msg::{
+    DriveMode, DriveState, Header, Intent, Posture, SafetyState, Switches, Wheel, WheelState,
+    INTENT_AMBIGUOUS, INTENT_INPUT_INVALID,
+};
 
 const PERIOD: u64 = 2_500_000;
 const T0: u64 = 1_000_000_000;
@@ -879,6 +883,200 @@ fn status_names_every_bit() {
     assert!(all.contains(&"wheel_divergence"));
 }
 
+// ---- Edges of the engine (each pins one comparison or one memory of the last cycle).
+
+#[test]
+fn a_sample_exactly_at_the_freshness_limit_is_fresh() {
+    let (mut s, mut f, t) = driving();
+    let inputs = f.inputs(&World::standing(0.4), t, [10_000_000; 3]);
+    let out = s.step(&inputs, t);
+    assert_eq!((out.state, out.inhibit), (SafetyState::Armed, 0), "{out:?}");
+}
+
+#[test]
+fn intent_exactly_at_the_neutral_band_is_neutral() {
+    let c = cfg();
+    let mut s = Supervisor::new(c.clone());
+    let mut f = Feed::new();
+    let edge = World {
+        w: c.neutral_omega_radps,
+        ..World::standing(c.neutral_v_mps)
+    };
+    let (out, _) = run(&mut s, &mut f, &edge, T0, 201);
+    assert_eq!(out.state, SafetyState::Armed, "{out:?}");
+    // and armed it commands nothing (neutral means stop)
+    assert_eq!((out.v_mps, out.omega_radps), (0.0, 0.0));
+}
+
+#[test]
+fn contact_exactly_at_the_contact_pressure_is_contact() {
+    let c = cfg();
+    let (mut s, mut f, t) = driving();
+    let light = World {
+        drive_pressure: c.contact_pressure,
+        ..World::standing(0.4)
+    };
+    let (out, _) = run(&mut s, &mut f, &light, t, 800); // 2 s, twice user_absent_s
+    assert_eq!((out.state, out.inhibit), (SafetyState::Armed, 0), "{out:?}");
+}
+
+#[test]
+fn the_command_carries_the_origin_of_the_intent_it_follows() {
+    let (mut s, mut f, t) = driving();
+    let out = f.step(&mut s, &World::standing(0.4), t);
+    assert_eq!(out.origin_ns, t);
+    assert_eq!(
+        Supervisor::new(cfg()).step(&Inputs::default(), t).origin_ns,
+        0
+    );
+}
+
+#[test]
+fn posture_follows_the_switches_through_the_paper_stages() {
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let neither = World {
+        standing: false,
+        sitting: false,
+        lever: false,
+        ..World::seated()
+    };
+    let both = World {
+        standing: true,
+        ..World::seated()
+    };
+    let standing = World {
+        lever: false,
+        ..World::standing(0.0)
+    };
+    let mut t = T0;
+    for (w, want) in [
+        (both, Posture::Unknown),
+        (neither, Posture::Unknown),
+        (World::seated(), Posture::Seated),
+        (neither, Posture::StandingUp),
+        (standing, Posture::Standing),
+        (neither, Posture::SittingDown),
+        (neither, Posture::SittingDown),
+        (World::seated(), Posture::Seated),
+        (both, Posture::Unknown),
+    ] {
+        let out = f.step(&mut s, &w, t);
+        assert_eq!(out.posture, want, "{w:?}");
+        t += PERIOD;
+    }
+}
+
+#[test]
+fn the_standing_switch_lost_locked_persists_across_stale_switches() {
+    let (mut s, mut f, t) = armed();
+    let lost = World {
+        standing: false,
+        ..World::standing(0.0)
+    };
+    let out = f.step(&mut s, &lost, t);
+    assert_eq!(out.active_faults, fault::STANDING_LOST_LOCKED);
+    // the switches go stale for a while: nothing about them is judged
+    let inputs = f.inputs(&lost, t + PERIOD, [20_000_000, 0, 0]);
+    let out = s.step(&inputs, t + PERIOD);
+    assert_eq!(out.active_faults & fault::STANDING_LOST_LOCKED, 0);
+    // back, still open with the lever locked: the contradiction still holds, so a reset
+    // does not clear it
+    let out = f.step(
+        &mut s,
+        &World {
+            reset: true,
+            ..lost
+        },
+        t + 2 * PERIOD,
+    );
+    assert_eq!(out.active_faults, fault::STANDING_LOST_LOCKED, "{out:?}");
+    assert_ne!(out.latched_faults & fault::STANDING_LOST_LOCKED, 0);
+}
+
+#[test]
+fn a_restarted_motor_whose_feedback_is_not_yet_fresh_is_no_fault() {
+    let (mut s, mut f, t) = armed();
+    if let Some(e) = f.epoch.get_mut(2) {
+        *e += 1;
+    }
+    let inputs = f.inputs(&World::standing(0.0), t, [0, 0, 20_000_000]);
+    let out = s.step(&inputs, t);
+    assert_ne!(out.inhibit & inhibit::WHEELS_STALE, 0);
+    assert_eq!(out.active_faults, 0, "{out:?}");
+}
+
+#[test]
+fn wheel_feedback_fresh_once_then_stale_is_a_fault_after_any_number_of_fresh_cycles() {
+    for n in [1, 2, 3] {
+        let (mut s, mut f, t) = armed();
+        let (_, t) = run(&mut s, &mut f, &World::standing(0.0), t, n);
+        let inputs = f.inputs(&World::standing(0.0), t, [0, 0, 20_000_000]);
+        let out = s.step(&inputs, t);
+        assert_eq!(out.active_faults, fault::WHEEL_FEEDBACK_STALE, "{n}");
+    }
+}
+
+#[test]
+fn a_stop_slows_down_even_in_a_cycle_without_elapsed_time() {
+    let (mut s, mut f, t) = driving();
+    let w = World {
+        sitting: true,
+        standing: false,
+        ..World::standing(0.4)
+    };
+    let first = f.step(&mut s, &w, t);
+    let again = f.step(&mut s, &w, t);
+    assert_eq!(again.mode, DriveMode::ControlledStop);
+    let want = cfg().a_stop_mps2 * 1e-4;
+    assert!(
+        (first.v_mps - again.v_mps - want).abs() < 1e-12,
+        "{first:?} {again:?}"
+    );
+}
+
+#[test]
+fn a_quick_stop_stays_quick_when_the_emergency_input_is_released_mid_stop() {
+    let (mut s, mut f, t) = driving();
+    let e = World {
+        emergency: true,
+        ..World::standing(0.4)
+    };
+    let out = f.step(&mut s, &e, t);
+    assert_eq!(out.mode, DriveMode::QuickStop);
+    let out = f.step(&mut s, &World::standing(0.4), t + PERIOD);
+    assert_eq!(out.mode, DriveMode::QuickStop, "{out:?}");
+    // and a stop that began controlled becomes quick when the emergency comes
+    let (mut s, mut f, t) = driving();
+    let lever = World {
+        lever: false,
+        ..World::standing(0.4)
+    };
+    let out = f.step(&mut s, &lever, t);
+    assert_eq!(out.mode, DriveMode::ControlledStop);
+    let out = f.step(
+        &mut s,
+        &World {
+            emergency: true,
+            ..lever
+        },
+        t + PERIOD,
+    );
+    assert_eq!(out.mode, DriveMode::QuickStop, "{out:?}");
+}
+
+#[test]
+fn waiting_for_neutral_is_reported_only_when_nothing_stronger_holds() {
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let lean_seated = World {
+        v: 0.5,
+        ..World::seated()
+    };
+    let (out, _) = run(&mut s, &mut f, &lean_seated, T0, 10);
+    assert_eq!(names(&out).0, ["not_standing", "sitting"], "{out:?}");
+}
+
 // ---- Exhaustive table: every combination of the discrete inputs, in every state.
 
 /// The discrete inputs of one cycle, as bits.
@@ -956,6 +1154,71 @@ fn prestates() -> Vec<(&'static str, Supervisor, Feed, u64, f64)> {
     v
 }
 
+/// The word of an expected bit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Word {
+    Inhibit,
+    Fault,
+}
+
+/// How an expected fault latches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Latch {
+    /// Clears with its condition.
+    Never,
+    /// Until reset at rest.
+    Always,
+    /// Until reset at rest if found armed or stopping; otherwise clears with its condition.
+    WhileEngaged,
+}
+
+/// The stop an expected bit asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stop {
+    Controlled,
+    Quick,
+}
+
+/// One expected row: its word, bit position and name (the wire format), latch, stop, and when
+/// it holds for the world of one cycle after the output `pre` of the cycle before.
+type Expect = (
+    Word,
+    u32,
+    &'static str,
+    Latch,
+    Stop,
+    fn(&World, &Output) -> bool,
+);
+
+/// What the discrete inputs of the exhaustive table must set, written out as data from
+/// DESIGN.md section 6 and the status contract (independent of the code's tables).
+#[rustfmt::skip]
+const EXPECT: [Expect; 11] = [
+    (Word::Inhibit, 0, "not_standing",          Latch::Never,        Stop::Controlled, |w, _| !w.standing),
+    (Word::Inhibit, 1, "sitting",               Latch::Never,        Stop::Controlled, |w, _| w.sitting),
+    (Word::Inhibit, 2, "lever_unlocked",        Latch::Never,        Stop::Controlled, |w, _| !w.lever),
+    (Word::Inhibit, 3, "emergency",             Latch::Never,        Stop::Quick,      |w, _| w.emergency),
+    (Word::Inhibit, 6, "intent_ambiguous",      Latch::Never,        Stop::Controlled, |w, _| w.intent_flags & 1 != 0),
+    (Word::Fault,   0, "both_end_switches",     Latch::Always,       Stop::Controlled, |w, _| w.standing && w.sitting),
+    (Word::Fault,   2, "standing_lost_locked",  Latch::Always,       Stop::Controlled, |w, p| p.posture == Posture::Standing && !w.standing && w.lever),
+    (Word::Fault,   3, "lever_unlocked_moving", Latch::Always,       Stop::Controlled, |w, p| !w.lever && p.v_mps != 0.0),
+    (Word::Fault,   6, "drive_fault",           Latch::Always,       Stop::Controlled, |w, _| w.drive_fault),
+    (Word::Fault,   8, "can_bus",               Latch::Always,       Stop::Controlled, |w, _| w.bus_state >= 2),
+    (Word::Fault,   9, "torso_channel_invalid", Latch::WhileEngaged, Stop::Controlled, |w, _| w.intent_flags & 2 != 0),
+];
+
+#[test]
+fn the_expected_rows_name_their_bits_as_the_status_does() {
+    for (word, bit, name, ..) in EXPECT {
+        let names: Vec<_> = match word {
+            Word::Inhibit => inhibit_names(1 << bit).collect(),
+            Word::Fault => fault_names(1 << bit).collect(),
+        };
+        assert_eq!(names, [name]);
+    }
+    assert_eq!(inhibit_names(1 << 9).collect::<Vec<_>>(), ["fault_latched"]);
+}
+
 #[test]
 fn exhaustive_table_of_discrete_inputs_in_every_state() {
     let c = cfg();
@@ -970,62 +1233,41 @@ fn exhaustive_table_of_discrete_inputs_in_every_state() {
             let mut f = feed.clone();
             let out = f.step(&mut s, &w, t);
             let ctx = format!("{name}, inputs {d:?} = {w:?}");
-            let moving = pre.v_mps != 0.0;
             let neutral = v_user == 0.0;
 
-            // the independent expectation
-            let mut active = 0;
-            if w.standing && w.sitting {
-                active |= fault::BOTH_END_SWITCHES;
-            }
-            if !w.lever && moving {
-                active |= fault::LEVER_UNLOCKED_MOVING;
-            }
-            if pre.posture == Posture::Standing && !w.standing && w.lever {
-                active |= fault::STANDING_LOST_LOCKED;
-            }
-            if w.drive_fault {
-                active |= fault::DRIVE_FAULT;
-            }
-            if w.bus_state >= 2 {
-                active |= fault::CAN_BUS;
-            }
-            if w.intent_flags & INTENT_INPUT_INVALID != 0 {
-                active |= fault::TORSO_CHANNEL_INVALID;
-            }
+            // the independent expectation, row by row from EXPECT (literal data)
             let engaged = matches!(pre.state, SafetyState::Armed | SafetyState::Stopping);
-            let mut latched = pre.latched_faults
-                | if engaged {
-                    active
-                } else {
-                    active & !LATCH_ONLY_ENGAGED
-                };
+            let mut active = 0;
+            let mut inhibit_bits = 0;
+            let mut latching = 0;
+            let mut quick = false;
+            for &(word, bit, _, latch, stop, holds) in &EXPECT {
+                if !holds(&w, &pre) {
+                    continue;
+                }
+                quick |= stop == Stop::Quick;
+                match word {
+                    Word::Inhibit => inhibit_bits |= 1 << bit,
+                    Word::Fault => active |= 1 << bit,
+                }
+                if latch == Latch::Always || (latch == Latch::WhileEngaged && engaged) {
+                    latching |= 1 << bit;
+                }
+            }
+            let mut latched = pre.latched_faults | latching;
             // in the prestates the reset input was released: any press now is a rising edge
             if w.reset && neutral && active == 0 {
                 latched = 0;
             }
-            let mut inhibit_bits = 0;
-            for (on, bit) in [
-                (!w.standing, inhibit::NOT_STANDING),
-                (w.sitting, inhibit::SITTING),
-                (!w.lever, inhibit::LEVER_UNLOCKED),
-                (w.emergency, inhibit::EMERGENCY),
-                (
-                    w.intent_flags & INTENT_AMBIGUOUS != 0,
-                    inhibit::INTENT_AMBIGUOUS,
-                ),
-                (latched != 0, inhibit::FAULT_LATCHED),
-            ] {
-                if on {
-                    inhibit_bits |= bit;
-                }
+            if latched != 0 {
+                inhibit_bits |= 1 << 9; // fault_latched
             }
             let permitted = inhibit_bits == 0 && active == 0;
             let (state, mode) = match pre.state {
                 SafetyState::Armed if permitted => (SafetyState::Armed, DriveMode::Drive),
                 SafetyState::Armed | SafetyState::Stopping => (
                     SafetyState::Stopping,
-                    if w.emergency {
+                    if quick {
                         DriveMode::QuickStop
                     } else {
                         DriveMode::ControlledStop
