@@ -325,6 +325,7 @@ mod conditions {
     use crate::engine::{Previous, Seen};
     use crate::rules::{When, RULES};
     use proptest::prelude::*;
+    use proptest::test_runner::{Config, TestRunner};
     use qolo_config::SafetyConfig;
     use qolo_msg::{Intent, Posture, SafetyState, Switches, Wheel, WheelState};
 
@@ -501,38 +502,61 @@ mod conditions {
             )
     }
 
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(4000))]
-
-        #[test]
-        fn every_row_holds_exactly_when_its_independent_formula_does(
-            (switches, intent, wheels, (restarted, were_fresh, posture, neutral, contact, now)) in cycle(),
-            p in previous(),
-            pressure in prop_oneof![Just(0.0), Just(50.0)],
-        ) {
-            let cfg = SafetyConfig { contact_pressure: pressure, ..SafetyConfig::default() };
-            let s = Seen {
-                cfg: &cfg,
-                now_ns: now,
-                switches,
-                intent,
-                wheels,
-                wheels_were_fresh: were_fresh,
-                restarted,
-                posture,
-                neutral,
-                last_contact_ns: contact,
-            };
-            for r in &RULES {
-                let cond = match r.when {
-                    When::Now(c) | When::For(c, _) => c,
-                    When::AnyLatched => {
-                        prop_assert_eq!(expected(r.name, &s, &p), None);
-                        continue;
-                    }
+    /// Run by a runner of its own: 4000 cases whatever `PROPTEST_CASES` says (cargo mutants
+    /// sets it low for the long sequence test; this one takes a second).
+    #[test]
+    fn every_row_holds_exactly_when_its_independent_formula_does() {
+        let mut runner = TestRunner::new(Config {
+            cases: 4000,
+            failure_persistence: None,
+            ..Config::default()
+        });
+        let all = (cycle(), previous(), prop_oneof![Just(0.0), Just(50.0)]);
+        let result =
+            runner.run(&all, |(cycle, p, pressure)| {
+                let (
+                    switches,
+                    intent,
+                    wheels,
+                    (restarted, were_fresh, posture, neutral, contact, now),
+                ) = cycle;
+                let cfg = SafetyConfig {
+                    contact_pressure: pressure,
+                    ..SafetyConfig::default()
                 };
-                prop_assert_eq!(Some(cond(&s, &p)), expected(r.name, &s, &p), "{}: {:?} {:?}", r.name, s, p);
-            }
+                let s = Seen {
+                    cfg: &cfg,
+                    now_ns: now,
+                    switches,
+                    intent,
+                    wheels,
+                    wheels_were_fresh: were_fresh,
+                    restarted,
+                    posture,
+                    neutral,
+                    last_contact_ns: contact,
+                };
+                for r in &RULES {
+                    let cond = match r.when {
+                        When::Now(c) | When::For(c, _) => c,
+                        When::AnyLatched => {
+                            prop_assert_eq!(expected(r.name, &s, &p), None);
+                            continue;
+                        }
+                    };
+                    prop_assert_eq!(
+                        Some(cond(&s, &p)),
+                        expected(r.name, &s, &p),
+                        "{}: {:?} {:?}",
+                        r.name,
+                        s,
+                        p
+                    );
+                }
+                Ok(())
+            });
+        if let Err(e) = result {
+            panic!("{e}");
         }
     }
 
