@@ -1077,6 +1077,22 @@ fn waiting_for_neutral_is_reported_only_when_nothing_stronger_holds() {
     assert_eq!(names(&out).0, ["not_standing", "sitting"], "{out:?}");
 }
 
+#[test]
+fn a_second_restart_while_the_first_is_still_reported_keeps_the_report() {
+    let (mut s, mut f, t) = driving();
+    for (k, stream) in [0usize, 1, 2].into_iter().enumerate() {
+        if let Some(e) = f.epoch.get_mut(stream) {
+            *e += 1;
+        }
+        let out = f.step(&mut s, &World::standing(0.4), t + k as u64 * PERIOD);
+        assert_ne!(
+            out.inhibit & inhibit::INPUT_RESTARTED,
+            0,
+            "restart {k}: {out:?}"
+        );
+    }
+}
+
 // ---- Exhaustive table: every combination of the discrete inputs, in every state.
 
 /// The discrete inputs of one cycle, as bits.
