@@ -49,6 +49,8 @@ pub struct Driver {
     frames: FrameBuf,
     /// Leaving: a wheel was still measured turning last cycle.
     rolling: bool,
+    /// Leaving: a zero target has been sent with the drives still enabled.
+    zero_sent: bool,
 }
 
 impl Driver {
@@ -76,6 +78,7 @@ impl Driver {
             made: FrameBuf::default(),
             frames: FrameBuf::default(),
             rolling: false,
+            zero_sent: false,
         }
     }
 
@@ -165,10 +168,13 @@ impl Driver {
     /// of. True once nothing more needs sending.
     pub fn shutdown_step(&mut self, now_ns: u64) -> (&[CanFrame], bool) {
         let mut sp = self.motion.shutdown_step(&self.cfg, now_ns);
-        // Disabled only once the wheels are seen at rest: a drive disabled while its wheel
-        // still turns lets it coast.
-        sp.enable |= self.rolling;
+        let ramp_done = !sp.enable;
+        // Disabled only once the wheels are seen at rest (a drive disabled while its wheel
+        // still turns lets it coast), and only after a zero target went out while enabled: a
+        // wheel that reads at rest below the last small step of the ramp is not left on it.
+        sp.enable |= self.rolling || !self.zero_sent;
         let ws = self.cycle(&sp, true, 0, now_ns);
+        self.zero_sent |= ramp_done;
         self.rolling = ws
             .wheel
             .iter()

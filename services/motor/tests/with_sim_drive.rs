@@ -469,6 +469,37 @@ fn leaving_ramps_the_wheels_to_zero_in_real_time_disables_and_releases_the_drive
     assert_ne!(b.state(0), State402::Fault);
 }
 
+/// Drives that follow their target at once read "at rest" while the ramp's last small steps
+/// are still on the bus (what the vcan conformance run caught once: target 1, then disabled):
+/// the last frame sent with the drive enabled carries target 0.
+#[test]
+fn leaving_sends_a_zero_target_while_enabled_even_when_the_wheels_already_read_at_rest() {
+    let mut b = Bench::new(MotorConfig::default());
+    for d in b.drives.iter_mut() {
+        d.set_tau_s(1e-6);
+    }
+    b.drive(0.5, DriveMode::Drive, 800);
+    let mut enabled_targets = Vec::new();
+    let mut cycles = 0;
+    while !b.leave() {
+        for (cw, t) in b.controlwords().into_iter().zip(b.targets()) {
+            if cw & 0x000F == 0x000F {
+                enabled_targets.push(t);
+            }
+        }
+        cycles += 1;
+        assert!(cycles < 1000, "never done");
+    }
+    assert!(enabled_targets.len() > 100, "{enabled_targets:?}");
+    assert_eq!(enabled_targets.last(), Some(&0), "{enabled_targets:?}");
+    for (i, s) in b.states().into_iter().enumerate() {
+        assert!(
+            matches!(s, State402::ReadyToSwitchOn | State402::SwitchOnDisabled),
+            "drive {i} left {s:?}"
+        );
+    }
+}
+
 #[test]
 fn a_refused_configuration_is_named_and_the_drive_is_neither_enabled_nor_reset_in_a_loop() {
     let mut b = Bench::new(MotorConfig::default());
