@@ -10,6 +10,7 @@
 
 use crate::engine::{ms_ns, Previous, Seen};
 use qolo_config::SafetyConfig;
+use qolo_msg::BusState::ErrorPassive;
 use qolo_msg::{DriveState, Posture, INTENT_AMBIGUOUS, INTENT_INPUT_INVALID};
 use Action::{ControlledStop, Inhibit, QuickStop};
 use Bit::{F, I};
@@ -167,8 +168,8 @@ r(F(6),  "drive_fault",           Now(|s, _| s.wh(|w| w.wheel.iter().any(|x| x.f
     "the fault flag alone counts (a rebooted drive reads disabled)"),
 r(F(7),  "wheel_feedback_stale",  Now(wheel_feedback_lost),                                                  ControlledStop, ResetAtRestIfEngaged, Design("wheel feedback stale"),
     "stale after it had been fresh, or a drive that was heard; at rest with brakes engaged (power-up, a restart) it only withholds"),
-r(F(8),  "can_bus",               Now(|s, _| s.wh(|w| w.bus_state >= 2)),                                   ControlledStop, ResetAtRest,          Design("CAN bus-off"),
-    "error-passive or bus-off"),
+r(F(8),  "can_bus",               Now(|s, _| s.wh(|w| w.bus().is_none_or(|b| b >= ErrorPassive))),         ControlledStop, ResetAtRest,          Design("CAN bus-off"),
+    "error-passive or bus-off; a code no state has counts too"),
 r(F(9),  "torso_channel_invalid", Now(|s, _| s.int(|i| i.flags & INTENT_INPUT_INVALID != 0)),               ControlledStop, ResetAtRestIfEngaged, Design("sensor open circuit"),
     "a channel the gesture needs is invalid; at rest with brakes engaged it only withholds"),
 r(F(10), "can_spoofed",           Now(|s, _| s.wh(|w| w.spoofing)),                                         ControlledStop, ResetAtRest,          Design("unknown or spoofed frames"),
