@@ -52,8 +52,7 @@ use qolo_intent::Mapper;
 use qolo_mesh::{now_ns, Tick};
 use qolo_motor::{CanFrame, Driver, Received};
 use qolo_msg::{
-    AdcStatus, DriveCommand, DriveMode, Header, Intent, SafetyState, TorsoSample, WheelState,
-    CHANNELS,
+    AdcStatus, DriveCommand, DriveMode, SafetyState, TorsoSample, WheelState, CHANNELS,
 };
 use qolo_safety::{fault_names, inhibit_names, Inputs, Output, Supervisor};
 use qolo_sensors::backend::{EmulatedAdc, TorsoAdc};
@@ -613,19 +612,7 @@ fn run(settings: &Settings, cfg: &Config) -> Result<Run, String> {
         let mut intent_stamp = 0;
         if torso_rx.admit(&torso) {
             let m = mapper.step(&torso.pressure, torso.valid_mask, torso.header.stamp_ns);
-            let mut intent = Intent {
-                header: Header {
-                    origin_ns: torso.header.stamp_ns,
-                    ..Header::default()
-                },
-                v_mps: m.v_mps,
-                omega_radps: m.omega_radps,
-                cop: m.cop,
-                drive_pressure: m.drive_pressure,
-                region: m.region as u8,
-                flags: m.flags,
-                ..Intent::default()
-            };
+            let mut intent = m.intent(torso.header.stamp_ns);
             intent_stamp = now_ns();
             intent_tx.publish(&mut intent, intent_stamp);
             if intent_rx.admit(&intent) {
@@ -643,17 +630,7 @@ fn run(settings: &Settings, cfg: &Config) -> Result<Run, String> {
             }
         }
         let out = sup.step(&inputs, now_ns());
-        let mut drive = DriveCommand {
-            header: Header {
-                origin_ns: out.origin_ns,
-                ..Header::default()
-            },
-            v_mps: out.v_mps,
-            omega_radps: out.omega_radps,
-            mode: out.mode as u8,
-            brake_release: out.brake_release,
-            auth_tag: [0; qolo_msg::AUTH_TAG_LEN],
-        };
+        let mut drive = out.drive_command();
         let drive_stamp = now_ns();
         drive_tx.publish(&mut drive, drive_stamp);
 

@@ -37,6 +37,24 @@ pub struct Mapped {
 }
 
 impl Mapped {
+    /// The intent message for this decision, following the torso sample stamped `origin_ns`
+    /// (seq, epoch, stamp and seal are the publisher's).
+    pub fn intent(&self, origin_ns: u64) -> qolo_msg::Intent {
+        qolo_msg::Intent {
+            header: qolo_msg::Header {
+                origin_ns,
+                ..qolo_msg::Header::default()
+            },
+            v_mps: self.v_mps,
+            omega_radps: self.omega_radps,
+            cop: self.cop,
+            drive_pressure: self.drive_pressure,
+            region: self.region as u8,
+            flags: self.flags,
+            ..qolo_msg::Intent::default()
+        }
+    }
+
     /// Zero intent with the given flags.
     pub fn zero(flags: u8) -> Mapped {
         Mapped {

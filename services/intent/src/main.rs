@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use qolo_config::{CalibrationConfig, IntentConfig, Profile, CHANNELS};
 use qolo_intent::Mapper;
 use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError};
-use qolo_msg::{node, Header, Intent, NodeState, TorsoSample};
+use qolo_msg::{node, Intent, NodeState, TorsoSample};
 use std::io::{BufRead, Write};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -147,19 +147,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 tracing::warn!("sensors restarted");
             }
             let m = mapper.step(&t.pressure, t.valid_mask, t.header.stamp_ns);
-            let msg = Intent {
-                header: Header {
-                    origin_ns: t.header.stamp_ns,
-                    ..Header::default()
-                },
-                v_mps: m.v_mps,
-                omega_radps: m.omega_radps,
-                cop: m.cop,
-                drive_pressure: m.drive_pressure,
-                region: m.region as u8,
-                flags: m.flags,
-                ..Intent::default()
-            };
+            let msg = m.intent(t.header.stamp_ns);
             // A failed publish ends the loop through the exit below, never past it.
             if let Err(e) = intent.publish(msg, now_ns()) {
                 failure = Some(e);

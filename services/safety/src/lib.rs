@@ -79,6 +79,23 @@ pub struct Output {
     pub origin_ns: u64,
 }
 
+impl Output {
+    /// The drive command for this cycle (seq, epoch, stamp and seal are the publisher's).
+    pub fn drive_command(&self) -> qolo_msg::DriveCommand {
+        qolo_msg::DriveCommand {
+            header: qolo_msg::Header {
+                origin_ns: self.origin_ns,
+                ..qolo_msg::Header::default()
+            },
+            v_mps: self.v_mps,
+            omega_radps: self.omega_radps,
+            mode: self.mode as u8,
+            brake_release: self.brake_release,
+            auth_tag: [0; qolo_msg::AUTH_TAG_LEN],
+        }
+    }
+}
+
 /// The supervisor: its configuration and the engine's state between cycles.
 #[derive(Debug, Clone)]
 pub struct Supervisor {

@@ -229,17 +229,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         // `now` after receiving: every sample in hand is then at most as new as `now`.
         let start = now_ns();
         let out = sup.step(&inputs, start);
-        let cmd = DriveCommand {
-            header: Header {
-                origin_ns: out.origin_ns,
-                ..Header::default()
-            },
-            v_mps: out.v_mps,
-            omega_radps: out.omega_radps,
-            mode: out.mode as u8,
-            brake_release: out.brake_release,
-            auth_tag: [0; qolo_msg::AUTH_TAG_LEN],
-        };
+        let cmd = out.drive_command();
         let stamp = now_ns();
         // No error leaves the loop but through the safe exit below: each is kept, the loop
         // ends, and the exit engages the brakes and disables the drives before it is returned.
