@@ -6,7 +6,7 @@ qolo_mesh::count_allocations!();
 
 use clap::Parser;
 use qolo_config::Backend;
-use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pub, Sub};
+use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pacer, Pub, Sub};
 use qolo_motor::{BusError, CanBus, CanFrame, Driver, Received};
 use qolo_msg::{
     node, CanToDrives, CanToMaster, DriveCommand, Header, NodeState, SimCanFrame, WheelState,
@@ -121,7 +121,7 @@ fn run(
     let mut stats = LoopStats::default();
     let mut cmd: Option<DriveCommand> = None;
     let period = cfg.mesh.period_ns();
-    let mut last_cycle = now_ns();
+    let mut pacer = Pacer::new(period, now_ns());
     let mut measured_origin = 0;
     let mut bus_error: Option<BusError> = None;
     let mut last_flush = now_ns();
@@ -135,27 +135,32 @@ fn run(
     while mesh.running() {
         let now = now_ns();
         let fresh = driver.command_fresh(cmd.as_ref(), now);
-        // With a live supervisor, its command paces the loop (woken within 1.5 periods at the
-        // latest); without one, the loop runs at the period on its own.
-        let deadline = if fresh {
-            last_cycle + period + period / 2
-        } else {
-            last_cycle + period
-        };
+        // With a live supervisor, its command paces the loop; it sends one at least every
+        // period and a half (its own fill-in), so ours waits a quarter period longer: a fill-in
+        // timer of the same length would race the supervisor's and add a cycle, and one of
+        // two periods would leave a gap the drives count. Without a supervisor, the loop runs
+        // at the period on its own.
+        let deadline = pacer.idle_deadline_ns(if fresh { period * 7 / 4 } else { period });
         // Every queued command passes the gate; the newest the supervisor sealed is the one.
         // Only such a command (or our own deadline) starts a cycle: a rogue's notifications
-        // wake us, but do not pace the wheel bus.
+        // wake us, but do not pace the wheel bus. A command within half a period of the last
+        // cycle waits for the next slot (the bus stays at the control rate), unless it changes
+        // the mode or the brakes: a stop goes out at once.
+        let (mut waiting, mut urgent) = (false, false);
         loop {
-            let now = now_ns();
-            drive_rx.wait(Duration::from_nanos(deadline.saturating_sub(now)));
-            let admitted = drive_rx.latest();
-            if let Some(rx) = admitted {
+            let wake = pacer.wake_ns(deadline, waiting);
+            drive_rx.wait(Duration::from_nanos(wake.saturating_sub(now_ns())));
+            if let Some(rx) = drive_rx.latest() {
                 if rx.restarted {
                     tracing::warn!("drive command publisher restarted");
                 }
+                urgent |= cmd.is_none_or(|c| {
+                    c.mode != rx.msg.mode || c.brake_release != rx.msg.brake_release
+                });
                 cmd = Some(rx.msg);
+                waiting = true;
             }
-            if admitted.is_some() || now_ns() >= deadline || !mesh.running() {
+            if pacer.due(now_ns(), deadline, waiting, urgent) || !mesh.running() {
                 break;
             }
         }
@@ -239,10 +244,10 @@ fn run(
                 .record(sent.saturating_sub(c.header.origin_ns));
             measured_origin = c.header.origin_ns;
         }
-        if start > last_cycle + 2 * period {
+        if start > pacer.last_ns() + 2 * period {
             stats.deadline_misses += 1;
         }
-        last_cycle = start;
+        pacer.started(start);
         stats.cycle(now_ns().saturating_sub(start));
         if let Some(d) = candump.as_mut() {
             if start.saturating_sub(last_flush) > 200_000_000 {

@@ -7,7 +7,7 @@ qolo_mesh::count_allocations!();
 use clap::Parser;
 use linux_embedded_hal::gpio_cdev;
 use qolo_config::Backend;
-use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError, Pub};
+use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError, Pacer, Pub};
 use qolo_msg::{
     node, DriveCommand, Header, Intent, NodeState, SafetyStatus, SimBrake, Switches, WheelState,
 };
@@ -200,25 +200,33 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mut stats = LoopStats::default();
     let period = cfg.mesh.period_ns();
     let stale = (cfg.safety.stale_ms * 1e6) as u64;
-    let mut last_cycle = now_ns();
+    let mut pacer = Pacer::new(period, now_ns());
     let mut last_why = (u32::MAX, u32::MAX, u32::MAX);
     let mut failure: Option<LoopError> = None;
     tracing::info!("safety running, brakes engaged");
     while mesh.running() {
-        let now = now_ns();
-        // Next wake: the next intent, a period and a half from the last cycle, or the moment
-        // the newest intent goes stale — whichever comes first.
-        let mut deadline = last_cycle + period + period / 2;
+        // Next cycle: on the next intent (but not within half a period of the last cycle: a
+        // late intent takes the next slot, see `Pacer`), a period and a half after the last
+        // cycle, or the moment the newest intent goes stale, whichever comes first.
+        let mut deadline = pacer.idle_deadline_ns(period * 3 / 2);
         if let Some(i) = inputs.intent {
             let stale_at = i.header.stamp_ns + stale + 1_000;
-            if stale_at > now {
+            if stale_at > now_ns() {
                 deadline = deadline.min(stale_at);
             }
         }
-        intent_rx.wait(Duration::from_nanos(deadline.saturating_sub(now)));
-        // The core judges seq and epoch itself: a restarted publisher is its business.
-        if let Some(rx) = intent_rx.latest() {
-            inputs.intent = Some(rx.msg);
+        let mut waiting = false;
+        loop {
+            let wake = pacer.wake_ns(deadline, waiting);
+            intent_rx.wait(Duration::from_nanos(wake.saturating_sub(now_ns())));
+            // The core judges seq and epoch itself: a restarted publisher is its business.
+            if let Some(rx) = intent_rx.latest() {
+                inputs.intent = Some(rx.msg);
+                waiting = true;
+            }
+            if pacer.due(now_ns(), deadline, waiting, false) || !mesh.running() {
+                break;
+            }
         }
         if let Some(rx) = switches_rx.latest() {
             inputs.switches = Some(rx.msg);
@@ -311,10 +319,10 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         if out.origin_ns != 0 {
             stats.latency.record(stamp.saturating_sub(out.origin_ns));
         }
-        if start > last_cycle + 2 * period {
+        if start > pacer.last_ns() + 2 * period {
             stats.deadline_misses += 1;
         }
-        last_cycle = start;
+        pacer.started(start);
         stats.cycle(now_ns().saturating_sub(start));
         heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
     }

@@ -18,6 +18,7 @@ pub mod freshness;
 pub mod launch;
 pub mod mesh;
 pub mod notify;
+pub mod pace;
 pub mod realtime;
 pub mod stats;
 
@@ -37,6 +38,7 @@ pub use mesh::{
     ServiceOwner, Sub, SLOTS_KEPT_FOR_CONTROL,
 };
 pub use notify::ServiceManager;
+pub use pace::Pacer;
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};
 
 /// Sets up tracing, filtered by `QOLO_LOG` (default `info`). Under systemd (stderr connected
