@@ -143,9 +143,9 @@ fn run(
         let deadline = pacer.idle_deadline_ns(if fresh { period * 7 / 4 } else { period });
         // Every queued command passes the gate; the newest the supervisor sealed is the one.
         // Only such a command (or our own deadline) starts a cycle: a rogue's notifications
-        // wake us, but do not pace the wheel bus. A command within half a period of the last
-        // cycle waits for the next slot (the bus stays at the control rate), unless it changes
-        // the mode or the brakes: a stop goes out at once.
+        // wake us, but do not pace the wheel bus. A command within half a period of a fill-in
+        // waits for the next slot (the bus stays at the control rate, see `Pacer`), unless it
+        // changes the mode or the brakes: a stop goes out at once.
         let (mut waiting, mut urgent) = (false, false);
         loop {
             let wake = pacer.wake_ns(deadline, waiting);
@@ -247,7 +247,7 @@ fn run(
         if start > pacer.last_ns() + 2 * period {
             stats.deadline_misses += 1;
         }
-        pacer.started(start);
+        pacer.started(start, waiting);
         stats.cycle(now_ns().saturating_sub(start));
         if let Some(d) = candump.as_mut() {
             if start.saturating_sub(last_flush) > 200_000_000 {

@@ -205,9 +205,9 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mut failure: Option<LoopError> = None;
     tracing::info!("safety running, brakes engaged");
     while mesh.running() {
-        // Next cycle: on the next intent (but not within half a period of the last cycle: a
-        // late intent takes the next slot, see `Pacer`), a period and a half after the last
-        // cycle, or the moment the newest intent goes stale, whichever comes first.
+        // Next cycle: on the next intent (but not within half a period of a fill-in: a late
+        // intent takes the next slot, see `Pacer`), a period and a half after the last cycle
+        // (a fill-in), or the moment the newest intent goes stale, whichever comes first.
         let mut deadline = pacer.idle_deadline_ns(period * 3 / 2);
         if let Some(i) = inputs.intent {
             let stale_at = i.header.stamp_ns + stale + 1_000;
@@ -322,7 +322,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         if start > pacer.last_ns() + 2 * period {
             stats.deadline_misses += 1;
         }
-        pacer.started(start);
+        pacer.started(start, waiting);
         stats.cycle(now_ns().saturating_sub(start));
         heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
     }

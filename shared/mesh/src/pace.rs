@@ -1,28 +1,35 @@
 //! When a cycle paced by its input starts. The supervisor runs on each intent and the motor on
-//! each drive command, so their latency is one hop, not a period; without input they still run
-//! a fill-in cycle (the supervisor a period and a half after its last cycle, the motor behind
-//! it a quarter period later, so the two timers do not race), and the wheel bus and the freshness checks never
-//! stop. A late input then arrives just after such a fill-in: run at once it would add a
-//! second cycle a fraction of a period after the first (on a loaded 2-vCPU VM the wheel bus
-//! ran at 434 Hz instead of 400, and CI's recording test failed at 425). So an input starts a
-//! cycle no sooner than half a period after the last one, unless it is urgent (a stop): the
-//! late input takes the next slot, and the loop runs at its input's rate, not above it.
+//! each drive command, so their latency is one hop, not a period. Without input they run a
+//! fill-in cycle, so the wheel bus and the freshness checks never stop: the supervisor a
+//! period and a half after its last cycle, the motor behind it a quarter period later (two
+//! timers of one length race, and the motor's fill-in then lands just before the supervisor's:
+//! two cycles where there should be one).
+//!
+//! A late input arrives just after a fill-in: run at once, it would add a second cycle a
+//! fraction of a period after the first (on a loaded 2-vCPU VM the wheel bus ran at 434 Hz
+//! beside drive commands at 400, and CI's recording test failed at 425). So after a fill-in,
+//! an input waits until half a period has passed, unless it is urgent (a stop): it takes the
+//! next slot, with the next input if that comes by then. After a cycle an input started, the
+//! next input runs at once, so an on-time sample behind a late one is never held (holding
+//! after every cycle raised the mesh's p99 from about 340 to 560 us in the bench).
 //!
 //! Pure: the caller reads the clock and passes `now_ns` in.
 
-/// The start of the last cycle and the rule for the next.
+/// The last cycle and the rule for the next.
 #[derive(Debug, Clone, Copy)]
 pub struct Pacer {
     period_ns: u64,
     last_ns: u64,
+    last_filled_in: bool,
 }
 
 impl Pacer {
-    /// A pacer whose last cycle was at `now_ns`.
+    /// A pacer whose last cycle, started by an input, was at `now_ns`.
     pub fn new(period_ns: u64, now_ns: u64) -> Pacer {
         Pacer {
             period_ns,
             last_ns: now_ns,
+            last_filled_in: false,
         }
     }
 
@@ -31,10 +38,14 @@ impl Pacer {
         self.last_ns
     }
 
-    /// The earliest moment a new input may start the next cycle [ns]: half a period after the
-    /// last.
+    /// The earliest moment a new input may start the next cycle [ns]: at once, or half a
+    /// period after a fill-in.
     pub fn earliest_ns(&self) -> u64 {
-        self.last_ns.saturating_add(self.period_ns / 2)
+        if self.last_filled_in {
+            self.last_ns.saturating_add(self.period_ns / 2)
+        } else {
+            self.last_ns
+        }
     }
 
     /// The moment the next cycle starts without input, `wait_ns` after the last [ns].
@@ -53,14 +64,15 @@ impl Pacer {
     }
 
     /// Whether a cycle starts at `now_ns`: the deadline has come, or an input is waiting and
-    /// either half a period has passed or it is urgent.
+    /// may start it (see [`Pacer::earliest_ns`]) or is urgent.
     pub fn due(&self, now_ns: u64, deadline_ns: u64, waiting: bool, urgent: bool) -> bool {
         now_ns >= deadline_ns || (waiting && (urgent || now_ns >= self.earliest_ns()))
     }
 
-    /// A cycle started at `now_ns`.
-    pub fn started(&mut self, now_ns: u64) {
+    /// A cycle started at `now_ns`, with an input (`by_input`) or as a fill-in.
+    pub fn started(&mut self, now_ns: u64, by_input: bool) {
         self.last_ns = now_ns;
+        self.last_filled_in = !by_input;
     }
 }
 
@@ -75,23 +87,23 @@ mod tests {
     enum Cause {
         /// an input, at its arrival
         Input,
-        /// an input that arrived within half a period of the last cycle
+        /// an input that came within half a period of a fill-in
         Held,
         /// no input for the deadline
         FillIn,
     }
 
-    /// Cycle starts of a loop fed inputs at `arrivals` (sorted, with an urgent flag), woken at
-    /// every arrival and at every moment the pacer asks for, up to `until`: the main loops'
-    /// logic, with the clock passed in.
-    fn run(arrivals: &[(u64, bool)], until: u64) -> Vec<(u64, Cause)> {
+    /// Cycle starts of a loop with a fill-in `wait_ns` after its last cycle, fed inputs at
+    /// `arrivals` (sorted, with an urgent flag), woken at every arrival and at every moment
+    /// the pacer asks for, up to `until`: the main loops' logic, with the clock passed in.
+    fn run(arrivals: &[(u64, bool)], wait_ns: u64, until: u64) -> Vec<(u64, Cause)> {
         let mut p = Pacer::new(T, 0);
         let mut cycles = vec![];
         let mut waiting = false;
         let mut urgent = false;
         let mut next = arrivals.iter().peekable();
         loop {
-            let deadline = p.idle_deadline_ns(3 * T / 2);
+            let deadline = p.idle_deadline_ns(wait_ns);
             let wake = p.wake_ns(deadline, waiting);
             let (now, arrived) = match next.peek() {
                 Some(&&(at, _)) if at <= wake => (at, true),
@@ -115,13 +127,18 @@ mod tests {
                     (false, true) => Cause::Held,
                     (false, false) => Cause::FillIn,
                 };
-                p.started(now);
+                p.started(now, waiting);
                 cycles.push((now, cause));
                 waiting = false;
                 urgent = false;
             }
         }
     }
+
+    /// The supervisor's fill-in.
+    const SUPERVISOR: u64 = 3 * T / 2;
+    /// The motor's, a quarter period behind.
+    const MOTOR: u64 = 7 * T / 4;
 
     fn starts(cycles: &[(u64, Cause)]) -> Vec<u64> {
         cycles.iter().map(|c| c.0).collect()
@@ -130,7 +147,7 @@ mod tests {
     #[test]
     fn on_time_inputs_start_a_cycle_at_once() {
         let arrivals: Vec<_> = (1..=8).map(|k| (k * T + 40_000, false)).collect();
-        let cycles = run(&arrivals, 8 * T + 100_000);
+        let cycles = run(&arrivals, SUPERVISOR, 8 * T + 100_000);
         assert_eq!(
             starts(&cycles),
             arrivals.iter().map(|a| a.0).collect::<Vec<_>>()
@@ -144,7 +161,7 @@ mod tests {
         // input 3 would have made seven).
         let mut arrivals: Vec<_> = (1..=6).map(|k| (k * T, false)).collect();
         arrivals[2].0 = 3 * T + 6 * T / 10;
-        let cycles = run(&arrivals, 6 * T + 1);
+        let cycles = run(&arrivals, SUPERVISOR, 6 * T + 1);
         assert_eq!(
             cycles,
             vec![
@@ -156,26 +173,46 @@ mod tests {
                 (6 * T, Cause::Input),
             ]
         );
-        // held alone when no input follows at once
-        let arrivals = [(T, false), (T + T / 5, false)];
+        // held alone when no input follows by then
+        let arrivals = [(T, false), (T * 27 / 10, false)];
         assert_eq!(
-            run(&arrivals, 2 * T),
-            vec![(T, Cause::Input), (3 * T / 2, Cause::Held)]
+            run(&arrivals, SUPERVISOR, 3 * T),
+            vec![
+                (T, Cause::Input),
+                (5 * T / 2, Cause::FillIn),
+                (3 * T, Cause::Held)
+            ]
+        );
+    }
+
+    #[test]
+    fn an_input_right_behind_an_input_is_never_held() {
+        // a late sample and the on-time one behind it: both at once
+        let arrivals = [(T, false), (T + T / 10, false)];
+        assert_eq!(
+            run(&arrivals, SUPERVISOR, 2 * T),
+            vec![(T, Cause::Input), (T + T / 10, Cause::Input)]
         );
     }
 
     #[test]
     fn an_urgent_input_is_never_held() {
-        let arrivals = [(T, false), (T + T / 10, true)];
-        assert_eq!(starts(&run(&arrivals, T + T / 5)), vec![T, T + T / 10]);
-        let arrivals = [(T, false), (T + T / 10, false)];
-        assert_eq!(starts(&run(&arrivals, T + T / 5)), vec![T]);
+        let arrivals = [(T, false), (2 * T + 6 * T / 10, true)];
+        assert_eq!(
+            starts(&run(&arrivals, SUPERVISOR, 3 * T)),
+            vec![T, 5 * T / 2, 2 * T + 6 * T / 10]
+        );
+        let arrivals = [(T, false), (2 * T + 6 * T / 10, false)];
+        assert_eq!(
+            starts(&run(&arrivals, SUPERVISOR, 3 * T)),
+            vec![T, 5 * T / 2, 3 * T]
+        );
     }
 
     #[test]
-    fn without_input_the_loop_runs_every_period_and_a_half() {
+    fn without_input_the_loop_fills_in_at_its_wait() {
         assert_eq!(
-            run(&[], 5 * T),
+            run(&[], SUPERVISOR, 5 * T),
             vec![
                 (3 * T / 2, Cause::FillIn),
                 (3 * T, Cause::FillIn),
@@ -185,9 +222,9 @@ mod tests {
     }
 
     proptest! {
-        /// Whatever the arrivals: no gap over a period and a half, no two cycles within half
-        /// a period but for an urgent input, never more input cycles than inputs, and a fill-in
-        /// only after a period and a half with no input waiting.
+        /// Whatever the arrivals: no gap over the fill-in wait, nothing within half a period
+        /// of a fill-in but an urgent input, a fill-in only after its wait with no input
+        /// between, and never more input cycles than inputs.
         #[test]
         fn cycles_are_spaced_and_never_outnumber_their_causes(
             gaps in proptest::collection::vec((0..3 * T, 0u8..20), 1..200)
@@ -196,19 +233,21 @@ mod tests {
             let arrivals: Vec<_> =
                 gaps.iter().map(|&(g, u)| { at += g; (at, u == 0) }).collect();
             let until = at + T;
-            let cycles = run(&arrivals, until);
-            let mut last = 0;
+            let cycles = run(&arrivals, SUPERVISOR, until);
+            let (mut last, mut last_cause) = (0, Cause::Input);
             for &(c, cause) in &cycles {
-                prop_assert!(c - last <= 3 * T / 2, "gap {} before {c}", c - last);
+                prop_assert!(c - last <= SUPERVISOR, "gap {} before {c}", c - last);
                 let urgent_now = arrivals.iter().any(|&(a, u)| a == c && u);
-                prop_assert!(c - last >= T / 2 || urgent_now, "{} after {last}", c - last);
+                if last_cause == Cause::FillIn {
+                    prop_assert!(c - last >= T / 2 || urgent_now, "{} after {last}", c - last);
+                }
                 if cause == Cause::FillIn {
-                    prop_assert_eq!(c - last, 3 * T / 2);
+                    prop_assert_eq!(c - last, SUPERVISOR);
                     prop_assert!(!arrivals.iter().any(|&(a, _)| a > last && a < c));
                 }
-                last = c;
+                (last, last_cause) = (c, cause);
             }
-            prop_assert!(until - last <= 3 * T / 2);
+            prop_assert!(until - last <= SUPERVISOR);
             let by_input = cycles.iter().filter(|c| c.1 != Cause::FillIn).count();
             prop_assert!(by_input <= arrivals.len());
         }
@@ -225,8 +264,50 @@ mod tests {
                 .map(|(k, &d)| ((k as u64 + 1) * T + d, false))
                 .collect();
             let until = arrivals.last().map_or(0, |a| a.0);
-            let cycles = run(&arrivals, until);
+            let cycles = run(&arrivals, SUPERVISOR, until);
             prop_assert_eq!(starts(&cycles), arrivals.iter().map(|a| a.0).collect::<Vec<_>>());
         }
+
+        /// The supervisor fed intents on the grid, late by anything up to three periods, and
+        /// the motor fed its commands each after a hop and a wake-up of up to a quarter period:
+        /// the motor never fills in while the supervisor lives, so it runs no more cycles than
+        /// it gets commands (with the supervisor's wait for its own, the two timers raced and
+        /// the wheel bus ran above the control rate).
+        #[test]
+        fn the_motor_behind_the_supervisor_never_fills_in(
+            late in proptest::collection::vec(0..3 * T, 1..300),
+            hop in proptest::collection::vec(0..T / 4, 300),
+        ) {
+            let mut intents: Vec<_> = late
+                .iter()
+                .enumerate()
+                .map(|(k, &d)| ((k as u64 + 1) * T + d, false))
+                .collect();
+            intents.sort();
+            let until = intents.last().map_or(0, |a| a.0);
+            let mut commands: Vec<_> = run(&intents, SUPERVISOR, until)
+                .iter()
+                .zip(hop.iter().cycle())
+                .map(|(c, h)| (c.0 + h, false))
+                .collect();
+            commands.sort();
+            let until = commands.last().map_or(0, |a| a.0);
+            let wheel_cycles = run(&commands, MOTOR, until);
+            prop_assert!(
+                wheel_cycles.iter().all(|c| c.1 == Cause::Input),
+                "{wheel_cycles:?}"
+            );
+            prop_assert!(wheel_cycles.len() <= commands.len());
+        }
+    }
+
+    #[test]
+    fn with_equal_waits_the_motor_would_add_cycles() {
+        // the failure the quarter period prevents: a supervisor fill-in a little late
+        // (wake-up 0.1 T) reaches a motor whose own timer of the same length fired first
+        let commands = [(T, false), (T + 3 * T / 2 + T / 10, false)];
+        let wheel = run(&commands, SUPERVISOR, 3 * T);
+        assert_eq!(wheel.len(), 3, "{wheel:?}");
+        assert_eq!(run(&commands, MOTOR, 3 * T).len(), 2);
     }
 }
