@@ -51,9 +51,12 @@ fn check_file(r: &serde_json::Value, what: &str) {
         assert_eq!(c["decoded"].as_u64(), Some(n), "{what} {topic}");
         assert_eq!(c["invalid"], 0, "{what} {topic}: {c}");
         assert_eq!(c["lost"], 0, "{what} {topic}: {c}");
+        // Above the rate by 5 % at most: nothing may run extra cycles or record twice. Below
+        // by up to 10 %: a loaded machine skips plant ticks (counted as deadline misses, not
+        // hidden); a lost sample is caught by `lost` above, from the publishers' seq.
         let rate = n as f64 / span_s;
         assert!(
-            (rate / hz - 1.0).abs() < 0.05,
+            (0.90..1.05).contains(&(rate / hz)),
             "{what} {topic}: {n} messages in {span_s:.1} s = {rate:.1} Hz, not {hz} Hz"
         );
     }
