@@ -54,6 +54,52 @@ pub struct Inputs {
     pub wheels: Option<WheelState>,
 }
 
+impl Inputs {
+    /// Takes the newer samples in. True if one changes a state a rule reads, not only a
+    /// value of motion: a flag of the intent, a switch, the bus, a drive's state, fault,
+    /// staleness or watchdog. The loop then runs the cycle at once rather than in its next
+    /// slot (`qolo_mesh::Pacer`), so no stop waits on pacing.
+    pub fn take(
+        &mut self,
+        intent: Option<Intent>,
+        switches: Option<Switches>,
+        wheels: Option<WheelState>,
+    ) -> bool {
+        let mut changed = false;
+        if let Some(new) = intent {
+            changed |= self.intent.is_none_or(|old| old.flags != new.flags);
+            self.intent = Some(new);
+        }
+        if let Some(new) = switches {
+            let state = |s: &Switches| {
+                (
+                    s.lever_locked,
+                    s.standing,
+                    s.sitting,
+                    s.reset,
+                    s.emergency,
+                    s.brake_engaged,
+                )
+            };
+            changed |= self.switches.is_none_or(|old| state(&old) != state(&new));
+            self.switches = Some(new);
+        }
+        if let Some(new) = wheels {
+            let state = |w: &WheelState| {
+                (
+                    w.bus_state,
+                    w.watchdog_active,
+                    w.spoofing,
+                    w.wheel.map(|d| (d.drive_state, d.fault, d.stale)),
+                )
+            };
+            changed |= self.wheels.is_none_or(|old| state(&old) != state(&new));
+            self.wheels = Some(new);
+        }
+        changed
+    }
+}
+
 /// What the supervisor commands this cycle, and why.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Output {

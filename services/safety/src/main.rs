@@ -215,25 +215,30 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 deadline = deadline.min(stale_at);
             }
         }
-        let mut waiting = false;
+        // Every sample in hand is the newest; a change of state (a flag, a switch, a drive)
+        // is judged at once, never held for pacing.
+        let (mut waiting, mut urgent) = (false, false);
         loop {
             let wake = pacer.wake_ns(deadline, waiting);
             intent_rx.wait(Duration::from_nanos(wake.saturating_sub(now_ns())));
             // The core judges seq and epoch itself: a restarted publisher is its business.
-            if let Some(rx) = intent_rx.latest() {
-                inputs.intent = Some(rx.msg);
-                waiting = true;
-            }
-            if pacer.due(now_ns(), deadline, waiting, false) || !mesh.running() {
+            let intent = intent_rx.latest().map(|rx| rx.msg);
+            waiting |= intent.is_some();
+            urgent |= inputs.take(
+                intent,
+                switches_rx.latest().map(|rx| rx.msg),
+                wheels_rx.latest().map(|rx| rx.msg),
+            );
+            if pacer.due(now_ns(), deadline, waiting, urgent) || !mesh.running() {
                 break;
             }
         }
-        if let Some(rx) = switches_rx.latest() {
-            inputs.switches = Some(rx.msg);
-        }
-        if let Some(rx) = wheels_rx.latest() {
-            inputs.wheels = Some(rx.msg);
-        }
+        // and what came while we were woken
+        inputs.take(
+            None,
+            switches_rx.latest().map(|rx| rx.msg),
+            wheels_rx.latest().map(|rx| rx.msg),
+        );
         // `now` after receiving: every sample in hand is then at most as new as `now`.
         let start = now_ns();
         let out = sup.step(&inputs, start);

@@ -1523,3 +1523,111 @@ proptest! {
         }
     }
 }
+
+/// No change the supervisor acts on waits for pacing: the loop runs a cycle at once when
+/// `Inputs::take` says a state changed. From armed at rest, driving and seated, each discrete
+/// field of the world flipped alone is taken as urgent (the supervisor acts on several of them
+/// in the very next cycle: checked, so the flips are ones that matter); a change of speed, of
+/// pressure or of stamps alone is not (the loop keeps its pace).
+#[test]
+fn every_change_of_state_is_urgent_and_a_change_of_speed_is_not() {
+    type Flip = (&'static str, fn(&mut World));
+    let flips: [Flip; 11] = [
+        ("standing", |w| w.standing = !w.standing),
+        ("sitting", |w| w.sitting = !w.sitting),
+        ("lever", |w| w.lever = !w.lever),
+        ("emergency", |w| w.emergency = !w.emergency),
+        ("reset", |w| w.reset = !w.reset),
+        ("brake feedback", |w| w.brake_ok = !w.brake_ok),
+        ("intent invalid", |w| w.intent_flags ^= INTENT_INPUT_INVALID),
+        ("intent ambiguous", |w| w.intent_flags ^= INTENT_AMBIGUOUS),
+        ("drive fault", |w| w.drive_fault = !w.drive_fault),
+        ("bus error passive", |w| w.bus_state = 2),
+        ("spoofing", |w| w.spoofing = !w.spoofing),
+    ];
+    let seated = {
+        let mut s = Supervisor::new(cfg());
+        let mut f = Feed::new();
+        let (_, t) = run(&mut s, &mut f, &World::seated(), T0, 40);
+        (s, f, t)
+    };
+    let starts = [
+        ("armed", armed(), World::standing(0.0)),
+        ("driving", driving(), World::standing(0.4)),
+        ("seated", seated, World::seated()),
+    ];
+    let judged = |o: &Output| {
+        (
+            o.state,
+            o.inhibit,
+            o.active_faults,
+            o.latched_faults,
+            o.brake_release,
+        )
+    };
+    let mut acted_on = 0;
+    for (start, (sup, feed, t), world) in starts {
+        let mut hand_feed = feed.clone();
+        let in_hand = hand_feed.inputs(&world, t - PERIOD, [0; 3]);
+        for (name, flip) in flips {
+            let mut flipped = world;
+            flip(&mut flipped);
+            let (mut same_s, mut same_f) = (sup.clone(), feed.clone());
+            let (mut new_s, mut new_f) = (sup.clone(), feed.clone());
+            let new = new_f.clone().inputs(&flipped, t, [0; 3]);
+            let mut hand = in_hand;
+            assert!(
+                hand.take(new.intent, new.switches, new.wheels),
+                "{start}: {name} flipped was not urgent"
+            );
+            if judged(&same_f.step(&mut same_s, &world, t))
+                != judged(&new_f.step(&mut new_s, &flipped, t))
+            {
+                acted_on += 1;
+            }
+        }
+        // speed, pressure and stamps alone
+        let mut moved = world;
+        moved.v += 0.05;
+        moved.w -= 0.1;
+        moved.drive_pressure += 1.0;
+        let new = feed.clone().inputs(&moved, t + PERIOD, [0; 3]);
+        let mut hand = in_hand;
+        assert!(
+            !hand.take(new.intent, new.switches, new.wheels),
+            "{start}: a change of speed alone was urgent"
+        );
+        assert_eq!(
+            hand.intent.map(|i| i.v_mps),
+            Some(moved.v),
+            "{start}: not taken in"
+        );
+    }
+    assert!(
+        acted_on >= 10,
+        "only {acted_on} flips changed the next cycle's judgement"
+    );
+}
+
+#[test]
+fn a_wheel_going_stale_or_the_watchdog_is_urgent_and_nothing_new_is_not() {
+    let (_, mut f, t) = armed();
+    let in_hand = f.inputs(&World::standing(0.0), t, [0; 3]);
+    let mut hand = in_hand;
+    assert!(!hand.take(None, None, None), "nothing new");
+    assert!(!hand.take(in_hand.intent, in_hand.switches, in_hand.wheels));
+    let wheels = in_hand.wheels.map(|mut w| {
+        if let Some(d) = w.wheel.get_mut(1) {
+            d.stale = true;
+        }
+        w
+    });
+    assert!(hand.take(None, None, wheels));
+    let wheels = in_hand.wheels.map(|w| WheelState {
+        watchdog_active: true,
+        ..w
+    });
+    assert!(hand.take(None, None, wheels));
+    let mut empty = Inputs::default();
+    assert!(empty.take(in_hand.intent, None, None), "a first intent");
+}

@@ -8,10 +8,12 @@
 //! A late input arrives just after a fill-in: run at once, it would add a second cycle a
 //! fraction of a period after the first (on a loaded 2-vCPU VM the wheel bus ran at 434 Hz
 //! beside drive commands at 400, and CI's recording test failed at 425). So after a fill-in,
-//! an input waits until half a period has passed, unless it is urgent (a stop): it takes the
-//! next slot, with the next input if that comes by then. After a cycle an input started, the
-//! next input runs at once, so an on-time sample behind a late one is never held (holding
-//! after every cycle raised the mesh's p99 from about 340 to 560 us in the bench).
+//! an input waits until half a period has passed, unless it is urgent (a change of state: in
+//! the motor a mode or the brakes, in the supervisor a flag, a switch or a drive's state, so a
+//! stop never waits on pacing): it takes the next slot, with the next input if that comes by
+//! then. After a cycle an input started, the next input runs at once, so an on-time sample
+//! behind a late one is never held (holding after every cycle raised the mesh's p99 from
+//! about 340 to 560 us in the bench).
 //!
 //! Pure: the caller reads the clock and passes `now_ns` in.
 
