@@ -126,6 +126,11 @@ impl Driver {
         motion::command_fresh(&self.cfg, cmd, now_ns)
     }
 
+    /// The first moment [ns] at which `cmd` is stale (see [`motion::command_stale_at_ns`]).
+    pub fn command_stale_at_ns(&self, cmd: Option<&DriveCommand>) -> Option<u64> {
+        motion::command_stale_at_ns(&self.cfg, cmd)
+    }
+
     /// A line for the operator, once per new event: a drive that refused its configuration,
     /// or a frame the gate held back.
     pub fn take_report(&mut self) -> Option<String> {

@@ -140,7 +140,15 @@ fn run(
         // timer of the same length would race the supervisor's and add a cycle, and one of
         // two periods would leave a gap the drives count. Without a supervisor, the loop runs
         // at the period on its own.
-        let deadline = pacer.idle_deadline_ns(if fresh { period * 7 / 4 } else { period });
+        let mut deadline = pacer.idle_deadline_ns(if fresh { period * 7 / 4 } else { period });
+        // and at the latest when the command in hand goes stale: the watchdog's ramp starts
+        // then, not a fill-in later.
+        if let Some(at) = driver
+            .command_stale_at_ns(cmd.as_ref())
+            .filter(|at| *at > now)
+        {
+            deadline = deadline.min(at);
+        }
         // Every queued command passes the gate; the newest the supervisor sealed is the one.
         // Only such a command (or our own deadline) starts a cycle: a rogue's notifications
         // wake us, but do not pace the wheel bus. A command within half a period of a fill-in

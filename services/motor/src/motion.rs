@@ -52,6 +52,14 @@ pub fn command_fresh(cfg: &MotorConfig, cmd: Option<&DriveCommand>, now_ns: u64)
     })
 }
 
+/// The first moment [ns] at which `cmd` is no longer fresh (the watchdog's ramp starts), so the
+/// loop can wake then; `None` without a command.
+pub fn command_stale_at_ns(cfg: &MotorConfig, cmd: Option<&DriveCommand>) -> Option<u64> {
+    // `as` saturates: a NaN limit is 0 (stale at once), an infinite one never.
+    let limit_ns = (cfg.watchdog_ms * 1e6).floor().max(0.0) as u64;
+    cmd.map(|c| c.header.stamp_ns.saturating_add(limit_ns).saturating_add(1))
+}
+
 impl Motion {
     /// True while the ramped base motion is not zero.
     pub fn moving(&self) -> bool {
@@ -168,6 +176,35 @@ mod tests {
             mode: mode as u8,
             ..DriveCommand::default()
         }
+    }
+
+    proptest::proptest! {
+        /// The wake-up the loop takes for the watchdog is the first stale moment: fresh one
+        /// nanosecond before it, stale at it, for any stamp and limit (fractional ms too).
+        #[test]
+        fn the_stale_moment_is_where_freshness_ends(
+            stamp in 0u64..u64::MAX / 2,
+            watchdog_ms in 0.0f64..1000.0,
+        ) {
+            let cfg = MotorConfig { watchdog_ms, ..MotorConfig::default() };
+            let c = cmd(stamp, 0.0, 0.0, DriveMode::Drive);
+            let at = command_stale_at_ns(&cfg, Some(&c)).unwrap();
+            proptest::prop_assert!(at > stamp);
+            proptest::prop_assert!(command_fresh(&cfg, Some(&c), at - 1));
+            proptest::prop_assert!(!command_fresh(&cfg, Some(&c), at));
+        }
+    }
+
+    #[test]
+    fn no_command_has_no_stale_moment_and_the_default_is_ten_ms() {
+        let cfg = MotorConfig::default();
+        assert_eq!(command_stale_at_ns(&cfg, None), None);
+        let c = cmd(1_000, 0.0, 0.0, DriveMode::Drive);
+        // DESIGN.md: drive command stale at the motor process after 10 ms
+        assert_eq!(
+            command_stale_at_ns(&cfg, Some(&c)),
+            Some(1_000 + 10_000_000 + 1)
+        );
     }
 
     #[test]
