@@ -52,12 +52,25 @@ fn check_file(r: &serde_json::Value, what: &str) {
         assert_eq!(c["invalid"], 0, "{what} {topic}: {c}");
         assert_eq!(c["lost"], 0, "{what} {topic}: {c}");
         // Above the rate by 5 % at most: nothing may run extra cycles or record twice. Below
-        // by up to 10 %: a loaded machine skips plant ticks (counted as deadline misses, not
-        // hidden); a lost sample is caught by `lost` above, from the publishers' seq.
+        // by up to 10 %: on a loaded machine the plant skips a tick it missed by a whole
+        // period rather than bursting (`qolo_mesh::Tick`); a lost sample is caught by `lost`
+        // above, from the publishers' seq.
         let rate = n as f64 / span_s;
         assert!(
             (0.90..1.05).contains(&(rate / hz)),
             "{what} {topic}: {n} messages in {span_s:.1} s = {rate:.1} Hz, not {hz} Hz"
+        );
+    }
+    // and the supervisor and the wheel bus keep up with the samples: at least 95 % of the
+    // torso count each (the intent maps only the newest of samples that queued while it was
+    // late, by design; the two loops behind it fill in for a missing one)
+    let count = |t: &str| r["channels"][t]["messages"].as_u64().unwrap_or(0) as f64;
+    let torso = count("/qolo/sensors/torso");
+    for topic in ["/qolo/safety/drive", "/qolo/motor/wheels"] {
+        assert!(
+            count(topic) >= 0.95 * torso,
+            "{what} {topic}: {} messages beside {torso} torso samples",
+            count(topic)
         );
     }
     // the logger saw no gap either, and wrote none
