@@ -2,12 +2,14 @@
 //! chip ends up configured to, which input each code belongs to, and every way start-up and
 //! sweeps fail.
 
+mod common;
+use common::*;
 use proptest::prelude::*;
 use qolo_config::{AdcConfig, CHANNELS};
 use qolo_sensors::ads1256::{cmd, mux, reg, Ads1256, AdsError, ChipSetup, DRATE_30K};
-use qolo_sensors::ads1256_emu::{board, driver, drivers, EmuDelay, EmuDrdy, EmuSpi, SharedBoard};
+use qolo_sensors::ads1256_emu::{board, driver, EmuDelay, EmuDrdy, EmuSpi, SharedBoard};
 use qolo_sensors::mv_to_code;
-use qolo_sensors::sweep::{plan, Band, SweepError};
+use qolo_sensors::sweep::{plan, SweepError};
 
 const TIMEOUT_US: u32 = 5_000;
 
@@ -28,11 +30,6 @@ fn setup(inputs: &[u8]) -> ChipSetup {
 
 fn chip(b: &SharedBoard, i: usize, inputs: &[u8]) -> Ads1256<EmuSpi, EmuDrdy> {
     driver(b, i, setup(inputs))
-}
-
-fn band(b: &SharedBoard, cfg: &AdcConfig) -> Band<EmuSpi, EmuDrdy> {
-    let (setups, slots) = plan(cfg).expect("plan");
-    Band::new(drivers(b, setups), slots)
 }
 
 #[test]
@@ -267,10 +264,7 @@ fn a_command_right_after_sync_is_a_protocol_violation_the_emulator_reports() {
 fn two_chips_sweep_all_ten_channels_in_bar_order_within_the_period() {
     let b = board(2, 1_920_000);
     let cfg = AdcConfig::default();
-    for (bar, [chip, ain]) in cfg.channel_map.iter().enumerate() {
-        b.borrow_mut().chips[usize::from(*chip)].input_mv[usize::from(*ain)] =
-            100.0 * (bar as f64 + 1.0);
-    }
+    set_ramp(&b, &cfg);
     let mut band = band(&b, &cfg);
     let mut d = EmuDelay { board: b.clone() };
     band.init(&mut d, TIMEOUT_US).expect("init");
@@ -279,7 +273,7 @@ fn two_chips_sweep_all_ten_channels_in_bar_order_within_the_period() {
     for _ in 0..sweeps {
         let codes = band.sweep(&mut d, TIMEOUT_US).expect("sweep");
         for (bar, code) in codes.iter().enumerate() {
-            assert_eq!(*code, mv_to_code(100.0 * (bar as f64 + 1.0)), "bar {bar}");
+            assert_eq!(Some(code), ramp_codes().get(bar), "bar {bar}");
         }
     }
     let per_sweep_ns = (b.borrow().now_ns - start) / sweeps;

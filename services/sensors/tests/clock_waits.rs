@@ -2,16 +2,15 @@
 //! long a sleep really takes, short delays spin instead of sleeping, and sweeps through the
 //! clock-timed waits still give every channel its own code, in virtual and in real time.
 
+mod common;
+use common::*;
 use embedded_hal::delay::DelayNs;
 use embedded_hal::digital::{ErrorType, InputPin};
-use qolo_config::{AdcConfig, CHANNELS};
 use qolo_sensors::ads1256::{AdsError, ChipSetup, DRATE_30K};
 use qolo_sensors::ads1256_emu::{
-    board, board_real_time, driver, drivers, EmuClock, EmuDelay, EmuDrdy, EmuSpi, RealDelays,
-    SharedBoard,
+    board, board_real_time, driver, EmuClock, EmuDelay, EmuDrdy, RealDelays, SharedBoard,
 };
-use qolo_sensors::mv_to_code;
-use qolo_sensors::sweep::{plan, Band, SweepError};
+use qolo_sensors::sweep::SweepError;
 use qolo_sensors::wait::{ClockDelay, DrdyWait, MonotonicClock, SleepGranularity, SpinWait};
 use std::convert::Infallible;
 use std::time::Instant;
@@ -21,20 +20,6 @@ const TIMEOUT_US: u32 = 5_000;
 /// the wake-up), put on the emulator's virtual clock.
 const OVERSHOOT_NS: u64 = 60_000;
 
-fn band(b: &SharedBoard) -> Band<EmuSpi, EmuDrdy> {
-    let cfg = AdcConfig::default();
-    for (bar, [chip, ain]) in cfg.channel_map.iter().enumerate() {
-        b.borrow_mut().chips[usize::from(*chip)].input_mv[usize::from(*ain)] =
-            100.0 * (bar as f64 + 1.0);
-    }
-    let (setups, slots) = plan(&cfg).expect("plan");
-    Band::new(drivers(b, setups), slots)
-}
-
-fn expected() -> [i32; CHANNELS] {
-    std::array::from_fn(|bar| mv_to_code(100.0 * (bar as f64 + 1.0)))
-}
-
 fn spin_wait(b: &SharedBoard) -> SpinWait<EmuClock> {
     let mut clock = EmuClock { board: b.clone() };
     let g = SleepGranularity::measure(&mut clock);
@@ -43,12 +28,12 @@ fn spin_wait(b: &SharedBoard) -> SpinWait<EmuClock> {
 
 /// Board time per sweep over `n` sweeps through `wait`, checking every code.
 fn sweep_ns<W: DrdyWait<EmuDrdy>>(b: &SharedBoard, wait: &mut W, n: u64, timeout_us: u32) -> u64 {
-    let mut band = band(b);
+    let mut band = ramp_band(b);
     band.init(wait, timeout_us).expect("init");
     let start = b.borrow().now_ns;
     for k in 0..n {
         let codes = band.sweep(wait, timeout_us).expect("sweep");
-        assert_eq!(codes, expected(), "sweep {k}");
+        assert_eq!(codes, ramp_codes(), "sweep {k}");
     }
     for c in &b.borrow().chips {
         assert!(c.violations.is_empty(), "{:?}", c.violations);
@@ -145,7 +130,7 @@ fn a_timeout_lasts_what_it_says_on_the_clock_however_long_each_sleep_takes() {
 fn a_sweep_timeout_runs_on_the_clock_and_names_the_silent_chip() {
     let b = board(2, 1_920_000);
     b.borrow_mut().sleep_overshoot_ns = OVERSHOOT_NS;
-    let mut band = band(&b);
+    let mut band = ramp_band(&b);
     let mut wait = spin_wait(&b);
     band.init(&mut wait, TIMEOUT_US).expect("init");
     band.sweep(&mut wait, 1_000).expect("first sweep");

@@ -9,14 +9,14 @@
 //!
 //! The emulator has no spidev or GPIO system calls: the board adds those (BENCHMARKS.md).
 
+mod common;
+use common::*;
 use embedded_hal::digital::InputPin;
 use nix::time::{clock_gettime, ClockId};
-use qolo_config::{AdcConfig, CHANNELS};
+use qolo_config::AdcConfig;
 use qolo_sensors::ads1256_emu::{
-    board, board_real_time, drivers, EmuClock, EmuDelay, EmuDrdy, EmuSpi, RealDelays, SharedBoard,
+    board, board_real_time, EmuClock, EmuDelay, EmuDrdy, RealDelays, SharedBoard,
 };
-use qolo_sensors::mv_to_code;
-use qolo_sensors::sweep::{plan, Band};
 use qolo_sensors::wait::{any_low, DrdyWait, MonotonicClock, SleepGranularity, SpinWait};
 use std::time::Duration;
 
@@ -91,16 +91,6 @@ fn cpu_ns() -> u64 {
         .unwrap_or(0)
 }
 
-fn band(b: &SharedBoard) -> Band<EmuSpi, EmuDrdy> {
-    let cfg = AdcConfig::default();
-    for (bar, [chip, ain]) in cfg.channel_map.iter().enumerate() {
-        b.borrow_mut().chips[usize::from(*chip)].input_mv[usize::from(*ain)] =
-            100.0 * (bar as f64 + 1.0);
-    }
-    let (setups, slots) = plan(&cfg).expect("plan");
-    Band::new(drivers(b, setups), slots)
-}
-
 fn quantiles(mut v: Vec<u64>) -> (u64, u64, u64, u64) {
     v.sort_unstable();
     let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
@@ -117,9 +107,9 @@ fn paced<W: DrdyWait<EmuDrdy>>(label: &str, b: &SharedBoard, wait: W) {
         inner: wait,
         cpu_ns: 0,
     };
-    let mut band = band(b);
+    let mut band = ramp_band(b);
     band.init(wait, TIMEOUT_US).expect("init");
-    let want: [i32; CHANNELS] = std::array::from_fn(|i| mv_to_code(100.0 * (i as f64 + 1.0)));
+    let want = ramp_codes();
     let mut took = Vec::with_capacity(CYCLES);
     let mut tick = qolo_mesh::Tick::new(PERIOD_NS);
     let cpu0 = cpu_ns();
@@ -176,7 +166,7 @@ fn sleep_figures(ask_ns: u64) {
 
 /// A silent chip: how long the configured 10 ms sweep timeout really lasts.
 fn timeout<W: DrdyWait<EmuDrdy>>(label: &str, b: &SharedBoard, wait: &mut W) {
-    let mut band = band(b);
+    let mut band = ramp_band(b);
     band.init(wait, TIMEOUT_US).expect("init");
     band.sweep(wait, TIMEOUT_US).expect("sweep");
     b.borrow_mut().chips[1].silent = true;
@@ -211,7 +201,7 @@ fn sweep_timing() {
     // The chips' own time: virtual, DRDY seen the moment it falls.
     let v = board(2, cfg.spi_hz);
     {
-        let mut band = band(&v);
+        let mut band = ramp_band(&v);
         let mut w = EmuDelay { board: v.clone() };
         band.init(&mut w, TIMEOUT_US).expect("init");
         band.sweep(&mut w, TIMEOUT_US).expect("sweep");
