@@ -233,12 +233,6 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                 break;
             }
         }
-        // and what came while we were woken
-        inputs.take(
-            None,
-            switches_rx.latest().map(|rx| rx.msg),
-            wheels_rx.latest().map(|rx| rx.msg),
-        );
         // `now` after receiving: every sample in hand is then at most as new as `now`.
         let start = now_ns();
         let out = sup.step(&inputs, start);
