@@ -352,6 +352,8 @@ pub fn check_safety(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
                 switches,
                 intent,
                 wheels,
+                // the store is not recorded: the replayed supervisor starts from a fresh one
+                store: Default::default(),
             },
             now,
         );

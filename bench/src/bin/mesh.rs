@@ -175,7 +175,7 @@ impl Drop for Launched {
         stop(&mut self.0);
         qolo_mesh::remove_instance_leftovers(&self.1);
         let _ = std::fs::remove_file(qolo_mesh::lock_path(&self.1));
-        let _ = std::fs::remove_file(qolo_mesh::latch_file(&self.1));
+        let _ = qolo_mesh::remove_private(&self.1, true);
     }
 }
 

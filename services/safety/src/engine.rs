@@ -39,6 +39,8 @@ pub struct Seen<'a> {
     pub neutral: bool,
     /// Stamp of the newest intent with torso contact (`drive_pressure >= contact_pressure`).
     pub last_contact_ns: Option<u64>,
+    /// What the latch store says.
+    pub store: crate::StoreView,
 }
 
 impl Seen<'_> {
@@ -357,6 +359,7 @@ pub fn step(cfg: &SafetyConfig, state: &State, inputs: &Inputs, now_ns: u64) -> 
             // the sample's own time: absence is counted from the last touch itself
             .map(|i| i.header.stamp_ns)
             .or(p.last_contact_ns),
+        store: inputs.store,
     };
     let reset_rose = seen.sw(|w| w.reset) && !p.reset;
     let mut n = p;

@@ -26,6 +26,7 @@
 pub mod brake;
 pub mod engine;
 pub mod rules;
+pub mod store;
 
 use qolo_config::SafetyConfig;
 pub use qolo_msg::{fault, inhibit};
@@ -52,6 +53,21 @@ pub struct Inputs {
     pub intent: Option<Intent>,
     /// Wheel feedback.
     pub wheels: Option<WheelState>,
+    /// What the latch store says ([`store`]): the supervisor's own memory across restarts.
+    pub store: StoreView,
+}
+
+/// The latch store as the loop finds it (DESIGN.md section 6, "Nothing ever resumes by
+/// itself": a restart must not forget what was happening).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StoreView {
+    /// The store said the previous supervisor was engaged (armed or stopping) when it ended,
+    /// or could not be read: what was in flight is unknown. The loop keeps this until the
+    /// latch it causes is persisted.
+    pub predecessor_engaged: bool,
+    /// The last write of the store failed, or the store cannot be used: a latch would not
+    /// outlive a restart.
+    pub not_kept: bool,
 }
 
 impl Inputs {
@@ -126,6 +142,33 @@ pub struct Output {
 }
 
 impl Output {
+    /// This output with motion withheld: no speed, drives disabled, brakes engaged, and
+    /// [`fault::LATCH_NOT_KEPT`] reported. For the cycle in which the store could not record
+    /// that the supervisor engages: nothing may move on a state a restart would forget.
+    pub fn withheld(self) -> Output {
+        Output {
+            v_mps: 0.0,
+            omega_radps: 0.0,
+            mode: DriveMode::Disabled,
+            brake_release: false,
+            state: SafetyState::Inhibited,
+            inhibit: self.inhibit | inhibit::FAULT_LATCHED,
+            active_faults: self.active_faults | fault::LATCH_NOT_KEPT,
+            latched_faults: self.latched_faults | fault::LATCH_NOT_KEPT,
+            ..self
+        }
+    }
+
+    /// What the latch store must hold after this cycle.
+    pub fn record(&self) -> store::Record {
+        store::Record {
+            latched: self.latched_faults,
+            engaged: matches!(self.state, SafetyState::Armed | SafetyState::Stopping)
+                || self.brake_release
+                || self.mode != DriveMode::Disabled,
+        }
+    }
+
     /// The drive command for this cycle (seq, epoch, stamp and seal are the publisher's).
     pub fn drive_command(&self) -> qolo_msg::DriveCommand {
         qolo_msg::DriveCommand {

@@ -12,6 +12,7 @@ use qolo_msg::{
     node, DriveCommand, Header, Intent, NodeState, SafetyStatus, SimBrake, Switches, WheelState,
 };
 use qolo_safety::brake::ReleaseLine;
+use qolo_safety::store::{Keeper, Plan, Record};
 use qolo_safety::{fault_names, inhibit_names, Inputs, Supervisor};
 use std::fmt;
 use std::process::ExitCode;
@@ -178,31 +179,48 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     let mut wheels_rx = mesh.sealed_subscriber::<WheelState>(4, false, &key)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut sup = Supervisor::new(cfg.safety.clone());
-    // Latched faults outlive us: a previous run of this supervisor may have left some.
-    let latch_path = qolo_mesh::latch_file(instance);
-    if let Some(bits) = std::fs::read_to_string(&latch_path)
-        .ok()
-        .and_then(|t| t.trim().parse::<u32>().ok())
-    {
-        sup.restore_latched(bits);
-        let names: Vec<_> = fault_names(sup.latched_faults()).collect();
-        if !names.is_empty() {
-            tracing::warn!(
-                "restored latched faults [{}] from {}: press reset with neutral intent to clear",
-                names.join(", "),
-                latch_path.display()
-            );
-        }
-    }
-    let mut latch_saved = sup.latched_faults();
-    let mut latch_error_logged = false;
+    // Our memory across restarts: what a previous run of this supervisor latched, and whether
+    // it ended engaged (then whatever was in flight is unknown: a fault it never saw among it).
+    let store = LatchStore::new(instance);
     let mut inputs = Inputs::default();
+    let mut keeper = match store.read() {
+        Ok(None) => Keeper::new(None),
+        Ok(Some(rec)) => {
+            sup.restore_latched(rec.latched);
+            inputs.store.predecessor_engaged = rec.engaged;
+            let names: Vec<_> = fault_names(sup.latched_faults()).collect();
+            if !names.is_empty() || rec.engaged {
+                tracing::warn!(
+                    "latch store {}: latched [{}]{}: press reset with neutral intent to clear",
+                    store.describe(),
+                    names.join(", "),
+                    if rec.engaged {
+                        "; the supervisor before us ended engaged (supervisor_lost_engaged)"
+                    } else {
+                        ""
+                    }
+                );
+            }
+            Keeper::new(Some(rec))
+        }
+        Err(e) => {
+            // fail closed: unknown is the worst case, and it must become known before anything
+            tracing::error!(
+                "latch store: {e}: what the supervisor before us left is unknown; motion is \
+                 withheld until the store can be written and reset is pressed"
+            );
+            inputs.store.predecessor_engaged = true;
+            inputs.store.not_kept = true;
+            Keeper::new(None)
+        }
+    };
     let mut stats = LoopStats::default();
     let period = cfg.mesh.period_ns();
     let stale = (cfg.safety.stale_ms * 1e6) as u64;
     let mut pacer = Pacer::new(period, now_ns());
     let mut last_why = (u32::MAX, u32::MAX, u32::MAX);
     let mut failure: Option<LoopError> = None;
+    let mut last_at_rest = true;
     tracing::info!("safety running, brakes engaged");
     while mesh.running() {
         // Next cycle: on the next intent (but not within half a period of a fill-in: a late
@@ -235,7 +253,15 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         }
         // `now` after receiving: every sample in hand is then at most as new as `now`.
         let start = now_ns();
-        let out = sup.step(&inputs, start);
+        let mut out = sup.step(&inputs, start);
+        // Engaging is recorded before it is acted on: a restart must find it.
+        let plan = keeper.plan(out.record(), start);
+        if let Plan::Before(rec) = plan {
+            if !keep(&store, &mut keeper, rec, start) {
+                out = out.withheld();
+                keeper.withheld();
+            }
+        }
         let cmd = out.drive_command();
         let stamp = now_ns();
         // No error leaves the loop but through the safe exit below: each is kept, the loop
@@ -276,18 +302,14 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             failure = Some(LoopError::Status(e));
             break;
         }
-        if out.latched_faults != latch_saved {
-            match save_latched(&latch_path, out.latched_faults) {
-                Ok(()) => latch_saved = out.latched_faults,
-                Err(e) if !latch_error_logged => {
-                    tracing::error!(
-                        "cannot keep latched faults in {}: {e}",
-                        latch_path.display()
-                    );
-                    latch_error_logged = true;
-                }
-                Err(_) => {}
-            }
+        // Anything else after the output went out: a stop never waits for a file.
+        if let Plan::After(rec) = plan {
+            keep(&store, &mut keeper, rec, start);
+        }
+        inputs.store.not_kept = keeper.failing();
+        // The predecessor's end is kept as a latch now: its cause is gone, a reset may clear it.
+        if inputs.store.predecessor_engaged && keeper.holds_lost_engaged() {
+            inputs.store.predecessor_engaged = false;
         }
         let why_now = (out.inhibit, out.active_faults, out.latched_faults);
         if why_now != last_why {
@@ -321,6 +343,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         if start > pacer.last_ns() + 2 * period {
             stats.deadline_misses += 1;
         }
+        last_at_rest = out.v_mps == 0.0 && out.omega_radps == 0.0;
         pacer.started(start, waiting);
         stats.cycle(now_ns().saturating_sub(start));
         heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
@@ -332,6 +355,15 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     }
     let _ = brake.set(false, now_ns());
     let _ = drive.publish(DriveCommand::default(), now_ns());
+    // Asked to stop at rest: nothing was in flight, the next supervisor need not hold it. A
+    // stop cut short (moving) stays recorded as engaged.
+    if failure.is_none() && last_at_rest {
+        let rec = Record {
+            latched: sup.latched_faults(),
+            engaged: false,
+        };
+        keep(&store, &mut keeper, rec, now_ns());
+    }
     tracing::info!("safety stopped, brakes engaged");
     match failure {
         Some(e) => Err(e.into()),
@@ -339,21 +371,66 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     }
 }
 
-/// Writes the latched faults atomically (a crash mid-write must leave the old value).
-/// Readable and writable by the services' user and group only (0660).
-fn save_latched(path: &std::path::Path, bits: u32) -> std::io::Result<()> {
-    use std::io::Write;
-    use std::os::unix::fs::OpenOptionsExt;
-    let tmp = path.with_extension("tmp");
-    let _ = std::fs::remove_file(&tmp);
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .mode(0o660)
-        .open(&tmp)?;
-    f.write_all(format!("{bits}\n").as_bytes())?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, path)
+/// The latch store: a file in the instance's private folder (`qolo_mesh::instance`).
+struct LatchStore {
+    instance: String,
+    path: std::path::PathBuf,
+}
+
+impl LatchStore {
+    fn new(instance: &str) -> LatchStore {
+        LatchStore {
+            instance: instance.to_string(),
+            path: qolo_mesh::latch_file(instance),
+        }
+    }
+
+    fn describe(&self) -> String {
+        self.path.display().to_string()
+    }
+
+    /// `Ok(None)`: no store yet (a fresh device). An error: a store we cannot trust.
+    fn read(&self) -> Result<Option<Record>, String> {
+        qolo_mesh::ensure_instance_dir(&self.instance)?;
+        match qolo_mesh::read_private(&self.path) {
+            Ok(None) => Ok(None),
+            Ok(Some(text)) => Record::parse(&text)
+                .map(Some)
+                .map_err(|e| format!("{}: {e}", self.describe())),
+            Err(e) => Err(format!("{}: {e}", self.describe())),
+        }
+    }
+
+    fn write(&self, rec: Record) -> Result<(), String> {
+        // checked on every write: the folder may have been removed or replaced meanwhile
+        qolo_mesh::ensure_instance_dir(&self.instance)?;
+        qolo_mesh::write_atomic(&self.path, rec.to_text().as_bytes())
+            .map_err(|e| format!("{}: {e}", self.describe()))
+    }
+}
+
+/// Writes `rec`, tells the keeper, and says why once when the store stops working (and once
+/// when it works again). True if it was written.
+fn keep(store: &LatchStore, keeper: &mut Keeper, rec: Record, now: u64) -> bool {
+    let was_failing = keeper.failing();
+    match store.write(rec) {
+        Ok(()) => {
+            keeper.written(rec, true, now);
+            if was_failing {
+                tracing::warn!("latch store {} works again", store.describe());
+            }
+            true
+        }
+        Err(e) => {
+            if keeper.written(rec, false, now) {
+                tracing::error!(
+                    "cannot keep latched faults: {e}; motion is withheld (latch_not_kept) and \
+                     the store is tried again every second"
+                );
+            }
+            false
+        }
+    }
 }
 
 #[cfg(test)]
@@ -370,22 +447,5 @@ mod tests {
         );
         let e = super::LoopError::Status(qolo_mesh::MeshError("full".into()));
         assert_eq!(e.to_string(), "full");
-    }
-
-    #[test]
-    fn latched_faults_are_kept_for_the_group_only_and_replaced_whole() {
-        use std::os::unix::fs::PermissionsExt;
-        let dir = std::env::temp_dir().join(format!("qolo-latch-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("latched");
-        // a leftover temporary file of a crash mid-write does not stop the next save
-        std::fs::write(path.with_extension("tmp"), "garbage").unwrap();
-        super::save_latched(&path, 64).unwrap();
-        super::save_latched(&path, 65).unwrap();
-        assert_eq!(std::fs::read_to_string(&path).unwrap(), "65\n");
-        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
-        assert_eq!(mode & 0o007, 0, "{mode:o}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

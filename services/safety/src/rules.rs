@@ -15,7 +15,7 @@ use qolo_msg::{DriveState, Posture, INTENT_AMBIGUOUS, INTENT_INPUT_INVALID};
 use Action::{ControlledStop, Inhibit, QuickStop};
 use Bit::{F, I};
 use Clear::{ReportUntilArmed, ResetAtRest, ResetAtRestIfEngaged, WithCondition};
-use Trace::{CodeOnly, Design};
+use Trace::Design;
 use When::{AnyLatched, For, Now};
 
 /// What a row does while it holds. Ordered: the strongest holding row wins.
@@ -121,7 +121,7 @@ const fn r(
 
 /// Every rule of the supervisor, in bit order (inhibit word, then fault word).
 #[rustfmt::skip]
-pub const RULES: [Rule; 23] = [
+pub const RULES: [Rule; 25] = [
 // bit    name                     condition (s: this cycle, p: the last)                                   action          clear                 DESIGN.md section 6
 r(I(0),  "not_standing",          Now(|s, _| s.sw(|w| !w.standing)),                                        ControlledStop, WithCondition,        Design("standing switch on"),
     "the user drives standing only"),
@@ -129,7 +129,7 @@ r(I(1),  "sitting",               Now(|s, _| s.sw(|w| w.sitting)),              
     "seated, the exoskeleton is not locked for driving"),
 r(I(2),  "lever_unlocked",        Now(|s, _| s.sw(|w| !w.lever_locked)),                                    ControlledStop, WithCondition,        Design("lever locked"),
     "unlocked, the gas springs let the user sink"),
-r(I(3),  "emergency",             Now(|s, _| s.sw(|w| w.emergency)),                                        QuickStop,      WithCondition,        CodeOnly,
+r(I(3),  "emergency",             Now(|s, _| s.sw(|w| w.emergency)),                                        QuickStop,      WithCondition,        Design("The emergency input asks for a quick stop"),
     "the emergency input asks for the fastest stop a standing user bears (quick_stop_mps2 <= 1.5); the yaw slows in proportion so the path keeps its curve"),
 r(I(4),  "switches_stale",        Now(|s, _| s.switches.is_none()),                                         ControlledStop, WithCondition,        Design("torso or switch sample stale"),
     "posture unknown"),
@@ -174,6 +174,10 @@ r(F(9),  "torso_channel_invalid", Now(|s, _| s.int(|i| i.flags & INTENT_INPUT_IN
     "a channel the gesture needs is invalid; at rest with brakes engaged it only withholds"),
 r(F(10), "can_spoofed",           Now(|s, _| s.wh(|w| w.spoofing)),                                         ControlledStop, ResetAtRest,          Design("unknown or spoofed frames"),
     "someone sends with the motor's own ids"),
+r(F(11), "supervisor_lost_engaged", Now(|s, _| s.store.predecessor_engaged),                              ControlledStop, ResetAtRest,          Design("Nothing ever resumes by itself"),
+    "the supervisor before us ended while armed or stopping (or its store is unreadable): whatever was in flight then, a fault it never saw among it, is unknown; whichever process died first"),
+r(F(12), "latch_not_kept",        Now(|s, _| s.store.not_kept),                                             ControlledStop, ResetAtRest,          Design("Nothing ever resumes by itself"),
+    "a latch the store cannot keep would be forgotten by a restart: withhold motion until the store works again and reset is pressed"),
 ];
 
 fn finite(v: f64, w: f64) -> bool {

@@ -28,6 +28,8 @@ const FAULTS_AND_LATCH: &[&str] = &[
     "can_bus",
     "torso_channel_invalid",
     "can_spoofed",
+    "supervisor_lost_engaged",
+    "latch_not_kept",
     "fault_latched",
 ];
 
@@ -51,7 +53,7 @@ const ITEMS: &[(&str, By)] = &[
     ("A dead supervisor means engaged brakes", Elsewhere("brake.rs: the release line is a keep-alive into a monostable")),
     // - Losing a permission while moving ...
     ("Losing a permission while moving starts a controlled stop", Engine("Action::ControlledStop: Armed -> Stopping at a_stop_mps2, then Inhibited")),
-    ("Nothing ever resumes by itself", Rules(&["input_restarted", "await_neutral", "fault_latched"])),
+    ("Nothing ever resumes by itself", Rules(&["input_restarted", "await_neutral", "fault_latched", "supervisor_lost_engaged", "latch_not_kept"])),
     ("re-arming needs neutral intent held 0.5 s", Rules(&["await_neutral"])),
     ("a latched fault needs the reset input as well", Rules(&["fault_latched"])),
     // - Contradictions are faults ...
@@ -61,6 +63,7 @@ const ITEMS: &[(&str, By)] = &[
     ("motion commanded but wheels not turning", Rules(&["wheel_divergence"])),
     ("a wheel drive in fault", Rules(&["drive_fault"])),
     ("ambiguous gestures (forward and backward at once) give zero intent", Rules(&["intent_ambiguous"])),
+    ("The emergency input asks for a quick stop", Rules(&["emergency"])),
     ("The motor process does not trust anyone", Elsewhere("services/motor: command watchdog and the drives' heartbeat consumer")),
     ("All timing uses the monotonic clock", Engine("now is passed in (main.rs reads CLOCK_MONOTONIC)")),
     ("Only the supervisor commands motion", Elsewhere("qolo-auth seals; qolo-mesh creates the services once")),
@@ -96,7 +99,7 @@ const ITEMS: &[(&str, By)] = &[
     ("a drive reporting a fault", Rules(&["drive_fault"])),
     ("commanded and measured wheel speed diverging", Rules(&["wheel_divergence"])),
     ("a drive rebooting mid-drive", Rules(&["drive_fault", "wheel_feedback_stale"])),
-    ("`kill -9` and `kill -STOP` of every process", Rules(&["input_restarted", "switches_stale", "intent_stale", "wheel_feedback_stale"])),
+    ("`kill -9` and `kill -STOP` of every process", Rules(&["input_restarted", "switches_stale", "intent_stale", "wheel_feedback_stale", "supervisor_lost_engaged"])),
     ("start-order permutations", Rules(&["switches_stale", "intent_stale", "wheels_stale", "await_neutral"])),
     ("a second publisher on the drive command", Elsewhere("qolo-auth: the motor acts on sealed commands only")),
     ("message floods", Elsewhere("qolo-mesh: small buffers, the newest sample wins")),
@@ -107,7 +110,7 @@ const ITEMS: &[(&str, By)] = &[
 ];
 
 /// The rows DESIGN.md section 6 does not state yet (each gives its reason in `why`).
-const CODE_ONLY: &[&str] = &["emergency"];
+const CODE_ONLY: &[&str] = &[];
 
 fn row(name: &str) -> Option<&'static Rule> {
     RULES.iter().find(|r| r.name == name)
@@ -280,10 +283,12 @@ fn the_table_is_the_wire_format_of_qolo_msg_bits() {
         (fault::CAN_BUS, "can_bus"),
         (fault::TORSO_CHANNEL_INVALID, "torso_channel_invalid"),
         (fault::CAN_SPOOFED, "can_spoofed"),
+        (fault::SUPERVISOR_LOST_ENGAGED, "supervisor_lost_engaged"),
+        (fault::LATCH_NOT_KEPT, "latch_not_kept"),
     ] {
         assert_eq!(by_name(n), bit, "{n}");
     }
-    assert_eq!(mask(true, None), (1 << 11) - 1);
+    assert_eq!(mask(true, None), (1 << 13) - 1);
     assert_eq!(mask(false, None), (1 << 12) - 1);
     assert_eq!(Bit::F(32).mask(), 0, "a position past the word is no bit");
 }
@@ -401,6 +406,8 @@ mod conditions {
             }
             "torso_channel_invalid" => int.is_some_and(|i| i.flags & 2 != 0),
             "can_spoofed" => wh.is_some_and(|w| w.spoofing),
+            "supervisor_lost_engaged" => s.store.predecessor_engaged,
+            "latch_not_kept" => s.store.not_kept,
             _ => return None,
         })
     }
@@ -439,6 +446,7 @@ mod conditions {
         Option<Intent>,
         Option<WheelState>,
         (bool, bool, Posture, bool, Option<u64>, u64),
+        (bool, bool),
     );
 
     fn cycle() -> impl Strategy<Value = Cycle> {
@@ -477,7 +485,13 @@ mod conditions {
             prop::option::of(0u64..20_000_000_000),
             0u64..20_000_000_000,
         );
-        (switches, intent, wheels, rest)
+        (
+            switches,
+            intent,
+            wheels,
+            rest,
+            (any::<bool>(), any::<bool>()),
+        )
     }
 
     fn previous() -> impl Strategy<Value = Previous> {
@@ -512,49 +526,53 @@ mod conditions {
             ..Config::default()
         });
         let all = (cycle(), previous(), prop_oneof![Just(0.0), Just(50.0)]);
-        let result =
-            runner.run(&all, |(cycle, p, pressure)| {
-                let (
-                    switches,
-                    intent,
-                    wheels,
-                    (restarted, were_fresh, posture, neutral, contact, now),
-                ) = cycle;
-                let cfg = SafetyConfig {
-                    contact_pressure: pressure,
-                    ..SafetyConfig::default()
+        let result = runner.run(&all, |(cycle, p, pressure)| {
+            let (
+                switches,
+                intent,
+                wheels,
+                (restarted, were_fresh, posture, neutral, contact, now),
+                (predecessor_engaged, not_kept),
+            ) = cycle;
+            let cfg = SafetyConfig {
+                contact_pressure: pressure,
+                ..SafetyConfig::default()
+            };
+            let s = Seen {
+                cfg: &cfg,
+                now_ns: now,
+                switches,
+                intent,
+                wheels,
+                wheels_were_fresh: were_fresh,
+                restarted,
+                posture,
+                neutral,
+                last_contact_ns: contact,
+                store: crate::StoreView {
+                    predecessor_engaged,
+                    not_kept,
+                },
+            };
+            for r in &RULES {
+                let cond = match r.when {
+                    When::Now(c) | When::For(c, _) => c,
+                    When::AnyLatched => {
+                        prop_assert_eq!(expected(r.name, &s, &p), None);
+                        continue;
+                    }
                 };
-                let s = Seen {
-                    cfg: &cfg,
-                    now_ns: now,
-                    switches,
-                    intent,
-                    wheels,
-                    wheels_were_fresh: were_fresh,
-                    restarted,
-                    posture,
-                    neutral,
-                    last_contact_ns: contact,
-                };
-                for r in &RULES {
-                    let cond = match r.when {
-                        When::Now(c) | When::For(c, _) => c,
-                        When::AnyLatched => {
-                            prop_assert_eq!(expected(r.name, &s, &p), None);
-                            continue;
-                        }
-                    };
-                    prop_assert_eq!(
-                        Some(cond(&s, &p)),
-                        expected(r.name, &s, &p),
-                        "{}: {:?} {:?}",
-                        r.name,
-                        s,
-                        p
-                    );
-                }
-                Ok(())
-            });
+                prop_assert_eq!(
+                    Some(cond(&s, &p)),
+                    expected(r.name, &s, &p),
+                    "{}: {:?} {:?}",
+                    r.name,
+                    s,
+                    p
+                );
+            }
+            Ok(())
+        });
         if let Err(e) = result {
             panic!("{e}");
         }

@@ -32,6 +32,8 @@ struct World {
     spoofing: bool,
     /// Measured wheel speed: follows the command (true) or stays at zero.
     wheels_follow: bool,
+    /// What the latch store says.
+    store: StoreView,
 }
 
 impl World {
@@ -51,6 +53,7 @@ impl World {
             bus_state: 0,
             spoofing: false,
             wheels_follow: true,
+            store: StoreView::default(),
         }
     }
     fn seated() -> World {
@@ -141,6 +144,7 @@ impl Feed {
             switches: Some(switches),
             intent: Some(intent),
             wheels: Some(wheels),
+            store: w.store,
         }
     }
 
@@ -738,6 +742,161 @@ fn restored_latched_faults_hold_until_reset() {
     assert_eq!((out.state, out.latched_faults), (SafetyState::Arming, 0));
 }
 
+/// What the loop does with the store between cycles, as main.rs does it (the file stands in
+/// as `store_works`): write what the keeper plans, withhold an engaging output it could not
+/// record, and drop the predecessor's flag once its latch is kept.
+fn step_with_store(
+    s: &mut Supervisor,
+    f: &mut Feed,
+    w: &mut World,
+    k: &mut store::Keeper,
+    store_works: bool,
+    t: u64,
+) -> Output {
+    let mut out = f.step(s, w, t);
+    let plan = k.plan(out.record(), t);
+    match plan {
+        store::Plan::Before(r) => {
+            k.written(r, store_works, t);
+            if !store_works {
+                out = out.withheld();
+                k.withheld();
+                f.last = Some(out);
+            }
+        }
+        store::Plan::After(r) => {
+            k.written(r, store_works, t);
+        }
+        store::Plan::Nothing => {}
+    }
+    w.store.not_kept = k.failing();
+    if w.store.predecessor_engaged && k.holds_lost_engaged() {
+        w.store.predecessor_engaged = false;
+    }
+    out
+}
+
+#[test]
+fn a_predecessor_that_ended_engaged_is_held_until_reset_whatever_else_holds() {
+    // the store said: engaged, nothing latched (the motor died with it: no fault was seen)
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let mut w = World::standing(0.0);
+    w.store.predecessor_engaged = true;
+    let mut k = store::Keeper::new(Some(store::Record {
+        latched: 0,
+        engaged: true,
+    }));
+    let mut t = T0;
+    // neutral for far longer than the hold, then a lean: nothing moves, brakes engaged
+    for n in 0..800 {
+        if n == 400 {
+            w.v = 0.4;
+        }
+        let out = step_with_store(&mut s, &mut f, &mut w, &mut k, true, t);
+        assert_eq!(
+            (out.v_mps, out.brake_release, out.mode),
+            (0.0, false, DriveMode::Disabled),
+            "cycle {n}"
+        );
+        assert_ne!(out.latched_faults & fault::SUPERVISOR_LOST_ENGAGED, 0);
+        t += PERIOD;
+    }
+    assert!(
+        !w.store.predecessor_engaged,
+        "kept as a latch, so the loop dropped the flag"
+    );
+    // reset with neutral intent clears it; then the usual hold re-arms
+    w.v = 0.0;
+    w.reset = true;
+    let out = step_with_store(&mut s, &mut f, &mut w, &mut k, true, t);
+    assert_eq!(out.latched_faults, 0, "{:?}", names(&out));
+    w.reset = false;
+    let (out, _) = run(&mut s, &mut f, &w, t + PERIOD, 220);
+    assert_eq!(out.state, SafetyState::Armed);
+}
+
+#[test]
+fn a_latch_the_store_cannot_keep_withholds_motion_until_it_works_and_reset() {
+    let mut s = Supervisor::new(cfg());
+    let mut f = Feed::new();
+    let mut w = World::standing(0.0);
+    let mut k = store::Keeper::new(None);
+    let mut t = T0;
+    // the store fails: the arming cycle is withheld, and nothing ever arms
+    for n in 0..400 {
+        let out = step_with_store(&mut s, &mut f, &mut w, &mut k, false, t);
+        assert!(!out.brake_release && out.v_mps == 0.0, "cycle {n}: {out:?}");
+        t += PERIOD;
+    }
+    let out = step_with_store(&mut s, &mut f, &mut w, &mut k, false, t);
+    assert_ne!(
+        out.latched_faults & fault::LATCH_NOT_KEPT,
+        0,
+        "{:?}",
+        names(&out)
+    );
+    // reset while it still fails clears nothing
+    w.reset = true;
+    let out = step_with_store(&mut s, &mut f, &mut w, &mut k, false, t + PERIOD);
+    assert_ne!(out.latched_faults & fault::LATCH_NOT_KEPT, 0);
+    w.reset = false;
+    // the store works again (after the retry time): still latched until reset
+    t += 2 * PERIOD + store::RETRY_NS;
+    for _ in 0..10 {
+        let out = step_with_store(&mut s, &mut f, &mut w, &mut k, true, t);
+        assert_ne!(out.latched_faults & fault::LATCH_NOT_KEPT, 0);
+        assert!(!out.brake_release);
+        t += PERIOD;
+    }
+    assert!(!w.store.not_kept);
+    w.reset = true;
+    let out = step_with_store(&mut s, &mut f, &mut w, &mut k, true, t);
+    assert_eq!(out.latched_faults, 0, "{:?}", names(&out));
+    w.reset = false;
+    let mut out = out;
+    for _ in 0..220 {
+        t += PERIOD;
+        out = step_with_store(&mut s, &mut f, &mut w, &mut k, true, t);
+    }
+    assert_eq!(out.state, SafetyState::Armed);
+}
+
+#[test]
+fn a_store_failing_mid_drive_stops_under_control_never_abruptly() {
+    let (mut s, mut f, t) = driving();
+    let mut w = World::standing(0.4);
+    let mut k = store::Keeper::new(Some(store::Record {
+        latched: 0,
+        engaged: true,
+    }));
+    // the engagement was recorded when it began
+    let _ = k.plan(
+        store::Record {
+            latched: 0,
+            engaged: true,
+        },
+        t,
+    );
+    // a drive fault latches while the store fails: the stop runs at a_stop, not cut to zero
+    w.drive_fault = true;
+    let mut t = t;
+    let mut prev = 0.4;
+    let mut stopped = false;
+    for _ in 0..400 {
+        let out = step_with_store(&mut s, &mut f, &mut w, &mut k, false, t);
+        let dv = prev - out.v_mps;
+        assert!(
+            dv <= cfg().a_stop_mps2 * 0.0025 + 1e-9,
+            "a step of {dv} m/s"
+        );
+        prev = out.v_mps;
+        stopped |= out.v_mps == 0.0;
+        t += PERIOD;
+    }
+    assert!(stopped && k.failing());
+}
+
 #[test]
 fn the_lever_unlocked_while_turning_on_the_spot_is_a_fault_but_not_in_the_neutral_band() {
     let c = cfg();
@@ -877,7 +1036,7 @@ fn limits_are_strict_at_their_edges() {
 #[test]
 fn status_names_every_bit() {
     assert_eq!(inhibit::NAMES.len(), 12);
-    assert_eq!(fault::NAMES.len(), 11);
+    assert_eq!(fault::NAMES.len(), 13);
     let all: Vec<_> = fault_names(u32::MAX).collect();
     assert_eq!(all.len(), fault::NAMES.len());
     assert!(all.contains(&"wheel_divergence"));
@@ -1369,6 +1528,7 @@ fn segment() -> impl Strategy<Value = Segment> {
                 bus_state: bus,
                 spoofing: false,
                 wheels_follow: follow,
+                store: StoreView::default(),
             },
         );
     let stale = prop_oneof![40 => Just(0.0), 1 => Just(0.3), 1 => Just(1.0)];

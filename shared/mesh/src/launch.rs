@@ -11,11 +11,6 @@ pub fn lock_path(instance: &str) -> PathBuf {
     PathBuf::from(format!("/dev/shm/qolo_{instance}.lock"))
 }
 
-/// Where the launcher hands the command key to the processes that seal or check commands.
-pub fn credentials_dir(instance: &str) -> PathBuf {
-    PathBuf::from(format!("/dev/shm/qolo_{instance}.credentials"))
-}
-
 /// Held for as long as a launcher owns its instance. The kernel releases it when the holder
 /// dies, however it dies, so a crash never leaves an instance locked.
 pub struct InstanceLock {

@@ -15,6 +15,7 @@ pub mod clock;
 pub mod config;
 pub mod credentials;
 pub mod freshness;
+pub mod instance;
 pub mod launch;
 pub mod mesh;
 pub mod notify;
@@ -28,12 +29,16 @@ pub use credentials::{
     generate_command_key, load_command_key, write_credentials, CredentialsGuard, LoadKeyError,
 };
 pub use freshness::{Freshness, Received};
+pub use instance::{
+    check_private, credentials_dir, ensure_instance_dir, instance_dir, latch_file, read_private,
+    remove_credentials, remove_private, write_atomic,
+};
 pub use launch::{
-    claim_instance, credentials_dir, die_with_parent, launcher_of, lock_path,
-    spawn_unsized_segment_sweeper, InstanceLock, UnsizedSweeper,
+    claim_instance, die_with_parent, launcher_of, lock_path, spawn_unsized_segment_sweeper,
+    InstanceLock, UnsizedSweeper,
 };
 pub use mesh::{
-    cleanup_dead_nodes, dead_nodes, free_mb, instance_config, latch_file, live_nodes,
+    cleanup_dead_nodes, dead_nodes, free_mb, instance_config, live_nodes,
     remove_instance_leftovers, restrict_instance_files, validate_instance, Mesh, MeshError, Pub,
     ServiceOwner, Sub, SLOTS_KEPT_FOR_CONTROL,
 };

@@ -127,12 +127,6 @@ pub fn live_nodes(config: &Config) -> Vec<(u32, String)> {
     out
 }
 
-/// Where the supervisor keeps its latched faults while the machine runs: a tmpfs file that
-/// outlives a crashed or restarted supervisor and every launcher, but not a reboot.
-pub fn latch_file(instance: &str) -> std::path::PathBuf {
-    std::path::PathBuf::from(format!("/dev/shm/qolo_{instance}_latched_faults"))
-}
-
 /// Every file iceoryx2 keeps for an instance: in /dev/shm and under its root folder.
 fn instance_files(instance: &str) -> Vec<std::path::PathBuf> {
     let prefix = format!("iox2_{instance}_");
@@ -448,6 +442,41 @@ impl Mesh {
         })
     }
 
+    /// A port that could not be opened, with who holds the service's slots of that kind (pid
+    /// and node name from iceoryx2's node list): a full table names its holders, whatever the
+    /// port, so an operator knows what to stop.
+    fn full_table(
+        &self,
+        e: MeshError,
+        port: &str,
+        max: usize,
+        holders: &[iceoryx2::identifiers::UniqueNodeId],
+    ) -> MeshError {
+        if holders.len() < max {
+            return e;
+        }
+        let live = live_nodes(&self.config);
+        let names: Vec<String> = holders
+            .iter()
+            .map(|id| {
+                let pid = id
+                    .pid::<ipc::Service>()
+                    .map(|p| p.value() as u32)
+                    .unwrap_or(0);
+                let name = live
+                    .iter()
+                    .find(|(p, _)| *p == pid)
+                    .map(|(_, n)| n.as_str())
+                    .unwrap_or("not alive");
+                format!("pid {pid} ({name})")
+            })
+            .collect();
+        MeshError(format!(
+            "{e}; the service admits {max} {port}(s), held by {}: stop them",
+            names.join(", ")
+        ))
+    }
+
     /// A publisher of `T` that notifies the topic's listeners on every sample. Fails with a
     /// clear message naming who holds the slots if the service already has its maximum of
     /// publishers (a dead holder's slot is reclaimed and retried first).
@@ -466,27 +495,7 @@ impl Mesh {
                 holders.push(p.node_id);
                 CallbackProgression::Continue
             });
-            let live = live_nodes(&self.config);
-            let names: Vec<String> = holders
-                .iter()
-                .map(|id| {
-                    let pid = id
-                        .pid::<ipc::Service>()
-                        .map(|p| p.value() as u32)
-                        .unwrap_or(0);
-                    let name = live
-                        .iter()
-                        .find(|(p, _)| *p == pid)
-                        .map(|(_, n)| n.as_str())
-                        .unwrap_or("not alive");
-                    format!("pid {pid} ({name})")
-                })
-                .collect();
-            MeshError(format!(
-                "{e}; the service admits {} publisher(s), held by {}: stop them",
-                T::QOS.max_publishers,
-                names.join(", ")
-            ))
+            self.full_table(e, "publisher", T::QOS.max_publishers, &holders)
         })?;
         let event = self.event::<T>()?;
         let notifier = self.open_port(&format!("a notifier on {}", T::SERVICE), || {
@@ -569,13 +578,22 @@ impl Mesh {
     /// so [`Sub::wait`] sleeps until the producer publishes.
     pub fn subscriber<T: Topic>(&self, buffer: usize, wake: bool) -> Result<Sub<T>, MeshError> {
         let service = self.pubsub::<T>()?;
-        let subscriber = self.open_port(&format!("a subscriber to {}", T::SERVICE), || {
-            service
-                .subscriber_builder()
-                .buffer_size(buffer.clamp(1, T::QOS.subscriber_max_buffer))
-                .create()
-                .map_err(|e| OpenFailure::Transient(format!("{e:?}")))
-        })?;
+        let subscriber = self
+            .open_port(&format!("a subscriber to {}", T::SERVICE), || {
+                service
+                    .subscriber_builder()
+                    .buffer_size(buffer.clamp(1, T::QOS.subscriber_max_buffer))
+                    .create()
+                    .map_err(|e| OpenFailure::Transient(format!("{e:?}")))
+            })
+            .map_err(|e| {
+                let mut holders = Vec::new();
+                service.dynamic_config().list_subscribers(|s| {
+                    holders.push(s.node_id);
+                    CallbackProgression::Continue
+                });
+                self.full_table(e, "subscriber", T::QOS.max_subscribers, &holders)
+            })?;
         let listener = if wake {
             let event = self.event::<T>()?;
             Some(
@@ -584,6 +602,14 @@ impl Mesh {
                         .listener_builder()
                         .create()
                         .map_err(|e| OpenFailure::Transient(format!("{e:?}")))
+                })
+                .map_err(|e| {
+                    let mut holders = Vec::new();
+                    event.dynamic_config().list_listeners(|l| {
+                        holders.push(l.node_id);
+                        CallbackProgression::Continue
+                    });
+                    self.full_table(e, "listener", T::QOS.max_subscribers, &holders)
                 })?,
             )
         } else {

@@ -69,8 +69,14 @@ pub mod fault {
     pub const TORSO_CHANNEL_INVALID: u32 = 1 << 9;
     /// A frame on the wheel bus carried one of the motor's own transmit ids.
     pub const CAN_SPOOFED: u32 = 1 << 10;
+    /// The supervisor found that its predecessor died engaged (armed or stopping): whatever
+    /// was in flight then is unknown, so it is held as a fault until reset.
+    pub const SUPERVISOR_LOST_ENGAGED: u32 = 1 << 11;
+    /// The supervisor cannot keep its latches (the store in the instance's folder cannot be
+    /// read or written): a restart would forget them, so nothing moves.
+    pub const LATCH_NOT_KEPT: u32 = 1 << 12;
     /// Names of the bits, in bit order.
-    pub const NAMES: [&str; 11] = [
+    pub const NAMES: [&str; 13] = [
         "both_end_switches",
         "transition_too_long",
         "standing_lost_locked",
@@ -82,6 +88,8 @@ pub mod fault {
         "can_bus",
         "torso_channel_invalid",
         "can_spoofed",
+        "supervisor_lost_engaged",
+        "latch_not_kept",
     ];
 }
 
