@@ -22,6 +22,7 @@ mod bench;
 mod calibrate;
 mod health;
 mod health_view;
+mod latches;
 mod owner;
 mod plot;
 mod record;
@@ -157,17 +158,29 @@ fn clean(instance: &str, latched_faults: bool) -> ExitCode {
         let who: Vec<String> = live.iter().map(|(p, n)| format!("pid {p} ({n})")).collect();
         say!("qolo clean: still alive, left alone: {}", who.join(", "));
     }
-    if latched_faults {
-        match std::fs::remove_file(qolo_mesh::latch_file(instance)) {
-            Ok(()) => say!("qolo clean: latched faults forgotten"),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                say!("qolo clean: no latched faults were kept")
-            }
-            Err(e) => {
-                eprintln!("qolo clean: latched faults: {e}");
-                return ExitCode::FAILURE;
-            }
-        }
+    if !live.is_empty() {
+        // the living keep their key and their store
+        return ExitCode::SUCCESS;
+    }
+    let kept = latches::kept(instance);
+    let removed = qolo_mesh::remove_private(instance, latched_faults);
+    if removed > 0 {
+        say!("qolo clean: instance {instance:?}: {removed} private file(s) removed (the key among them, if one was left)");
+    }
+    match (kept, latched_faults) {
+        (Some(k), true) => say!("qolo clean: forgotten: {}", k.describe()),
+        (None, true) => say!("qolo clean: no latched faults were kept"),
+        (Some(k), false) => say!(
+            "qolo clean: kept: {} in {} (the supervisor holds them until reset; \
+             --latched-faults forgets them)",
+            k.describe(),
+            qolo_mesh::latch_file(instance).display()
+        ),
+        (None, false) => latches::forget_if_empty(instance),
+    }
+    if latches::kept(instance).is_none() {
+        // nothing of the instance is left: the lock goes too (we hold it while it goes)
+        let _ = std::fs::remove_file(qolo_mesh::lock_path(instance));
     }
     ExitCode::SUCCESS
 }

@@ -154,27 +154,41 @@ pub fn run(args: UpArgs) -> ExitCode {
             who.join(", ")
         ));
     }
-    // Nothing of the instance is alive: start from nothing half-made. The latch file stays.
+    // Nothing of the instance is alive: start from nothing half-made. The latch store stays,
+    // unless a scenario starts a fresh device.
     qolo_mesh::cleanup_dead_nodes(&iox);
     qolo_mesh::remove_instance_leftovers(&instance);
+    let fresh = scenario.as_ref().is_some_and(|(s, _)| !s.keep_latches);
+    let kept = crate::latches::kept(&instance);
+    qolo_mesh::remove_private(&instance, fresh);
+    if let Err(e) = qolo_mesh::ensure_instance_dir(&instance) {
+        return fail(e);
+    }
     // A child killed while creating a segment would leave its next opener waiting for ever.
     if let Err(e) = qolo_mesh::spawn_unsized_segment_sweeper(&instance) {
         return fail(format!("cannot start the shared-memory sweeper: {e}"));
     }
-    let latch = qolo_mesh::latch_file(&instance);
-    if let Some(bits) = std::fs::read_to_string(&latch)
-        .ok()
-        .and_then(|t| t.trim().parse::<u32>().ok())
-        .filter(|b| *b != 0)
-    {
-        let names: Vec<&str> = qolo_safety::fault_names(bits).collect();
-        say!(
-            "qolo up: latched faults [{}] kept from an earlier run ({}): the supervisor holds them \
-             until the reset input is pressed with neutral intent (or the machine restarts)",
-            names.join(", "),
-            latch.display()
-        );
-    }
+    let inherited = match (&kept, fresh) {
+        (Some(k), true) => {
+            say!(
+                "qolo up: a scenario starts as a fresh device: {} of an earlier run forgotten \
+                 (keep_latches = true in the scenario keeps them)",
+                k.describe()
+            );
+            None
+        }
+        (Some(k), false) => {
+            say!(
+                "qolo up: {} kept from an earlier run ({}): the supervisor holds them until the \
+                 reset input is pressed with neutral intent; `qolo clean --instance {instance} \
+                 --latched-faults` forgets them",
+                k.describe(),
+                qolo_mesh::latch_file(&instance).display()
+            );
+            Some(k.clone())
+        }
+        (None, _) => None,
+    };
     let run_dir = args.log_dir.join(&instance);
     if let Err(e) = std::fs::create_dir_all(&run_dir) {
         return fail(format!("log dir {}: {e}", run_dir.display()));
@@ -362,6 +376,8 @@ pub fn run(args: UpArgs) -> ExitCode {
     let mut next_status = Instant::now() + status_every;
     let mut storms: Vec<Storm> = Vec::new();
     let mut resume: Vec<(Instant, Pid, &'static str)> = Vec::new();
+    // folders planted by plant_at_latch_store faults with for_s: when to remove each
+    let mut unplant: Vec<(Instant, PathBuf)> = Vec::new();
     let mut flood: Option<Flood> = None;
     let mut ready_at: Option<Instant> = None;
     let mut ready_timed_out = false;
@@ -442,42 +458,83 @@ pub fn run(args: UpArgs) -> ExitCode {
             let refused = None;
             match f.action {
                 FaultAction::Kill | FaultAction::Stop | FaultAction::Cont => {
-                    let name = f.process.as_deref().unwrap_or("");
-                    let Some(p) = procs.iter_mut().find(|p| p.name == name) else {
-                        continue;
-                    };
-                    let Some(child) = p.child.as_ref() else {
-                        continue;
-                    };
-                    let pid = Pid::from_raw(child.id() as i32);
                     let sig = match f.action {
                         FaultAction::Kill => Signal::SIGKILL,
                         FaultAction::Stop => Signal::SIGSTOP,
                         _ => Signal::SIGCONT,
                     };
-                    if let Err(e) = kill(pid, sig) {
-                        eprintln!("\nqolo up: fault {i}: {sig} to {}: {e}", p.name);
+                    // Both targets found first, then signalled back to back: a double fault
+                    // lands in the same instant, before either's death is noticed.
+                    let names = [f.process.as_deref(), f.with_process.as_deref()];
+                    let targets: Vec<(usize, u32)> = names
+                        .iter()
+                        .flatten()
+                        .filter_map(|n| {
+                            let k = procs.iter().position(|p| p.name == *n)?;
+                            procs.get(k)?.child.as_ref().map(|c| (k, c.id()))
+                        })
+                        .collect();
+                    if targets.len() < names.iter().flatten().count() {
+                        continue; // one is dead, waiting for its restart: try again later
                     }
-                    p.stopped = f.action == FaultAction::Stop;
-                    if let Some(d) = f.for_s.filter(|_| sig == Signal::SIGSTOP) {
-                        resume.push((Instant::now() + Duration::from_secs_f64(d), pid, p.name));
+                    for (_, pid) in &targets {
+                        if let Err(e) = kill(Pid::from_raw(*pid as i32), sig) {
+                            eprintln!("\nqolo up: fault {i}: {sig} to pid {pid}: {e}");
+                        }
                     }
-                    if let Some(n) = f.repeat.filter(|n| *n > 1 && sig == Signal::SIGKILL) {
-                        let [lo, hi] = f.delays_ms.unwrap_or([2.0, 300.0]);
-                        storms.push(Storm {
-                            fault: i,
-                            process: p.name,
-                            kills: 1,
-                            repeat: n,
-                            lo_ms: lo,
-                            hi_ms: hi,
-                            killed: Some(child.id()),
-                        });
+                    for (k, pid) in targets {
+                        let Some(p) = procs.get_mut(k) else { continue };
+                        p.stopped = f.action == FaultAction::Stop;
+                        if let Some(d) = f.for_s.filter(|_| sig == Signal::SIGSTOP) {
+                            resume.push((
+                                Instant::now() + Duration::from_secs_f64(d),
+                                Pid::from_raw(pid as i32),
+                                p.name,
+                            ));
+                        }
+                        if let Some(n) = f.repeat.filter(|n| *n > 1 && sig == Signal::SIGKILL) {
+                            let [lo, hi] = f.delays_ms.unwrap_or([2.0, 300.0]);
+                            storms.push(Storm {
+                                fault: i,
+                                process: p.name,
+                                kills: 1,
+                                repeat: n,
+                                lo_ms: lo,
+                                hi_ms: hi,
+                                killed: Some(pid),
+                            });
+                        }
                     }
                     say!(
                         "\nqolo up: fault {i}: {sig} to {} at t = {t_s:.2} s (base at {speed:.2} m/s)",
-                        p.name
+                        names.iter().flatten().copied().collect::<Vec<_>>().join(" and ")
                     );
+                }
+                FaultAction::PlantAtLatchStore => {
+                    let store = qolo_mesh::latch_file(&instance);
+                    let at = if f.store_path.as_deref() == Some("store") {
+                        store.clone()
+                    } else {
+                        store.with_extension("tmp")
+                    };
+                    match plant_folder(&at) {
+                        Ok(()) => {
+                            if let Some(d) = f.for_s {
+                                unplant.push((
+                                    Instant::now() + Duration::from_secs_f64(d),
+                                    at.clone(),
+                                ));
+                            }
+                            say!(
+                                "\nqolo up: fault {i}: a folder planted at {} at t = {t_s:.2} s",
+                                at.display()
+                            );
+                        }
+                        Err(e) => {
+                            eprintln!("\nqolo up: fault {i}: planting at {}: {e}", at.display());
+                            continue;
+                        }
+                    }
                 }
                 FaultAction::RogueDrivePublisher => match Rogue::new(&mesh, i, f.for_s, true) {
                     Ok(r) => {
@@ -586,6 +643,16 @@ pub fn run(args: UpArgs) -> ExitCode {
             }
         }
         resume.retain(|(when, _, _)| now_i < *when);
+        for (_, at) in unplant.iter().filter(|(when, _)| now_i >= *when) {
+            match std::fs::remove_dir_all(at) {
+                Ok(()) => say!("\nqolo up: the folder planted at {} removed", at.display()),
+                Err(e) => eprintln!(
+                    "\nqolo up: removing the folder planted at {}: {e}",
+                    at.display()
+                ),
+            }
+        }
+        unplant.retain(|(when, _)| now_i < *when);
         if let Some(fl) = flood.as_mut() {
             if !fl.pump() {
                 flood = None;
@@ -666,6 +733,10 @@ pub fn run(args: UpArgs) -> ExitCode {
     watch.at("removing what the processes held");
     let leftover = cleanup(&instance);
     qolo_mesh::remove_instance_leftovers(&instance);
+    // the key, and a latch store that holds nothing: a clean end leaves only what matters
+    qolo_mesh::remove_credentials(&instance);
+    crate::latches::forget_if_empty(&instance);
+    let _ = std::fs::remove_file(qolo_mesh::lock_path(&instance));
     watch.disarm();
     say!(
         "qolo up: {outcome}; all processes stopped{}",
@@ -686,6 +757,8 @@ pub fn run(args: UpArgs) -> ExitCode {
             restarts: &restarts,
             mesh_ready: scenario.is_none() || !ready_timed_out,
             outcome,
+            inherited: inherited.as_ref(),
+            instance: &instance,
         },
     );
     verdict::print(&summary);
@@ -704,6 +777,19 @@ pub fn run(args: UpArgs) -> ExitCode {
     } else {
         ExitCode::FAILURE
     }
+}
+
+/// Plants a folder with a file in it at `at` (an attack on a path the supervisor writes): a
+/// file already there is replaced by it, so the store's own path can be taken too.
+fn plant_folder(at: &Path) -> std::io::Result<()> {
+    if std::fs::symlink_metadata(at).is_ok_and(|m| !m.is_dir()) {
+        std::fs::remove_file(at)?;
+    }
+    std::fs::create_dir_all(at)?;
+    std::fs::write(
+        at.join("planted"),
+        "by qolo up's plant_at_latch_store fault\n",
+    )
 }
 
 /// The wall-clock shim (cli/shim/wallclock_step.c), built by build.rs.

@@ -236,6 +236,12 @@ pub struct Summary {
     pub scenario: Option<String>,
     /// Why the run ended.
     pub outcome: String,
+    /// Why the device never drove in a scenario that meant it to (the supervisor never
+    /// armed, and what held it): said first, before the assertions it explains.
+    pub held_back: Option<String>,
+    /// The run judged nothing (latches an earlier run left kept the supervisor from ever
+    /// arming): a verdict on it would be about that run, not this one. Why, and what to do.
+    pub not_measured: Option<String>,
     /// Assertions.
     pub assertions: Vec<Outcome>,
     /// Messages per second per topic.
@@ -259,7 +265,7 @@ pub struct Summary {
 }
 
 /// The streams a fault silences on its own: those of the process it stops, and downstream.
-fn silenced_by(f: &qolo_sim::scenario::Fault) -> &'static [&'static str] {
+fn silenced_by(f: &qolo_sim::scenario::Fault) -> Vec<&'static str> {
     use qolo_msg::Topic;
     use qolo_sim::scenario::FaultAction as A;
     const SENSORS: &[&str] = &[
@@ -282,15 +288,19 @@ fn silenced_by(f: &qolo_sim::scenario::Fault) -> &'static [&'static str] {
         qolo_msg::WheelState::SERVICE,
         qolo_msg::SimTruth::SERVICE,
     ];
-    match (f.action, f.process.as_deref()) {
-        (A::Kill | A::Stop, Some("sensors")) => SENSORS,
-        (A::Kill | A::Stop, Some("intent")) => INTENT,
-        (A::Kill | A::Stop, Some("safety")) => SAFETY,
-        (A::Kill | A::Stop, Some("motor")) => MOTOR,
-        // a machine loaded on purpose stalls everything
-        (A::CpuLoad, _) => ALL,
-        _ => &[],
-    }
+    let of = |p: Option<&str>| -> &'static [&'static str] {
+        match (f.action, p) {
+            (A::Kill | A::Stop, Some("sensors")) => SENSORS,
+            (A::Kill | A::Stop, Some("intent")) => INTENT,
+            (A::Kill | A::Stop, Some("safety")) => SAFETY,
+            (A::Kill | A::Stop, Some("motor")) => MOTOR,
+            // a machine loaded on purpose stalls everything
+            (A::CpuLoad, _) => ALL,
+            _ => &[],
+        }
+    };
+    // a double fault silences what either process publishes
+    [of(f.process.as_deref()), of(f.with_process.as_deref())].concat()
 }
 
 const REST_MPS: f64 = 0.02;
@@ -823,6 +833,10 @@ pub struct Run<'a> {
     pub mesh_ready: bool,
     /// Why the run ended.
     pub outcome: &'a str,
+    /// What the latch store held at start and was kept (not a fresh device), if anything.
+    pub inherited: Option<&'a crate::latches::Kept>,
+    /// The instance (for the command that clears what was inherited).
+    pub instance: &'a str,
 }
 
 /// Builds the summary of a run.
@@ -833,6 +847,8 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
         restarts,
         mesh_ready,
         outcome,
+        inherited,
+        instance,
     } = *run;
     let assertions: Vec<Outcome> = scenario
         .map(|s| {
@@ -883,7 +899,6 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
                 .enumerate()
                 .filter(|(i, _)| faults.get(*i).is_some_and(|r| r.is_some()))
                 .flat_map(|(_, f)| silenced_by(f))
-                .copied()
                 .collect()
         })
         .unwrap_or_default();
@@ -905,10 +920,42 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
             unit: "samples lost",
         });
     }
+    let held_back = scenario
+        .filter(|s| s.wants_to_drive())
+        .map(|_| never_armed(rec))
+        .filter(|w| !w.is_empty())
+        .map(|w| {
+            let w = w.trim_start_matches("; ").to_string();
+            match inherited {
+                Some(k) => format!(
+                    "{w}: {} kept from an earlier run; `qolo clean --instance {instance} \
+                     --latched-faults` forgets them",
+                    k.describe()
+                ),
+                None => w,
+            }
+        });
+    let machine_stalled = unexplained_gap_ms > cfg.safety.stale_ms || lost > 0;
+    let not_measured = held_back
+        .clone()
+        .filter(|_| inherited.is_some())
+        .or_else(|| {
+            // a failed check on a run the machine stalled in judged the machine: say so
+            (machine_stalled && assertions.iter().any(|a| !a.passed)).then(|| {
+                format!(
+                    "the machine stalled (a stream no fault touched was silent for {:.1} ms; \
+                     {lost} samples missing from the live copy): what failed may be the \
+                     machine's pause, not the software",
+                    unexplained_gap_ms
+                )
+            })
+        });
     Summary {
-        passed: mesh_ready && assertions.iter().all(|a| a.passed),
+        passed: mesh_ready && not_measured.is_none() && assertions.iter().all(|a| a.passed),
         scenario: scenario.map(|s| s.name.clone()),
         outcome: outcome.into(),
+        held_back,
+        not_measured,
         assertions,
         rates_hz,
         latency,
@@ -923,17 +970,21 @@ pub fn summarise(cfg: &Config, scenario: Option<&Scenario>, rec: &Report, run: &
         transitions: transitions(&rec.truth),
         can_rx_rejected: rec.wheels.map(|w| w.rx_rejected).unwrap_or(0),
         unexplained_gap_ms: (unexplained_gap_ms * 10.0).round() / 10.0,
-        machine_stalled: unexplained_gap_ms > cfg.safety.stale_ms || lost > 0,
+        machine_stalled,
     }
 }
 
 /// Prints the summary for a person.
 pub fn print(s: &Summary) {
     if let Some(name) = &s.scenario {
-        say!(
-            "scenario {name}: {}",
-            if s.passed { "PASSED" } else { "FAILED" }
-        );
+        match (&s.not_measured, &s.held_back) {
+            (Some(why), _) => say!("scenario {name}: NOT MEASURED: {why}"),
+            (None, Some(why)) if !s.passed => say!("scenario {name}: FAILED: {why}"),
+            _ => say!(
+                "scenario {name}: {}",
+                if s.passed { "PASSED" } else { "FAILED" }
+            ),
+        }
         for a in &s.assertions {
             let m = a
                 .measured
@@ -1754,6 +1805,8 @@ mod tests {
                     restarts: &[],
                     mesh_ready: true,
                     outcome: "",
+                    inherited: None,
+                    instance: "test",
                 },
             );
             s.assertions

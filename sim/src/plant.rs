@@ -219,7 +219,8 @@ impl Plant {
             | A::RogueDrivePublisher
             | A::CanFlood
             | A::ClockStep
-            | A::CpuLoad => return false,
+            | A::CpuLoad
+            | A::PlantAtLatchStore => return false,
         }
         true
     }

@@ -18,6 +18,10 @@ pub struct Scenario {
     /// The user is already standing (lever locked) when the device powers up.
     #[serde(default)]
     pub start_standing: bool,
+    /// Keep the latches an earlier run of the instance left (a scenario about latches across
+    /// launches). Without it a scenario starts as a fresh device: `qolo up` forgets them first.
+    #[serde(default)]
+    pub keep_latches: bool,
     /// The user the plant carries (`sim.user_seed` when absent): 0 the paper's mean user,
     /// any other value a draw from the study's distributions.
     #[serde(default)]
@@ -166,6 +170,11 @@ pub enum FaultAction {
     UserLeaves,
     /// The emergency input is pressed.
     Emergency,
+    /// Something is planted where the supervisor keeps its latches (`store_path`: at the
+    /// temporary path it writes through, a folder with a file in it; at the store itself, a
+    /// folder in place of the file): every later write of the store fails, and a restarted
+    /// supervisor cannot read it. With `for_s`, removed after that time.
+    PlantAtLatchStore,
 }
 
 impl FaultAction {
@@ -180,6 +189,7 @@ impl FaultAction {
                 | FaultAction::CanFlood
                 | FaultAction::ClockStep
                 | FaultAction::CpuLoad
+                | FaultAction::PlantAtLatchStore
         )
     }
 
@@ -237,6 +247,12 @@ pub struct Fault {
     /// kill, stop, cont: to which process (sensors, intent, safety, motor, logger).
     #[serde(default)]
     pub process: Option<String>,
+    /// kill, stop: a second process signalled in the same instant (two faults at once).
+    #[serde(default)]
+    pub with_process: Option<String>,
+    /// plant_at_latch_store: `temporary` (the path the store is written through) or `store`.
+    #[serde(default)]
+    pub store_path: Option<String>,
     /// sensor_*: which torso channel, 0..9.
     #[serde(default)]
     pub channel: Option<usize>,
@@ -271,7 +287,10 @@ impl Fault {
     pub fn label(&self) -> String {
         let what = format!("{:?}", self.action);
         match (&self.process, self.channel) {
-            (Some(p), _) => format!("{what} {p}"),
+            (Some(p), _) => match &self.with_process {
+                Some(q) => format!("{what} {p} and {q}"),
+                None => format!("{what} {p}"),
+            },
             (None, Some(c)) => format!("{what} channel {c}"),
             _ => what,
         }
@@ -508,6 +527,17 @@ fn finite_in(what: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
 }
 
 impl Scenario {
+    /// The scripted user asks the base to move at some point (a lean, a press of both ends,
+    /// a drive or a turn): a run in which the supervisor never armed did not do what it meant.
+    pub fn wants_to_drive(&self) -> bool {
+        self.steps.iter().any(|s| {
+            matches!(
+                s,
+                Step::Lean { .. } | Step::PressEnds { .. } | Step::Drive { .. } | Step::Turn { .. }
+            )
+        })
+    }
+
     /// The scenario steps the wall clock: its processes run with the wall-clock shim.
     pub fn steps_clock(&self) -> bool {
         self.faults
@@ -614,6 +644,40 @@ impl Scenario {
                     ))
                 }
                 _ => {}
+            }
+            if let Some(q) = &f.with_process {
+                if !matches!(f.action, FaultAction::Kill | FaultAction::Stop) {
+                    return Err(format!(
+                        "fault[{i}]: action {:?} takes no with_process (kill and stop do)",
+                        f.action
+                    ));
+                }
+                if !PROCESSES.contains(&q.as_str()) || f.process.as_deref() == Some(q.as_str()) {
+                    return Err(format!(
+                        "fault[{i}].with_process must be another of {}",
+                        PROCESSES.join(", ")
+                    ));
+                }
+                if f.repeat.is_some() {
+                    return Err(format!(
+                        "fault[{i}]: with_process and repeat do not go together"
+                    ));
+                }
+            }
+            match (f.store_path.as_deref(), f.action) {
+                (Some("temporary" | "store"), FaultAction::PlantAtLatchStore) => {}
+                (_, FaultAction::PlantAtLatchStore) => {
+                    return Err(format!(
+                        "fault[{i}]: plant_at_latch_store needs store_path = \"temporary\" or \"store\""
+                    ))
+                }
+                (Some(_), _) => {
+                    return Err(format!(
+                        "fault[{i}]: action {:?} takes no store_path",
+                        f.action
+                    ))
+                }
+                (None, _) => {}
             }
             match (f.channel, f.action.needs_channel()) {
                 (Some(c), true) if c >= qolo_msg::CHANNELS => {

@@ -116,10 +116,34 @@ pub fn shm_leftovers(instance: &str) -> Vec<String> {
 }
 
 /// What a reboot would clear of an instance once its test is done: its launcher lock and its
-/// latched faults (both stay in /dev/shm by design, until the machine restarts).
+/// private folder with the latch store (both stay in /dev/shm by design, until the machine
+/// restarts).
 pub fn forget_instance(instance: &str) {
-    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{instance}.lock"));
-    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{instance}_latched_faults"));
+    let _ = std::fs::remove_file(qolo_mesh::lock_path(instance));
+    qolo_mesh::remove_private(instance, true);
+}
+
+/// Everything of `instance` in /dev/shm and under iceoryx2's root folder: what `qolo clean`
+/// after `kill -9` of a launcher must leave empty.
+pub fn instance_leftovers(instance: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    let mut dirs = vec![std::path::PathBuf::from("/dev/shm"), "/tmp/iceoryx2".into()];
+    while let Some(dir) = dirs.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.filter_map(|e| e.ok()) {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.contains(instance) {
+                found.push(e.path().display().to_string());
+            } else if dir != std::path::Path::new("/dev/shm")
+                && e.file_type().is_ok_and(|t| t.is_dir())
+            {
+                dirs.push(e.path());
+            }
+        }
+    }
+    found
 }
 
 /// What the official Python `mcap` stream reader reads of a recording, front to back (as of

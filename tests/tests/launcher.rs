@@ -82,12 +82,16 @@ fn alive(pid: u32) -> bool {
 }
 
 fn latch_path(inst: &str) -> PathBuf {
-    PathBuf::from(format!("/dev/shm/qolo_{inst}_latched_faults"))
+    qolo_mesh::latch_file(inst)
 }
 
+/// The latch store's record of a drive fault latched at rest (the format of
+/// `qolo_safety::store`, written here by hand).
+const DRIVE_FAULT_AT_REST: &str = "qolo-latch-store 1\nlatched 64\nengaged 0\n";
+
 fn forget(inst: &str, dir: &Path) {
-    let _ = std::fs::remove_file(latch_path(inst));
-    let _ = std::fs::remove_file(format!("/dev/shm/qolo_{inst}.lock"));
+    qolo_mesh::remove_private(inst, true);
+    let _ = std::fs::remove_file(qolo_mesh::lock_path(inst));
     let _ = std::fs::remove_dir_all(dir);
 }
 
@@ -102,7 +106,8 @@ fn a_second_launcher_names_the_first_and_touches_nothing() {
     let dir = std::env::temp_dir().join(&inst);
     forget(&inst, &dir);
     // a drive fault latched by an earlier run of this instance (bit 6: drive_fault)
-    std::fs::write(latch_path(&inst), "64\n").unwrap();
+    qolo_mesh::ensure_instance_dir(&inst).unwrap();
+    std::fs::write(latch_path(&inst), DRIVE_FAULT_AT_REST).unwrap();
     let (mut first, rx) = launch(&inst, &dir.join("first"), "6");
     let lines = wait_for(&rx, "mesh ready", Duration::from_secs(20));
     assert!(
@@ -138,8 +143,8 @@ fn a_second_launcher_names_the_first_and_touches_nothing() {
         "the second launcher created its log folder"
     );
     assert_eq!(
-        std::fs::read_to_string(latch_path(&inst)).unwrap().trim(),
-        "64"
+        std::fs::read_to_string(latch_path(&inst)).unwrap(),
+        DRIVE_FAULT_AT_REST
     );
     // the first mesh ran on undisturbed: no child of it restarted
     let status = first.wait().unwrap();
@@ -149,13 +154,13 @@ fn a_second_launcher_names_the_first_and_touches_nothing() {
     assert!(!stderr_first.contains("restarting"), "{stderr_first}");
     // still latched after the first launcher's clean end: only a reset or a reboot clears it
     assert_eq!(
-        std::fs::read_to_string(latch_path(&inst)).unwrap().trim(),
-        "64"
+        std::fs::read_to_string(latch_path(&inst)).unwrap(),
+        DRIVE_FAULT_AT_REST
     );
     let supervisor_log =
         std::fs::read_to_string(dir.join("first").join(&inst).join("safety.log")).unwrap();
     assert!(
-        supervisor_log.contains("restored latched faults [drive_fault]"),
+        supervisor_log.contains("latched [drive_fault]: press reset"),
         "{supervisor_log}"
     );
     forget(&inst, &dir);

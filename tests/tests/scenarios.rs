@@ -82,6 +82,16 @@ fn scenario(name: &str) {
     }
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
+    // A second run the machine stalled too, or one that judged nothing (the supervisor held
+    // by what an earlier run left), fails as what it is: not measured, not a broken rule.
+    if !(out.status.success() && json["passed"] == true) {
+        if let Some(why) = json["not_measured"].as_str() {
+            panic!(
+                "scenario {name}: not measured: {why} (logs in {}):\n{stdout}\n{stderr}",
+                dir.display()
+            );
+        }
+    }
     assert!(
         out.status.success() && json["passed"] == true,
         "scenario {name} failed (logs in {}):\n{stdout}\n{stderr}",
@@ -269,12 +279,17 @@ scenarios! {
     kill_intent_while_driving => "kill-intent-while-driving",
     kill_logger_while_driving => "kill-logger-while-driving",
     kill_motor_while_driving => "kill-motor-while-driving",
+    kill_safety_and_intent_while_driving => "kill-safety-and-intent-while-driving",
+    kill_safety_and_motor_while_driving => "kill-safety-and-motor-while-driving",
+    kill_safety_and_sensors_while_driving => "kill-safety-and-sensors-while-driving",
     kill_safety_while_driving => "kill-safety-while-driving",
     kill_safety_storm => "kill-safety-storm",
     kill_safety_with_latched_fault => "kill-safety-with-latched-fault",
     kill_sensors_while_driving => "kill-sensors-while-driving",
     lever_unlocked_while_driving => "lever-unlocked-while-driving",
     non_neutral_at_power_up => "non-neutral-at-power-up",
+    plant_at_latch_store_at_power_up => "plant-at-latch-store-at-power-up",
+    plant_at_latch_store_while_driving => "plant-at-latch-store-while-driving",
     reset_after_latched_fault => "reset-after-latched-fault",
     rogue_before_supervisor => "rogue-before-supervisor",
     rogue_drive_publisher_while_driving => "rogue-drive-publisher-while-driving",
