@@ -204,14 +204,10 @@ pub(crate) fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, before[start..].chars().count() + 1)
 }
 
-/// The value's text as it stands in the file, on one line and not too long to read.
+/// The value's text as it stands in the file, on one line (an error's `Display` cuts it to
+/// what it may quote: [`crate::clip`]).
 pub(crate) fn short(text: &str) -> String {
-    let one: String = text.split_whitespace().collect::<Vec<_>>().join(" ");
-    if one.chars().count() > 60 {
-        format!("{}...", one.chars().take(57).collect::<String>())
-    } else {
-        one
-    }
+    text.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 /// Reads table `t` of the file into section `s`, collecting every unknown key and every value
@@ -264,8 +260,12 @@ pub(crate) fn read_table(
             }
         };
         if let Err(names) = known {
+            // an edit distance of 3 or less needs lengths within 3 (and a 1 MB key would
+            // take long)
+            let chars = name.chars().count();
             let hint = names
                 .iter()
+                .filter(|n| n.chars().count().abs_diff(chars) <= 3)
                 .map(|n| (distance(n, name), n))
                 .filter(|(d, _)| *d <= 3)
                 .min()

@@ -9,6 +9,7 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+pub mod clip;
 #[macro_use]
 mod keys;
 
@@ -35,19 +36,22 @@ pub struct ConfigError {
 }
 
 impl fmt::Display for ConfigError {
-    /// `line:col: key = value: rule` (the position and value when known).
+    /// `line:col: key = value: rule` (the position and value when known), on one line, with
+    /// at most [`clip::MAX_CHARS`] characters of the key, the value and what the rule quotes
+    /// (the fields hold them whole).
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         if let Some((line, col)) = self.at {
             write!(f, "{line}:{col}: ")?;
         }
+        let rule = clip::bound_message(&self.rule);
         if self.key.is_empty() {
-            return write!(f, "{}", self.rule);
+            return write!(f, "{rule}");
         }
-        write!(f, "{}", self.key)?;
+        write!(f, "{}", clip::clip(&self.key.escape_debug().to_string()))?;
         if let Some(v) = &self.value {
-            write!(f, " = {v}")?;
+            write!(f, " = {}", clip::clip(v))?;
         }
-        write!(f, ": {}", self.rule)
+        write!(f, ": {rule}")
     }
 }
 
@@ -1239,7 +1243,8 @@ fn value_of(keys: &[Key], path: &str) -> Option<toml::Value> {
     }
 }
 
-/// toml's errors span several lines with a source excerpt; keep the message.
+/// toml's errors span several lines with a source excerpt (the whole line, however long);
+/// keep the message (an error's `Display` bounds what it quotes).
 fn one_line(e: &toml::de::Error) -> String {
     e.message().trim().replace('\n', " ")
 }
@@ -1350,6 +1355,70 @@ mod tests {
     fn unknown_key_is_named() {
         let e = err("[intent]\nv_maxx_mps = 1.0\n");
         assert!(e.rule.contains("unknown field `v_maxx_mps`"), "{e}");
+    }
+
+    /// The one line `text` gives as a file's error: exactly one, bounded.
+    fn one_bounded_line(text: &str) -> String {
+        let e = Config::parse_toml(text).unwrap_err();
+        let line = report("big.toml", &e);
+        assert_eq!(e.len(), 1, "{}", &line[..line.len().min(1000)]);
+        assert!(
+            line.chars().count() < 400 && !line.contains('\n'),
+            "{} characters: {}",
+            line.chars().count(),
+            &line[..line.len().min(1000)]
+        );
+        line
+    }
+
+    #[test]
+    fn a_1_mb_value_is_quoted_in_part_with_its_length() {
+        let big = "a".repeat(1 << 20);
+        // a string where a number goes
+        let line = one_bounded_line(&format!("[mesh]\nrate_hz = \"{big}\"\n"));
+        let quoted = format!("\"{}…\" (1048576 characters)", &big[..80]);
+        assert!(
+            line.starts_with(&format!("big.toml:2:11: mesh.rate_hz = {quoted}: ")),
+            "{line}"
+        );
+        assert!(
+            line.ends_with(&format!("string {quoted}, expected f64")),
+            "{line}"
+        );
+        // a string no variant has
+        let line = one_bounded_line(&format!("[sensors]\nbackend = '{big}'\n"));
+        assert!(line.contains("sensors.backend"), "{line}");
+        assert!(line.contains("(1048576 characters)"), "{line}");
+        // a value out of its range, within a long list
+        let list = vec!["1.0"; 200_000].join(", ");
+        let line = one_bounded_line(&format!("[realtime]\ncpus = [{list}]\n"));
+        assert!(line.contains("realtime.cpus"), "{line}");
+        // a string in a user calibration file
+        let e = Config::default()
+            .with_user_calibration(&format!("zero_mv = '{big}'\n"))
+            .unwrap_err();
+        let line = e.in_file("cal.toml");
+        assert!(
+            line.len() < 400 && line.contains("(1048576 characters)"),
+            "{line}"
+        );
+    }
+
+    #[test]
+    fn a_1_mb_key_is_quoted_in_part_with_its_length() {
+        let big = "k".repeat(1 << 20);
+        let line = one_bounded_line(&format!("[intent]\n{big} = 1.0\n"));
+        assert!(line.starts_with("big.toml:2:1: intent.kkkk"), "{line}");
+        assert!(line.contains("unknown field `kkkk"), "{line}");
+        assert!(line.contains("(1048576 characters)"), "{line}");
+        let line = one_bounded_line(&format!("[{big}]\n"));
+        assert!(line.contains("unknown field `kkkk"), "{line}");
+        assert!(
+            line.contains("(1048576 characters) at the top level"),
+            "{line}"
+        );
+        let line = one_bounded_line(&format!("[intent]\n\"{big}\\n\" = 1.0\n"));
+        assert!(line.contains("(1048577 characters)"), "{line}");
     }
 
     #[test]
