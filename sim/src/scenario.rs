@@ -1,6 +1,7 @@
 //! Scenario files (TOML): the scripted user's steps, timed fault injections, and assertions
 //! with their bounds. Parsed here, run by the sim (steps) and by `qolo up` (faults, asserts).
 
+use qolo_config::clip::{bound_message, clip, quote};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -499,6 +500,49 @@ pub const STREAMS: [&str; 1] = ["intent"];
 /// Postures a scenario may name.
 pub const POSTURES: [&str; 4] = ["seated", "standing_up", "standing", "sitting_down"];
 
+/// toml's error on one line: its message, bounded, and where (toml's own `Display` adds the
+/// whole source line, however long).
+fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    let msg = bound_message(e.message());
+    match e.span() {
+        Some(sp) => {
+            let before = &text[..sp.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before[before.rfind('\n').map_or(0, |i| i + 1)..]
+                .chars()
+                .count()
+                + 1;
+            format!("{msg} (line {line}, column {col})")
+        }
+        None => msg,
+    }
+}
+
+/// Deserializes each element of array `key` of the file alone as a `T`; an error names the
+/// element (`step[3]`) and its `tag` (the action or kind).
+fn check_each<T: serde::de::DeserializeOwned>(
+    table: &toml::Table,
+    key: &str,
+    tag: &str,
+) -> Result<(), String> {
+    let Some(toml::Value::Array(items)) = table.get(key) else {
+        return Ok(());
+    };
+    for (i, item) in items.iter().enumerate() {
+        if let Err(e) = item.clone().try_into::<T>() {
+            // the kind, when it is one (a long one is what the error quotes)
+            let what = match item.get(tag).and_then(toml::Value::as_str) {
+                Some(t) if t.chars().count() <= qolo_config::clip::MAX_CHARS => {
+                    format!(" ({tag} = {})", quote(t))
+                }
+                _ => String::new(),
+            };
+            return Err(format!("{key}[{i}]{what}: {}", bound_message(e.message())));
+        }
+    }
+    Ok(())
+}
+
 fn finite_in(what: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(())
@@ -515,15 +559,16 @@ impl Scenario {
             .any(|f| f.action == FaultAction::ClockStep)
     }
 
-    /// Parses and checks a scenario; the error is one line naming what is wrong.
+    /// Parses and checks a scenario; the error is one line naming what is wrong (and where),
+    /// quoting at most 80 characters of a value or key ([`qolo_config::clip`]).
     pub fn from_toml_str(text: &str) -> Result<Scenario, String> {
-        let s: Scenario = toml::from_str(text).map_err(|e| {
-            let msg = e.message().trim().replace('\n', " ");
-            match e.span() {
-                Some(sp) => format!("{msg} (at byte {})", sp.start),
-                None => msg,
-            }
-        })?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+        // Each step, fault and assert alone first, so that an error names which one: toml
+        // places every error inside an array of tables at the array's first header.
+        check_each::<Step>(&table, "step", "action")?;
+        check_each::<Fault>(&table, "fault", "action")?;
+        check_each::<Assert>(&table, "assert", "kind")?;
+        let s: Scenario = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
         s.validate()?;
         Ok(s)
     }
@@ -531,10 +576,11 @@ impl Scenario {
     /// Loads a scenario by file path, or by name from the shipped scenarios.
     pub fn load(name_or_file: &str) -> Result<(Scenario, PathBuf), String> {
         let path = resolve(name_or_file)?;
+        let shown = path.display().to_string();
+        let shown = clip(&shown);
         let text = std::fs::read_to_string(&path)
-            .map_err(|e| format!("scenario {}: cannot read: {e}", path.display()))?;
-        let s = Scenario::from_toml_str(&text)
-            .map_err(|e| format!("scenario {}: {e}", path.display()))?;
+            .map_err(|e| format!("scenario {shown}: cannot read: {e}"))?;
+        let s = Scenario::from_toml_str(&text).map_err(|e| format!("scenario {shown}: {e}"))?;
         Ok((s, path))
     }
 
@@ -550,7 +596,8 @@ impl Scenario {
             want.sort_unstable();
             if sorted != want {
                 return Err(format!(
-                    "start_order {order:?} must name each of {} exactly once",
+                    "start_order {} must name each of {} exactly once",
+                    clip(&format!("{order:?}")),
                     PROCESSES.join(", ")
                 ));
             }
@@ -596,7 +643,8 @@ impl Scenario {
             match (&f.process, f.action.needs_process()) {
                 (Some(p), true) if !PROCESSES.contains(&p.as_str()) => {
                     return Err(format!(
-                        "fault[{i}].process {p:?} is not one of {}",
+                        "fault[{i}].process {} is not one of {}",
+                        quote(p),
                         PROCESSES.join(", ")
                     ))
                 }
@@ -700,7 +748,8 @@ impl Scenario {
                     Ok(())
                 } else {
                     Err(format!(
-                        "assert[{i}].stream {s:?} is not one of {}",
+                        "assert[{i}].stream {} is not one of {}",
+                        quote(s),
                         STREAMS.join(", ")
                     ))
                 }
@@ -765,7 +814,8 @@ impl Scenario {
                 }
                 Assert::FinalPosture { posture } if !POSTURES.contains(&posture.as_str()) => {
                     return Err(format!(
-                        "assert[{i}].posture {posture:?} is not one of {}",
+                        "assert[{i}].posture {} is not one of {}",
+                        quote(posture),
                         POSTURES.join(", ")
                     ))
                 }
@@ -803,7 +853,8 @@ impl Scenario {
                         .find(|p| !qolo_msg::node::CONTROL.contains(&p.as_str()))
                     {
                         return Err(format!(
-                            "assert[{i}].processes: {p:?} does not count its allocations (only {})",
+                            "assert[{i}].processes: {} does not count its allocations (only {})",
+                            quote(p),
                             qolo_msg::node::CONTROL.join(", ")
                         ));
                     }
@@ -825,7 +876,8 @@ fn status_name_ok(i: usize, name: &str) -> Result<(), String> {
         Ok(())
     } else {
         Err(format!(
-            "assert[{i}].name {name:?} is not a fault ({}) nor an inhibit reason ({})",
+            "assert[{i}].name {} is not a fault ({}) nor an inhibit reason ({})",
+            quote(name),
             qolo_msg::fault::NAMES.join(", "),
             qolo_msg::inhibit::NAMES.join(", ")
         ))
@@ -878,7 +930,8 @@ fn resolve(name_or_file: &str) -> Result<PathBuf, String> {
         }
     }
     Err(format!(
-        "scenario {name_or_file:?}: no such file, and not a shipped scenario (shipped: {})",
+        "scenario {}: no such file, and not a shipped scenario (shipped: {})",
+        quote(name_or_file),
         shipped().join(", ")
     ))
 }
@@ -933,6 +986,114 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.contains("names fault 0"), "{e}");
+    }
+
+    /// The error is one line under 400 characters; returned for more checks.
+    fn one_short_line(text: &str) -> String {
+        let e = Scenario::from_toml_str(text).unwrap_err();
+        assert!(
+            e.chars().count() < 400 && !e.contains('\n'),
+            "{} characters: {}",
+            e.chars().count(),
+            &e[..e.len().min(1000)]
+        );
+        e
+    }
+
+    #[test]
+    fn a_1_mb_value_or_key_is_quoted_in_part_with_its_length() {
+        let big = "a".repeat(1 << 20);
+        let quoted = format!("\"{}…\" (1048576 characters)", &big[..80]);
+        let ticked = format!("`{}…` (1048576 characters)", &big[..80]);
+        // a step's field
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=1\n[[step]]\naction='wait'\nhold_s='{big}'\n"
+        ));
+        assert_eq!(
+            e,
+            format!("step[0] (action = \"wait\"): invalid type: string {quoted}, expected f64")
+        );
+        // a step's action
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=1\n[[step]]\naction='{big}'\n"
+        ));
+        assert!(
+            e.starts_with(&format!(
+                "step[0]: unknown variant {ticked}, expected one of `wait`"
+            )),
+            "{e}"
+        );
+        // a step's key
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=1\n[[step]]\naction='wait'\nhold_s=1\n{big}=1\n"
+        ));
+        assert_eq!(
+            e,
+            format!("step[0] (action = \"wait\"): unknown field {ticked}, expected `hold_s`")
+        );
+        // a key of the scenario
+        let e = one_short_line(&format!("name='x'\nduration_s=1\n{big}=1\n"));
+        assert!(
+            e.starts_with(&format!("unknown field {ticked}, expected one of")),
+            "{e}"
+        );
+        assert!(e.ends_with("(line 3, column 1)"), "{e}");
+        // a fault's process
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=10\n[[fault]]\nat_s=1\naction='kill'\nprocess='{big}'\n"
+        ));
+        assert!(
+            e.starts_with(&format!("fault[0].process {quoted} is not one of")),
+            "{e}"
+        );
+        // a fault's action (the error lists every action)
+        let e = Scenario::from_toml_str(&format!(
+            "name='x'\nduration_s=10\n[[fault]]\nat_s=1\naction='{big}'\n"
+        ))
+        .unwrap_err();
+        assert!(
+            e.starts_with(&format!("fault[0]: unknown variant {ticked}")),
+            "{e}"
+        );
+        assert!(e.len() < 1000, "{} characters", e.len());
+        // an assert's posture, and name
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=10\n[[assert]]\nkind='final_posture'\nposture='{big}'\n"
+        ));
+        assert!(
+            e.starts_with(&format!("assert[0].posture {quoted} is not one of")),
+            "{e}"
+        );
+        let e = Scenario::from_toml_str(&format!(
+            "name='x'\nduration_s=10\n[[assert]]\nkind='never_reports'\nname='{big}'\n"
+        ))
+        .unwrap_err();
+        assert!(
+            e.starts_with(&format!("assert[0].name {quoted} is not a fault")),
+            "{e}"
+        );
+        assert!(e.len() < 3000, "{} characters", e.len());
+        // the start order
+        let e = one_short_line(&format!("name='x'\nduration_s=10\nstart_order=['{big}']\n"));
+        assert!(e.starts_with("start_order [\"aaaa"), "{e}");
+        assert!(e.contains("(1048580 characters)"), "{e}");
+    }
+
+    #[test]
+    fn a_1_mb_scenario_name_is_quoted_in_part_with_its_length() {
+        let big = "a".repeat(1 << 20);
+        let e = Scenario::load(&big).unwrap_err();
+        let quoted = format!("\"{}…\" (1048576 characters)", &big[..80]);
+        assert!(
+            e.starts_with(&format!("scenario {quoted}: no such file")),
+            "{e}"
+        );
+        let list = shipped().join(", ");
+        assert!(
+            e.len() < 400 + list.len() && !e.contains('\n'),
+            "{}",
+            e.len()
+        );
     }
 
     #[test]
