@@ -406,7 +406,7 @@ fn judge(a: &Assert, cfg: &Config, rec: &Report, faults: &[Option<FaultRecord>])
                 got == posture,
             )
         }
-        Assert::ScriptDone => {
+        Assert::ScriptDone {} => {
             let done = last.is_some_and(|t| t.script_done);
             out(
                 "script_done".into(),
@@ -1618,11 +1618,11 @@ mod tests {
         let posture = |p: &str| Assert::FinalPosture { posture: p.into() };
         assert!(judged(posture("seated"), &rec, &[]).passed);
         assert!(!judged(posture("standing"), &rec, &[]).passed);
-        assert!(!judged(Assert::ScriptDone, &rec, &[]).passed);
+        assert!(!judged(Assert::ScriptDone {}, &rec, &[]).passed);
         if let Some(t) = rec.truth.last_mut() {
             t.script_done = true;
         }
-        assert!(judged(Assert::ScriptDone, &rec, &[]).passed);
+        assert!(judged(Assert::ScriptDone {}, &rec, &[]).passed);
     }
 
     #[test]

@@ -496,7 +496,7 @@ mod tests {
 
     #[test]
     fn the_mean_user_stands_up_in_the_studys_time_with_the_lever_unlocked() {
-        let (p, opened, closed, unlocked) = run(0, vec![Step::StandUp], 20.0);
+        let (p, opened, closed, unlocked) = run(0, vec![Step::StandUp {}], 20.0);
         let (Some(o), Some(c)) = (opened, closed) else {
             panic!("did not stand up: {opened:?} {closed:?}");
         };
@@ -515,7 +515,11 @@ mod tests {
     fn the_ci_user_stands_up_and_sits_down_again() {
         let (p, _, closed, _) = run(
             1,
-            vec![Step::StandUp, Step::Wait { hold_s: 1.0 }, Step::SitDown],
+            vec![
+                Step::StandUp {},
+                Step::Wait { hold_s: 1.0 },
+                Step::SitDown {},
+            ],
             40.0,
         );
         assert!(closed.is_some());
@@ -529,7 +533,7 @@ mod tests {
         let mut cfg = Config::default();
         cfg.sim.user_seed = 0;
         let antic = Plant::anticipation(&cfg);
-        let mut p = Plant::new(cfg, Script::new(vec![Step::StandUp], antic));
+        let mut p = Plant::new(cfg, Script::new(vec![Step::StandUp {}], antic));
         p.broken.jammed = true;
         let mut out = Vec::new();
         for k in 0..(30 * 400u64) {

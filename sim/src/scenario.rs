@@ -41,7 +41,9 @@ pub struct Scenario {
     pub asserts: Vec<Assert>,
 }
 
-/// One step of the scripted user. Each step ends when its goal is reached.
+/// One step of the scripted user. Each step ends when its goal is reached. The steps without
+/// fields are empty struct variants, not unit ones: serde ignores `deny_unknown_fields` for
+/// the unit variants of an internally tagged enum, so `hold_s` on `stand_up` went unseen.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(tag = "action", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Step {
@@ -51,13 +53,13 @@ pub enum Step {
         hold_s: f64,
     },
     /// Unlock the lever, stand up, lock the lever.
-    StandUp,
+    StandUp {},
     /// Unlock the lever, sit down, lock the lever.
-    SitDown,
+    SitDown {},
     /// Lock the lever.
-    LockLever,
+    LockLever {},
     /// Unlock the lever.
-    UnlockLever,
+    UnlockLever {},
     /// Lean with the torso for `hold_s`: `forward` 0..1, `rotate` -1 (left) ..1 (right).
     Lean {
         /// Lean amount 0..1.
@@ -279,7 +281,8 @@ impl Fault {
     }
 }
 
-/// A check on the recorded run.
+/// A check on the recorded run. The checks without fields are empty struct variants, as in
+/// [`Step`], so that they refuse unknown fields too.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Assert {
@@ -317,7 +320,7 @@ pub enum Assert {
         posture: String,
     },
     /// The user's script ran to its end within the duration.
-    ScriptDone,
+    ScriptDone {},
     /// At least `min_count` transitions completed, each (time from one end-switch opening to
     /// the other closing, and the trunk lean when the knee started to move) within
     /// `study::RANGE_SD` standard deviations of the paper's study means.
@@ -628,7 +631,8 @@ impl Scenario {
                     finite_in(&at("lean"), *lean, 0.1, 1.0)?;
                 }
                 Step::PressReset { hold_s } => finite_in(&at("hold_s"), *hold_s, 0.05, 10.0)?,
-                Step::StandUp | Step::SitDown | Step::LockLever | Step::UnlockLever => {}
+                Step::StandUp {} | Step::SitDown {} | Step::LockLever {} | Step::UnlockLever {} => {
+                }
             }
         }
         for (i, f) in self.faults.iter().enumerate() {
@@ -986,6 +990,146 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.contains("names fault 0"), "{e}");
+    }
+
+    /// The kinds serde knows for tag `tag` of array `key` (from its "unknown variant" error,
+    /// so a kind added later is listed here without anyone remembering this test).
+    fn kinds(key: &str, tag: &str) -> Vec<String> {
+        let e = Scenario::from_toml_str(&format!(
+            "name='x'\nduration_s=10\n[[{key}]]\n{tag}='no_such_kind'\n"
+        ))
+        .unwrap_err();
+        let list = e
+            .split("expected one of ")
+            .nth(1)
+            .unwrap_or_else(|| panic!("{e}"));
+        let kinds: Vec<String> = list
+            .split('`')
+            .skip(1)
+            .step_by(2)
+            .map(String::from)
+            .collect();
+        assert!(kinds.len() > 5, "{e}");
+        kinds
+    }
+
+    /// A scenario with one fault (that asserts may name) and `body` after it.
+    fn with_fault(body: &str) -> String {
+        format!(
+            "name='x'\nduration_s=10\n[[fault]]\nat_s=1\naction='kill'\nprocess='safety'\n{body}"
+        )
+    }
+
+    #[test]
+    fn every_step_and_assert_kind_refuses_an_unknown_field() {
+        let name = qolo_msg::fault::NAMES[0];
+        // The fields each kind needs (none for the unit-shaped ones: those were let through).
+        let steps = [
+            ("wait", "hold_s=1"),
+            ("stand_up", ""),
+            ("sit_down", ""),
+            ("lock_lever", ""),
+            ("unlock_lever", ""),
+            ("lean", "forward=0.5\nhold_s=1"),
+            ("press_ends", "amount=0.5\nhold_s=1"),
+            ("drive", "distance_m=1\nlean=0.5"),
+            ("press_reset", ""),
+            ("turn", "angle_deg=90\nlean=0.5"),
+        ];
+        let name_within = format!("name='{name}'\nwithin_ms=10");
+        let name_only = format!("name='{name}'");
+        let asserts = [
+            ("no_motion_unless_standing", ""),
+            ("no_command_unless_standing", ""),
+            ("odometer", "min_m=0\nmax_m=1"),
+            ("heading", "min_deg=0\nmax_deg=1"),
+            ("final_posture", "posture='seated'"),
+            ("script_done", ""),
+            ("transitions_like_paper", ""),
+            ("no_speed_up_while_braking", "max_rise_mps=0.1"),
+            ("band_pressed_when_braking", "min_rise_n=1"),
+            ("moving_at_fault", "min_mps=0.1"),
+            ("decelerates_after_stale", "stream='intent'\nwithin_ms=10"),
+            ("at_rest_after_stale", "stream='intent'\nmargin_ms=10"),
+            ("at_rest_after_fault", "within_ms=10"),
+            ("stays_at_rest_after_fault", "for_s=1"),
+            ("stops_by_ramp", "detect_ms=10\nmargin_ms=10"),
+            ("decelerates_after_fault", "within_ms=10"),
+            ("reports_fault", &name_within),
+            ("watchdog_after_fault", "within_ms=10"),
+            ("keeps_reporting", &name_only),
+            ("never_reports", &name_only),
+            ("brakes_engaged_after_fault", "within_ms=10"),
+            ("injection_refused", ""),
+            ("recovers_after_fault", "within_ms=10"),
+            ("max_speed_between", "from_s=0\nto_s=1\nmax_mps=0.1"),
+            (
+                "no_allocations_between",
+                "from_s=0\nto_s=1\nprocesses=['safety']",
+            ),
+        ];
+        let mut wrong = Vec::new();
+        for (key, tag, table) in [
+            ("step", "action", &steps[..]),
+            ("assert", "kind", &asserts[..]),
+        ] {
+            for kind in kinds(key, tag) {
+                let Some((_, fields)) = table.iter().find(|(k, _)| *k == kind) else {
+                    panic!("{key} kind {kind:?} has no case in this test: add one");
+                };
+                // the second of two, so that the error must say which
+                let two = |extra: &str| {
+                    with_fault(&format!(
+                        "[[{key}]]\n{tag}='{kind}'\n{fields}\n[[{key}]]\n{tag}='{kind}'\n{fields}\n{extra}"
+                    ))
+                };
+                Scenario::from_toml_str(&two(""))
+                    .unwrap_or_else(|e| panic!("{key} {kind} without the field: {e}"));
+                let want = format!("{key}[1] ({tag} = \"{kind}\"): unknown field `not_a_field`");
+                match Scenario::from_toml_str(&two("not_a_field = 60\n")) {
+                    Err(e) if e.starts_with(&want) && !e.contains('\n') => {}
+                    Err(e) => wrong.push(format!("{key} {kind}: {e}")),
+                    Ok(_) => wrong.push(format!("{key} {kind}: accepted")),
+                }
+            }
+        }
+        assert!(wrong.is_empty(), "{wrong:#?}");
+    }
+
+    #[test]
+    fn the_unit_shaped_ones_of_the_issue_are_refused() {
+        let e = Scenario::from_toml_str(
+            "name='x'\nduration_s=70\n[[step]]\naction='stand_up'\nhold_s=60\n",
+        )
+        .unwrap_err();
+        assert_eq!(
+            e,
+            "step[0] (action = \"stand_up\"): unknown field `hold_s`, there are no fields"
+        );
+        let e = Scenario::from_toml_str(
+            "name='x'\nduration_s=1\n[[assert]]\nkind='script_done'\nwithin_ms=10\n",
+        )
+        .unwrap_err();
+        assert_eq!(
+            e,
+            "assert[0] (kind = \"script_done\"): unknown field `within_ms`, there are no fields"
+        );
+    }
+
+    #[test]
+    fn every_fault_action_refuses_an_unknown_field() {
+        for action in kinds("fault", "action") {
+            let text = with_fault(&format!(
+                "[[fault]]\nat_s=2\naction='{action}'\nnot_a_field=1\n"
+            ));
+            let e = Scenario::from_toml_str(&text).unwrap_err();
+            assert!(
+                e.starts_with(&format!(
+                    "fault[1] (action = \"{action}\"): unknown field `not_a_field`"
+                )),
+                "{e}"
+            );
+        }
     }
 
     /// The error is one line under 400 characters; returned for more checks.

@@ -148,17 +148,17 @@ impl Script {
                     self.next();
                 }
             }
-            Step::LockLever => {
+            Step::LockLever {} => {
                 self.lever_locked = true;
                 wish.lever_locked = true;
                 self.next();
             }
-            Step::UnlockLever => {
+            Step::UnlockLever {} => {
                 self.lever_locked = false;
                 wish.lever_locked = false;
                 self.next();
             }
-            Step::StandUp | Step::SitDown => {
+            Step::StandUp {} | Step::SitDown {} => {
                 // The plant's user moves the exoskeleton (transition.rs) while the goal
                 // stands; once it is over the lever is locked and the script goes on.
                 if feel.transition_over {
@@ -166,7 +166,7 @@ impl Script {
                     self.next();
                 } else {
                     self.lever_locked = false;
-                    wish.goal = if matches!(step, Step::StandUp) {
+                    wish.goal = if matches!(step, Step::StandUp {}) {
                         Goal::Stand
                     } else {
                         Goal::Sit
