@@ -173,7 +173,7 @@ fn clean(instance: &str, latched_faults: bool) -> ExitCode {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli: Cli = qolo_mesh::parse_args();
     // iceoryx2 speaks at warn about using its built-in config; keep it to errors.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     match cli.cmd {

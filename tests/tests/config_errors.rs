@@ -227,3 +227,113 @@ fn the_hardware_sensor_backend_without_its_board_says_what_to_check_and_publishe
     assert!(shm_leftovers(&inst).is_empty(), "nothing may start");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The one line on stderr of a refused run (exit status 2), shorter than `limit` characters.
+fn one_line_within(what: &str, out: &std::process::Output, limit: usize) -> String {
+    let err = String::from_utf8_lossy(&out.stderr);
+    let head = &err[..err.len().min(1000)];
+    assert_eq!(out.status.code(), Some(2), "{what}: {head}");
+    let lines: Vec<&str> = err.trim_end().lines().collect();
+    assert_eq!(lines.len(), 1, "{what}: {} lines: {head}", lines.len());
+    let n = lines[0].chars().count();
+    assert!(n < limit, "{what}: {n} characters: {head}");
+    lines[0].to_string()
+}
+
+#[test]
+fn a_1_mb_config_value_or_key_gives_one_short_line_naming_it_and_its_length() {
+    let big = "a".repeat(1 << 20);
+    let dir = std::env::temp_dir().join(instance("bigcfg"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("big.toml");
+    let file = path.to_str().unwrap();
+    for (text, expect) in [
+        (
+            format!("[mesh]\nrate_hz = \"{big}\"\n"),
+            "mesh.rate_hz = \"aaaa",
+        ),
+        (format!("[intent]\n{big} = 1.0\n"), "unknown field `aaaa"),
+    ] {
+        std::fs::write(&path, text).unwrap();
+        for (bin, args) in [
+            ("qolo-safety", vec!["--config", file]),
+            ("qolo-sim", vec!["--config", file]),
+            ("qolo", vec!["check-config", "--config", file]),
+        ] {
+            let line = one_line_within(bin, &run(bin, &args), 400);
+            assert!(
+                line.contains("big.toml:2:")
+                    && line.contains(expect)
+                    && line.contains("(1048576 characters)"),
+                "{bin}: {line}"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_1_mb_scenario_value_gives_one_short_line_naming_it_and_its_length() {
+    let big = "a".repeat(1 << 20);
+    let dir = std::env::temp_dir().join(instance("bigscn"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("big.toml");
+    std::fs::write(
+        &path,
+        format!("name='x'\nduration_s=5\n[[step]]\naction='wait'\nhold_s='{big}'\n"),
+    )
+    .unwrap();
+    let inst = instance("bigscn");
+    let out = run(
+        "qolo",
+        &[
+            "up",
+            "--scenario",
+            path.to_str().unwrap(),
+            "--instance",
+            &inst,
+        ],
+    );
+    let line = one_line_within("qolo up", &out, 400 + path.to_str().unwrap().len());
+    assert!(
+        line.contains("step[0] (action = \"wait\"): invalid type: string \"aaaa")
+            && line.contains("(1048576 characters)"),
+        "{line}"
+    );
+    assert!(shm_leftovers(&inst).is_empty(), "nothing may start");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_long_instance_or_scenario_name_on_the_command_line_gives_one_short_line() {
+    // the longest argument Linux passes (MAX_ARG_STRLEN: 128 KiB with its NUL); the 1 MB
+    // cases are the unit tests of qolo-mesh (CommonArgs) and qolo-sim (Scenario::load)
+    let big = "a".repeat(131_000);
+    let length = "(131000 characters)";
+    for (bin, args) in [
+        ("qolo", vec!["clean", "--instance", &big]),
+        ("qolo", vec!["up", "--instance", &big]),
+        ("qolo-safety", vec!["--instance", &big]),
+        ("qolo-sim", vec!["--instance", &big]),
+    ] {
+        let line = one_line_within(bin, &run(bin, &args), 400);
+        assert!(
+            line.contains("--instance: instance name \"aaaa") && line.contains(length),
+            "{bin}: {line}"
+        );
+    }
+    // not found: the line lists the shipped scenarios after the name
+    let inst = instance("bigname");
+    let shipped = qolo_sim::scenario::shipped().join(", ").len();
+    for (bin, args) in [
+        ("qolo", vec!["up", "--scenario", &big, "--instance", &inst]),
+        ("qolo-sim", vec!["--scenario", &big, "--instance", &inst]),
+    ] {
+        let line = one_line_within(bin, &run(bin, &args), 400 + shipped);
+        assert!(
+            line.contains("scenario \"aaaa") && line.contains(length),
+            "{bin}: {line}"
+        );
+    }
+    assert!(shm_leftovers(&inst).is_empty(), "nothing may start");
+}

@@ -1,5 +1,6 @@
 //! Config loading and the command-line options every Qolo process shares.
 
+use qolo_config::clip::clip;
 use qolo_config::{Config, ConfigError};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -12,7 +13,7 @@ pub struct CommonArgs {
     pub config: Option<PathBuf>,
     /// Mesh instance: processes only see others of the same instance (1 to 32 letters, digits
     /// or '-').
-    #[arg(long, env = "QOLO_INSTANCE", default_value = "qolo", value_parser = parse_instance)]
+    #[arg(long, env = "QOLO_INSTANCE", default_value = "qolo", value_parser = InstanceParser)]
     pub instance: String,
     /// Real-time scheduling from [realtime]: locked memory, the chain's CPUs, SCHED_FIFO (the
     /// device's units pass it). What the kernel refuses is said once; the process runs on.
@@ -21,8 +22,68 @@ pub struct CommonArgs {
 }
 
 /// The instance name is checked when the command line is read, before anything is created.
-fn parse_instance(s: &str) -> Result<String, String> {
-    crate::mesh::validate_instance(s).map(|()| s.to_string())
+/// Its error is one line quoting at most 80 characters of the name (clap's own error for a
+/// refused value quotes it whole, and adds a usage hint).
+#[derive(Debug, Clone, Copy)]
+struct InstanceParser;
+
+impl clap::builder::TypedValueParser for InstanceParser {
+    type Value = String;
+
+    fn parse_ref(
+        &self,
+        _cmd: &clap::Command,
+        arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<String, clap::Error> {
+        let s = value.to_string_lossy();
+        crate::mesh::validate_instance(&s)
+            .map(|()| s.into_owned())
+            .map_err(|e| {
+                let arg = arg.and_then(clap::Arg::get_long).unwrap_or("instance");
+                clap::Error::raw(
+                    clap::error::ErrorKind::ValueValidation,
+                    format!("--{arg}: {e}\n"),
+                )
+            })
+    }
+}
+
+/// `T::parse()`, except that an error quotes at most 80 characters of the value or argument
+/// it refuses, and says how long it was ([`qolo_config::clip`]): clap quotes it whole.
+pub fn parse_args<T: clap::Parser>() -> T {
+    match T::try_parse() {
+        Ok(t) => t,
+        Err(e) => match bounded_clap_error(&e) {
+            Some(text) => {
+                eprint!("{text}");
+                std::process::exit(e.exit_code())
+            }
+            None => e.exit(),
+        },
+    }
+}
+
+/// A clap error's text with the value or argument it quotes cut to 80 characters, when it
+/// is longer (`None`: the error as clap says it).
+pub fn bounded_clap_error(e: &clap::Error) -> Option<String> {
+    use clap::error::{ContextKind, ContextValue};
+    let long: Vec<&String> = [ContextKind::InvalidValue, ContextKind::InvalidArg]
+        .into_iter()
+        .filter_map(|k| match e.get(k) {
+            Some(ContextValue::String(v)) => Some(v),
+            _ => None,
+        })
+        .filter(|v| v.chars().count() > qolo_config::clip::MAX_CHARS)
+        .collect();
+    if long.is_empty() || !e.use_stderr() {
+        return None;
+    }
+    let mut text = e.render().to_string();
+    for v in long {
+        text = text.replace(v.as_str(), &qolo_config::clip::clip(v));
+    }
+    Some(text)
 }
 
 /// Where the device's config lives when none is named.
@@ -77,11 +138,12 @@ impl fmt::Display for LoadError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             LoadError::ReadConfig { path, source } => {
-                write!(f, "config {}: cannot read: {source}", path.display())
+                let path = path.display().to_string();
+                write!(f, "config {}: cannot read: {source}", clip(&path))
             }
             // one line per error: `config FILE:LINE:COL: KEY = VALUE: RULE`
             LoadError::Config { path, errors } => {
-                let file = path.display().to_string();
+                let file = clip(&path.display().to_string()).into_owned();
                 let lines: Vec<String> = errors
                     .iter()
                     .map(|e| format!("config {}", e.in_file(&file)))
@@ -89,12 +151,13 @@ impl fmt::Display for LoadError {
                 f.write_str(&lines.join("\n"))
             }
             LoadError::ReadCalibration { path, source } => {
-                write!(f, "calibration {}: cannot read: {source}", path.display())
+                let path = path.display().to_string();
+                write!(f, "calibration {}: cannot read: {source}", clip(&path))
             }
             LoadError::Calibration { path, source } => write!(
                 f,
                 "calibration {} (run qolo calibrate again, or move the file away)",
-                source.in_file(&path.display().to_string())
+                source.in_file(&clip(&path.display().to_string()))
             ),
         }
     }
@@ -236,6 +299,48 @@ pub fn realtime(node: &str, cfg: &Config) -> Result<(), RealtimeError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser as _;
+
+    #[derive(Debug, clap::Parser)]
+    struct Args {
+        #[command(flatten)]
+        common: CommonArgs,
+        #[arg(long)]
+        rate_hz: Option<f64>,
+    }
+
+    #[test]
+    fn a_1_mb_instance_name_is_refused_in_one_line_quoting_80_characters() {
+        let big = "a".repeat(1 << 20);
+        let e = Args::try_parse_from(["qolo-x", "--instance", &big]).unwrap_err();
+        let text = bounded_clap_error(&e).unwrap_or_else(|| e.render().to_string());
+        let quoted = format!("\"{}…\" (1048576 characters)", &big[..80]);
+        assert_eq!(
+            text,
+            format!(
+                "error: --instance: instance name {quoted} must be 1 to 32 letters, digits or '-' \
+                 (not first)\n"
+            )
+        );
+        assert!(Args::try_parse_from(["qolo-x", "--instance", "ok-1"]).is_ok());
+    }
+
+    #[test]
+    fn clap_errors_quote_at_most_80_characters_of_what_they_refuse() {
+        let big = "9".repeat(1 << 20);
+        for args in [
+            vec!["qolo-x".to_string(), "--rate-hz".into(), format!("x{big}")],
+            vec!["qolo-x".to_string(), format!("--{big}")],
+        ] {
+            let e = Args::try_parse_from(args).unwrap_err();
+            let text = bounded_clap_error(&e).unwrap_or_else(|| e.render().to_string());
+            assert!(
+                text.len() < 400 && text.contains("characters)"),
+                "{}",
+                &text[..text.len().min(1000)]
+            );
+        }
+    }
 
     #[test]
     fn load_errors_name_the_file_and_keep_their_words() {

@@ -23,7 +23,10 @@ pub mod realtime;
 pub mod stats;
 
 pub use clock::{now_ns, Tick};
-pub use config::{load_config, load_or_exit, service_main, CommonArgs, LoadError, RealtimeError};
+pub use config::{
+    bounded_clap_error, load_config, load_or_exit, parse_args, service_main, CommonArgs, LoadError,
+    RealtimeError,
+};
 pub use credentials::{
     generate_command_key, load_command_key, write_credentials, CredentialsGuard, LoadKeyError,
 };

@@ -52,7 +52,8 @@ pub fn validate_instance(instance: &str) -> Result<(), String> {
         || instance.starts_with('-')
     {
         return Err(format!(
-            "instance name {instance:?} must be 1 to 32 letters, digits or '-' (not first)"
+            "instance name {} must be 1 to 32 letters, digits or '-' (not first)",
+            qolo_config::clip::quote(instance)
         ));
     }
     Ok(())
