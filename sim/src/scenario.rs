@@ -1,6 +1,7 @@
 //! Scenario files (TOML): the scripted user's steps, timed fault injections, and assertions
 //! with their bounds. Parsed here, run by the sim (steps) and by `qolo up` (faults, asserts).
 
+use qolo_config::clip::{bound_message, clip, quote};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -44,7 +45,9 @@ pub struct Scenario {
     pub asserts: Vec<Assert>,
 }
 
-/// One step of the scripted user. Each step ends when its goal is reached.
+/// One step of the scripted user. Each step ends when its goal is reached. The steps without
+/// fields are empty struct variants, not unit ones: serde ignores `deny_unknown_fields` for
+/// the unit variants of an internally tagged enum, so `hold_s` on `stand_up` went unseen.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(tag = "action", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Step {
@@ -54,13 +57,13 @@ pub enum Step {
         hold_s: f64,
     },
     /// Unlock the lever, stand up, lock the lever.
-    StandUp,
+    StandUp {},
     /// Unlock the lever, sit down, lock the lever.
-    SitDown,
+    SitDown {},
     /// Lock the lever.
-    LockLever,
+    LockLever {},
     /// Unlock the lever.
-    UnlockLever,
+    UnlockLever {},
     /// Lean with the torso for `hold_s`: `forward` 0..1, `rotate` -1 (left) ..1 (right).
     Lean {
         /// Lean amount 0..1.
@@ -297,7 +300,8 @@ impl Fault {
     }
 }
 
-/// A check on the recorded run.
+/// A check on the recorded run. The checks without fields are empty struct variants, as in
+/// [`Step`], so that they refuse unknown fields too.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Assert {
@@ -335,7 +339,7 @@ pub enum Assert {
         posture: String,
     },
     /// The user's script ran to its end within the duration.
-    ScriptDone,
+    ScriptDone {},
     /// At least `min_count` transitions completed, each (time from one end-switch opening to
     /// the other closing, and the trunk lean when the knee started to move) within
     /// `study::RANGE_SD` standard deviations of the paper's study means.
@@ -518,6 +522,49 @@ pub const STREAMS: [&str; 1] = ["intent"];
 /// Postures a scenario may name.
 pub const POSTURES: [&str; 4] = ["seated", "standing_up", "standing", "sitting_down"];
 
+/// toml's error on one line: its message, bounded, and where (toml's own `Display` adds the
+/// whole source line, however long).
+fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    let msg = bound_message(e.message());
+    match e.span() {
+        Some(sp) => {
+            let before = &text[..sp.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before[before.rfind('\n').map_or(0, |i| i + 1)..]
+                .chars()
+                .count()
+                + 1;
+            format!("{msg} (line {line}, column {col})")
+        }
+        None => msg,
+    }
+}
+
+/// Deserializes each element of array `key` of the file alone as a `T`; an error names the
+/// element (`step[3]`) and its `tag` (the action or kind).
+fn check_each<T: serde::de::DeserializeOwned>(
+    table: &toml::Table,
+    key: &str,
+    tag: &str,
+) -> Result<(), String> {
+    let Some(toml::Value::Array(items)) = table.get(key) else {
+        return Ok(());
+    };
+    for (i, item) in items.iter().enumerate() {
+        if let Err(e) = item.clone().try_into::<T>() {
+            // the kind, when it is one (a long one is what the error quotes)
+            let what = match item.get(tag).and_then(toml::Value::as_str) {
+                Some(t) if t.chars().count() <= qolo_config::clip::MAX_CHARS => {
+                    format!(" ({tag} = {})", quote(t))
+                }
+                _ => String::new(),
+            };
+            return Err(format!("{key}[{i}]{what}: {}", bound_message(e.message())));
+        }
+    }
+    Ok(())
+}
+
 fn finite_in(what: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(())
@@ -545,15 +592,16 @@ impl Scenario {
             .any(|f| f.action == FaultAction::ClockStep)
     }
 
-    /// Parses and checks a scenario; the error is one line naming what is wrong.
+    /// Parses and checks a scenario; the error is one line naming what is wrong (and where),
+    /// quoting at most 80 characters of a value or key ([`qolo_config::clip`]).
     pub fn from_toml_str(text: &str) -> Result<Scenario, String> {
-        let s: Scenario = toml::from_str(text).map_err(|e| {
-            let msg = e.message().trim().replace('\n', " ");
-            match e.span() {
-                Some(sp) => format!("{msg} (at byte {})", sp.start),
-                None => msg,
-            }
-        })?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
+        // Each step, fault and assert alone first, so that an error names which one: toml
+        // places every error inside an array of tables at the array's first header.
+        check_each::<Step>(&table, "step", "action")?;
+        check_each::<Fault>(&table, "fault", "action")?;
+        check_each::<Assert>(&table, "assert", "kind")?;
+        let s: Scenario = toml::from_str(text).map_err(|e| toml_error(text, &e))?;
         s.validate()?;
         Ok(s)
     }
@@ -561,10 +609,11 @@ impl Scenario {
     /// Loads a scenario by file path, or by name from the shipped scenarios.
     pub fn load(name_or_file: &str) -> Result<(Scenario, PathBuf), String> {
         let path = resolve(name_or_file)?;
+        let shown = path.display().to_string();
+        let shown = clip(&shown);
         let text = std::fs::read_to_string(&path)
-            .map_err(|e| format!("scenario {}: cannot read: {e}", path.display()))?;
-        let s = Scenario::from_toml_str(&text)
-            .map_err(|e| format!("scenario {}: {e}", path.display()))?;
+            .map_err(|e| format!("scenario {shown}: cannot read: {e}"))?;
+        let s = Scenario::from_toml_str(&text).map_err(|e| format!("scenario {shown}: {e}"))?;
         Ok((s, path))
     }
 
@@ -580,7 +629,8 @@ impl Scenario {
             want.sort_unstable();
             if sorted != want {
                 return Err(format!(
-                    "start_order {order:?} must name each of {} exactly once",
+                    "start_order {} must name each of {} exactly once",
+                    clip(&format!("{order:?}")),
                     PROCESSES.join(", ")
                 ));
             }
@@ -611,7 +661,8 @@ impl Scenario {
                     finite_in(&at("lean"), *lean, 0.1, 1.0)?;
                 }
                 Step::PressReset { hold_s } => finite_in(&at("hold_s"), *hold_s, 0.05, 10.0)?,
-                Step::StandUp | Step::SitDown | Step::LockLever | Step::UnlockLever => {}
+                Step::StandUp {} | Step::SitDown {} | Step::LockLever {} | Step::UnlockLever {} => {
+                }
             }
         }
         for (i, f) in self.faults.iter().enumerate() {
@@ -626,7 +677,8 @@ impl Scenario {
             match (&f.process, f.action.needs_process()) {
                 (Some(p), true) if !PROCESSES.contains(&p.as_str()) => {
                     return Err(format!(
-                        "fault[{i}].process {p:?} is not one of {}",
+                        "fault[{i}].process {} is not one of {}",
+                        quote(p),
                         PROCESSES.join(", ")
                     ))
                 }
@@ -764,7 +816,8 @@ impl Scenario {
                     Ok(())
                 } else {
                     Err(format!(
-                        "assert[{i}].stream {s:?} is not one of {}",
+                        "assert[{i}].stream {} is not one of {}",
+                        quote(s),
                         STREAMS.join(", ")
                     ))
                 }
@@ -829,7 +882,8 @@ impl Scenario {
                 }
                 Assert::FinalPosture { posture } if !POSTURES.contains(&posture.as_str()) => {
                     return Err(format!(
-                        "assert[{i}].posture {posture:?} is not one of {}",
+                        "assert[{i}].posture {} is not one of {}",
+                        quote(posture),
                         POSTURES.join(", ")
                     ))
                 }
@@ -867,7 +921,8 @@ impl Scenario {
                         .find(|p| !qolo_msg::node::CONTROL.contains(&p.as_str()))
                     {
                         return Err(format!(
-                            "assert[{i}].processes: {p:?} does not count its allocations (only {})",
+                            "assert[{i}].processes: {} does not count its allocations (only {})",
+                            quote(p),
                             qolo_msg::node::CONTROL.join(", ")
                         ));
                     }
@@ -889,7 +944,8 @@ fn status_name_ok(i: usize, name: &str) -> Result<(), String> {
         Ok(())
     } else {
         Err(format!(
-            "assert[{i}].name {name:?} is not a fault ({}) nor an inhibit reason ({})",
+            "assert[{i}].name {} is not a fault ({}) nor an inhibit reason ({})",
+            quote(name),
             qolo_msg::fault::NAMES.join(", "),
             qolo_msg::inhibit::NAMES.join(", ")
         ))
@@ -942,7 +998,8 @@ fn resolve(name_or_file: &str) -> Result<PathBuf, String> {
         }
     }
     Err(format!(
-        "scenario {name_or_file:?}: no such file, and not a shipped scenario (shipped: {})",
+        "scenario {}: no such file, and not a shipped scenario (shipped: {})",
+        quote(name_or_file),
         shipped().join(", ")
     ))
 }
@@ -997,6 +1054,254 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.contains("names fault 0"), "{e}");
+    }
+
+    /// The kinds serde knows for tag `tag` of array `key` (from its "unknown variant" error,
+    /// so a kind added later is listed here without anyone remembering this test).
+    fn kinds(key: &str, tag: &str) -> Vec<String> {
+        let e = Scenario::from_toml_str(&format!(
+            "name='x'\nduration_s=10\n[[{key}]]\n{tag}='no_such_kind'\n"
+        ))
+        .unwrap_err();
+        let list = e
+            .split("expected one of ")
+            .nth(1)
+            .unwrap_or_else(|| panic!("{e}"));
+        let kinds: Vec<String> = list
+            .split('`')
+            .skip(1)
+            .step_by(2)
+            .map(String::from)
+            .collect();
+        assert!(kinds.len() > 5, "{e}");
+        kinds
+    }
+
+    /// A scenario with one fault (that asserts may name) and `body` after it.
+    fn with_fault(body: &str) -> String {
+        format!(
+            "name='x'\nduration_s=10\n[[fault]]\nat_s=1\naction='kill'\nprocess='safety'\n{body}"
+        )
+    }
+
+    #[test]
+    fn every_step_and_assert_kind_refuses_an_unknown_field() {
+        let name = qolo_msg::fault::NAMES[0];
+        // The fields each kind needs (none for the unit-shaped ones: those were let through).
+        let steps = [
+            ("wait", "hold_s=1"),
+            ("stand_up", ""),
+            ("sit_down", ""),
+            ("lock_lever", ""),
+            ("unlock_lever", ""),
+            ("lean", "forward=0.5\nhold_s=1"),
+            ("press_ends", "amount=0.5\nhold_s=1"),
+            ("drive", "distance_m=1\nlean=0.5"),
+            ("press_reset", ""),
+            ("turn", "angle_deg=90\nlean=0.5"),
+        ];
+        let name_within = format!("name='{name}'\nwithin_ms=10");
+        let name_only = format!("name='{name}'");
+        let asserts = [
+            ("no_motion_unless_standing", ""),
+            ("no_command_unless_standing", ""),
+            ("odometer", "min_m=0\nmax_m=1"),
+            ("heading", "min_deg=0\nmax_deg=1"),
+            ("final_posture", "posture='seated'"),
+            ("script_done", ""),
+            ("transitions_like_paper", ""),
+            ("no_speed_up_while_braking", "max_rise_mps=0.1"),
+            ("band_pressed_when_braking", "min_rise_n=1"),
+            ("moving_at_fault", "min_mps=0.1"),
+            ("decelerates_after_stale", "stream='intent'\nwithin_ms=10"),
+            ("at_rest_after_stale", "stream='intent'\nmargin_ms=10"),
+            ("at_rest_after_fault", "within_ms=10"),
+            ("stays_at_rest_after_fault", "for_s=1"),
+            ("stops_by_ramp", "detect_ms=10\nmargin_ms=10"),
+            ("decelerates_after_fault", "within_ms=10"),
+            ("reports_fault", &name_within),
+            ("watchdog_after_fault", "within_ms=10"),
+            ("keeps_reporting", &name_only),
+            ("never_reports", &name_only),
+            ("brakes_engaged_after_fault", "within_ms=10"),
+            ("injection_refused", ""),
+            ("recovers_after_fault", "within_ms=10"),
+            ("max_speed_between", "from_s=0\nto_s=1\nmax_mps=0.1"),
+            (
+                "no_allocations_between",
+                "from_s=0\nto_s=1\nprocesses=['safety']",
+            ),
+        ];
+        let mut wrong = Vec::new();
+        for (key, tag, table) in [
+            ("step", "action", &steps[..]),
+            ("assert", "kind", &asserts[..]),
+        ] {
+            for kind in kinds(key, tag) {
+                let Some((_, fields)) = table.iter().find(|(k, _)| *k == kind) else {
+                    panic!("{key} kind {kind:?} has no case in this test: add one");
+                };
+                // the second of two, so that the error must say which
+                let two = |extra: &str| {
+                    with_fault(&format!(
+                        "[[{key}]]\n{tag}='{kind}'\n{fields}\n[[{key}]]\n{tag}='{kind}'\n{fields}\n{extra}"
+                    ))
+                };
+                Scenario::from_toml_str(&two(""))
+                    .unwrap_or_else(|e| panic!("{key} {kind} without the field: {e}"));
+                let want = format!("{key}[1] ({tag} = \"{kind}\"): unknown field `not_a_field`");
+                match Scenario::from_toml_str(&two("not_a_field = 60\n")) {
+                    Err(e) if e.starts_with(&want) && !e.contains('\n') => {}
+                    Err(e) => wrong.push(format!("{key} {kind}: {e}")),
+                    Ok(_) => wrong.push(format!("{key} {kind}: accepted")),
+                }
+            }
+        }
+        assert!(wrong.is_empty(), "{wrong:#?}");
+    }
+
+    #[test]
+    fn the_unit_shaped_ones_of_the_issue_are_refused() {
+        let e = Scenario::from_toml_str(
+            "name='x'\nduration_s=70\n[[step]]\naction='stand_up'\nhold_s=60\n",
+        )
+        .unwrap_err();
+        assert_eq!(
+            e,
+            "step[0] (action = \"stand_up\"): unknown field `hold_s`, there are no fields"
+        );
+        let e = Scenario::from_toml_str(
+            "name='x'\nduration_s=1\n[[assert]]\nkind='script_done'\nwithin_ms=10\n",
+        )
+        .unwrap_err();
+        assert_eq!(
+            e,
+            "assert[0] (kind = \"script_done\"): unknown field `within_ms`, there are no fields"
+        );
+    }
+
+    #[test]
+    fn every_fault_action_refuses_an_unknown_field() {
+        for action in kinds("fault", "action") {
+            let text = with_fault(&format!(
+                "[[fault]]\nat_s=2\naction='{action}'\nnot_a_field=1\n"
+            ));
+            let e = Scenario::from_toml_str(&text).unwrap_err();
+            assert!(
+                e.starts_with(&format!(
+                    "fault[1] (action = \"{action}\"): unknown field `not_a_field`"
+                )),
+                "{e}"
+            );
+        }
+    }
+
+    /// The error is one line under 400 characters; returned for more checks.
+    fn one_short_line(text: &str) -> String {
+        let e = Scenario::from_toml_str(text).unwrap_err();
+        assert!(
+            e.chars().count() < 400 && !e.contains('\n'),
+            "{} characters: {}",
+            e.chars().count(),
+            &e[..e.len().min(1000)]
+        );
+        e
+    }
+
+    #[test]
+    fn a_1_mb_value_or_key_is_quoted_in_part_with_its_length() {
+        let big = "a".repeat(1 << 20);
+        let quoted = format!("\"{}…\" (1048576 characters)", &big[..80]);
+        let ticked = format!("`{}…` (1048576 characters)", &big[..80]);
+        // a step's field
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=1\n[[step]]\naction='wait'\nhold_s='{big}'\n"
+        ));
+        assert_eq!(
+            e,
+            format!("step[0] (action = \"wait\"): invalid type: string {quoted}, expected f64")
+        );
+        // a step's action
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=1\n[[step]]\naction='{big}'\n"
+        ));
+        assert!(
+            e.starts_with(&format!(
+                "step[0]: unknown variant {ticked}, expected one of `wait`"
+            )),
+            "{e}"
+        );
+        // a step's key
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=1\n[[step]]\naction='wait'\nhold_s=1\n{big}=1\n"
+        ));
+        assert_eq!(
+            e,
+            format!("step[0] (action = \"wait\"): unknown field {ticked}, expected `hold_s`")
+        );
+        // a key of the scenario
+        let e = one_short_line(&format!("name='x'\nduration_s=1\n{big}=1\n"));
+        assert!(
+            e.starts_with(&format!("unknown field {ticked}, expected one of")),
+            "{e}"
+        );
+        assert!(e.ends_with("(line 3, column 1)"), "{e}");
+        // a fault's process
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=10\n[[fault]]\nat_s=1\naction='kill'\nprocess='{big}'\n"
+        ));
+        assert!(
+            e.starts_with(&format!("fault[0].process {quoted} is not one of")),
+            "{e}"
+        );
+        // a fault's action (the error lists every action)
+        let e = Scenario::from_toml_str(&format!(
+            "name='x'\nduration_s=10\n[[fault]]\nat_s=1\naction='{big}'\n"
+        ))
+        .unwrap_err();
+        assert!(
+            e.starts_with(&format!("fault[0]: unknown variant {ticked}")),
+            "{e}"
+        );
+        assert!(e.len() < 1000, "{} characters", e.len());
+        // an assert's posture, and name
+        let e = one_short_line(&format!(
+            "name='x'\nduration_s=10\n[[assert]]\nkind='final_posture'\nposture='{big}'\n"
+        ));
+        assert!(
+            e.starts_with(&format!("assert[0].posture {quoted} is not one of")),
+            "{e}"
+        );
+        let e = Scenario::from_toml_str(&format!(
+            "name='x'\nduration_s=10\n[[assert]]\nkind='never_reports'\nname='{big}'\n"
+        ))
+        .unwrap_err();
+        assert!(
+            e.starts_with(&format!("assert[0].name {quoted} is not a fault")),
+            "{e}"
+        );
+        assert!(e.len() < 3000, "{} characters", e.len());
+        // the start order
+        let e = one_short_line(&format!("name='x'\nduration_s=10\nstart_order=['{big}']\n"));
+        assert!(e.starts_with("start_order [\"aaaa"), "{e}");
+        assert!(e.contains("(1048580 characters)"), "{e}");
+    }
+
+    #[test]
+    fn a_1_mb_scenario_name_is_quoted_in_part_with_its_length() {
+        let big = "a".repeat(1 << 20);
+        let e = Scenario::load(&big).unwrap_err();
+        let quoted = format!("\"{}…\" (1048576 characters)", &big[..80]);
+        assert!(
+            e.starts_with(&format!("scenario {quoted}: no such file")),
+            "{e}"
+        );
+        let list = shipped().join(", ");
+        assert!(
+            e.len() < 400 + list.len() && !e.contains('\n'),
+            "{}",
+            e.len()
+        );
     }
 
     #[test]
