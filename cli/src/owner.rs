@@ -40,6 +40,10 @@ pub fn run(args: MeshArgs) -> ExitCode {
     // What the dead left; everything of the instance, if nobody of it is alive.
     qolo_mesh::cleanup_dead_nodes(&iox);
     qolo_mesh::remove_instance_leftovers(&instance);
+    // the private folder the supervisor keeps its latch store in: ours, 0770 for the group
+    if let Err(e) = qolo_mesh::ensure_instance_dir(&instance) {
+        return fail(e);
+    }
     let key_file = args.key_dir.join(qolo_auth::KEY_NAME);
     let kept = std::fs::read_to_string(&key_file)
         .ok()
