@@ -83,14 +83,14 @@ impl Recorder {
     /// neither judged nor counted in the rates.
     pub fn new(mesh: &Mesh, key: &qolo_auth::CommandKey) -> Result<Recorder, MeshError> {
         Ok(Recorder {
-            truth_rx: mesh.subscriber(64, false)?,
-            drive_rx: mesh.sealed_subscriber(64, false, key)?,
-            intent_rx: mesh.sealed_subscriber(64, false, key)?,
-            torso_rx: mesh.sealed_subscriber(64, false, key)?,
-            switches_rx: mesh.sealed_subscriber(64, false, key)?,
-            status_rx: mesh.sealed_subscriber(64, false, key)?,
-            wheels_rx: mesh.sealed_subscriber(64, false, key)?,
-            heartbeat_rx: mesh.subscriber(64, false)?,
+            truth_rx: mesh.subscriber(qolo_msg::RECORDER_BUFFER, false)?,
+            drive_rx: mesh.sealed_subscriber(qolo_msg::RECORDER_BUFFER, false, key)?,
+            intent_rx: mesh.sealed_subscriber(qolo_msg::RECORDER_BUFFER, false, key)?,
+            torso_rx: mesh.sealed_subscriber(qolo_msg::RECORDER_BUFFER, false, key)?,
+            switches_rx: mesh.sealed_subscriber(qolo_msg::RECORDER_BUFFER, false, key)?,
+            status_rx: mesh.sealed_subscriber(qolo_msg::RECORDER_BUFFER, false, key)?,
+            wheels_rx: mesh.sealed_subscriber(qolo_msg::RECORDER_BUFFER, false, key)?,
+            heartbeat_rx: mesh.subscriber(qolo_msg::RECORDER_BUFFER, false)?,
             truth: Vec::new(),
             drive: Vec::new(),
             intent_stamps: Vec::new(),

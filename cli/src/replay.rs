@@ -352,11 +352,21 @@ pub fn check_safety(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
                 switches,
                 intent,
                 wheels,
-                // the store is not recorded: the replayed supervisor starts from a fresh one
-                store: Default::default(),
+                // what the cycle saw of its latch store, as it recorded it
+                store: qolo_safety::StoreView {
+                    predecessor_engaged: s.latch_store & qolo_msg::LATCH_STORE_PREDECESSOR_ENGAGED
+                        != 0,
+                    not_kept: s.latch_store & qolo_msg::LATCH_STORE_NOT_KEPT != 0,
+                },
             },
             now,
         );
+        // a cycle the store could not record engaging went out withheld, as the loop does it
+        let o = if s.latch_store & qolo_msg::LATCH_STORE_WITHHELD != 0 {
+            o.withheld()
+        } else {
+            o
+        };
         let mut diffs = Vec::new();
         if d.mode != o.mode as u8 || d.brake_release != o.brake_release {
             diffs.push(format!(

@@ -299,7 +299,7 @@ impl<T: Recorded> Channel<T> {
 
 fn channel<T: Recorded>(mesh: &Mesh) -> Result<Box<dyn Record>, Box<dyn std::error::Error>> {
     Ok(Box::new(Channel::<T> {
-        sub: mesh.subscriber::<T>(64, false)?,
+        sub: mesh.subscriber::<T>(qolo_msg::RECORDER_BUFFER, false)?,
         id: 0,
         seq: 0,
         last_seq: Vec::new(),

@@ -254,12 +254,15 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         // `now` after receiving: every sample in hand is then at most as new as `now`.
         let start = now_ns();
         let mut out = sup.step(&inputs, start);
+        // what the cycle saw of the store, for the status (a replay's input)
+        let mut latch_store = store_bits(inputs.store);
         // Engaging is recorded before it is acted on: a restart must find it.
         let plan = keeper.plan(out.record(), start);
         if let Plan::Before(rec) = plan {
             if !keep(&store, &mut keeper, rec, start) {
                 out = out.withheld();
                 keeper.withheld();
+                latch_store |= qolo_msg::LATCH_STORE_WITHHELD;
             }
         }
         let cmd = out.drive_command();
@@ -295,6 +298,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
                     inputs.intent.map_or(0, |m| m.header.epoch),
                     inputs.wheels.map_or(0, |m| m.header.epoch),
                 ],
+                latch_store,
                 ..SafetyStatus::default()
             },
             stamp,
@@ -406,6 +410,19 @@ impl LatchStore {
         qolo_mesh::ensure_instance_dir(&self.instance)?;
         qolo_mesh::write_atomic(&self.path, rec.to_text().as_bytes())
             .map_err(|e| format!("{}: {e}", self.describe()))
+    }
+}
+
+/// The store view as [`SafetyStatus::latch_store`] bits.
+fn store_bits(v: qolo_safety::StoreView) -> u8 {
+    (if v.predecessor_engaged {
+        qolo_msg::LATCH_STORE_PREDECESSOR_ENGAGED
+    } else {
+        0
+    }) | if v.not_kept {
+        qolo_msg::LATCH_STORE_NOT_KEPT
+    } else {
+        0
     }
 }
 

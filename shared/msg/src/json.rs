@@ -84,6 +84,7 @@ impl Recorded for SafetyStatus {
         ("active_faults", Coding::Bits(&fault::NAMES)),
         ("latched_faults", Coding::Bits(&fault::NAMES)),
         ("input_epoch", Coding::Decimal),
+        ("latch_store", Coding::Bits(&LATCH_STORE_NAMES)),
     ];
 }
 impl Recorded for WheelState {
@@ -402,8 +403,10 @@ mod tests {
             cycle_ns: 5,
             input_seq: [1, 2, 3],
             input_epoch: [u64::MAX, 0, 1],
+            latch_store: LATCH_STORE_NOT_KEPT,
             auth_tag: [0xab; AUTH_TAG_LEN],
         });
+        assert_eq!(v["latch_store"], json!(["not_kept"]));
         assert_eq!(v["state"], "armed");
         assert_eq!(v["posture"], "standing");
         assert_eq!(v["inhibit"], json!(["not_standing", "await_neutral"]));

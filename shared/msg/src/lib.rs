@@ -459,9 +459,24 @@ pub struct SafetyStatus {
     /// `epoch` of the same samples (0: none yet): which publisher sent them.
     #[serde(default)] // absent from recordings made before it
     pub input_epoch: [u64; 3],
+    /// The latch store as the cycle saw it, bits [`LATCH_STORE_NAMES`]: an input of the
+    /// supervisor like the samples above, so a replay judges the cycle the same way.
+    #[serde(default)] // absent from recordings made before it
+    pub latch_store: u8,
     /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
+
+/// [`SafetyStatus::latch_store`] bit: the store said the previous supervisor ended engaged
+/// (or could not be read).
+pub const LATCH_STORE_PREDECESSOR_ENGAGED: u8 = 1 << 0;
+/// [`SafetyStatus::latch_store`] bit: the store's last write failed.
+pub const LATCH_STORE_NOT_KEPT: u8 = 1 << 1;
+/// [`SafetyStatus::latch_store`] bit: this cycle engaged, the store could not record it, and
+/// its output was withheld.
+pub const LATCH_STORE_WITHHELD: u8 = 1 << 2;
+/// Names of the [`SafetyStatus::latch_store`] bits, in bit order.
+pub const LATCH_STORE_NAMES: [&str; 3] = ["predecessor_engaged", "not_kept", "withheld"];
 
 /// Per wheel feedback.
 #[derive(

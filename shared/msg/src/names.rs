@@ -33,10 +33,11 @@ pub trait Topic: ZeroCopySend + Copy + Default + core::fmt::Debug + Serialize + 
 /// QoS of control data: newest wins, never blocks a publisher, one publisher (a second
 /// supervisor, sensors or motor process is refused at once). Twelve subscribers: at most four
 /// of the mesh's own on a topic (consumers, logger, launcher), four for monitors, and four
-/// that monitors always leave free for the control path's restarts.
+/// that monitors always leave free for the control path's restarts. The control path asks for
+/// a few samples (the newest wins); a recorder may keep up to [`RECORDER_BUFFER`].
 pub const CONTROL_QOS: Qos = Qos {
     history: 0,
-    subscriber_max_buffer: 64,
+    subscriber_max_buffer: RECORDER_BUFFER,
     max_publishers: 1,
     max_subscribers: 12,
     max_nodes: 16,
@@ -50,10 +51,16 @@ pub const COMMAND_QOS: Qos = Qos {
     ..CONTROL_QOS
 };
 
+/// Samples a recorder (the logger, `qolo up`'s live copy) keeps per topic between two drains:
+/// 1.28 s at 400 Hz, so a machine that stalls the recorder for less than that loses nothing
+/// (seen here with 64, 160 ms: beside one busy loop and a User-Mode Linux guest, every one of
+/// seven scenario runs lost 10 to 213 samples of `qolo up`'s live copy).
+pub const RECORDER_BUFFER: usize = 512;
+
 /// QoS of the heartbeat: every node publishes.
 pub const HEARTBEAT_QOS: Qos = Qos {
     history: 0,
-    subscriber_max_buffer: 64,
+    subscriber_max_buffer: RECORDER_BUFFER,
     max_publishers: 16,
     max_subscribers: 12,
     max_nodes: 24,
