@@ -7,6 +7,9 @@ fault was in flight (the supervisor or the motor killed while engaged) nothing m
 reset; elsewhere the device re-arms after the usual neutral hold and the probe moves it. Then
 the user presses reset at rest and drives 0.3 m, which must complete either way.
 
+A run in which the machine stalled (the summary's `machine_stalled`: a stream no fault touched
+fell silent for longer than the freshness limit) is not measured and run once more.
+
 The expectation is written here from DESIGN.md section 6, not taken from the code: engaged
 means armed or stopping (brakes released); killing the supervisor or the motor while engaged
 is a fault in flight; killing sensors or intent is loss of input, which stops the device and
@@ -46,12 +49,12 @@ PHASES = {
                        ("wait", {"hold_s": 1.5})], 1.5, 0.0),
     "standing_up": (False, [("wait", {"hold_s": 1.0}), ("stand_up", {}),
                             ("wait", {"hold_s": 2.0})], 3.0, 0.0),
-    "armed": (True, [("wait", {"hold_s": 3.0}), ("wait", {"hold_s": 2.0})], 2.5, 0.0),
+    "armed": (True, [("wait", {"hold_s": 3.0}), ("wait", {"hold_s": 4.0})], 2.5, 0.0),
     "driving": (True, [("wait", {"hold_s": 1.0}), ("lean", {"forward": 0.8, "hold_s": 5.0}),
-                       ("wait", {"hold_s": 2.0})], 2.0, 0.25),
+                       ("wait", {"hold_s": 3.0})], 2.0, 0.25),
     "turning": (True, [("wait", {"hold_s": 1.0}),
                        ("lean", {"forward": 0.5, "rotate": 0.7, "hold_s": 5.0}),
-                       ("wait", {"hold_s": 2.0})], 2.5, 0.05),
+                       ("wait", {"hold_s": 3.0})], 2.5, 0.05),
     "sitting_down": (True, [("wait", {"hold_s": 1.0}), ("sit_down", {}), ("wait", {"hold_s": 2.0}),
                             ("stand_up", {}), ("wait", {"hold_s": 1.5})], 2.5, 0.0),
 }
@@ -111,8 +114,10 @@ def one(bin_dir, pair, phase, work):
     standing_ok = all(a["passed"] for a in js.get("assertions", []) if a["name"].startswith("no_motion"))
     latched = latched_after_kill(os.path.join(d, inst, "safety.log"))
     in_flight = phase in ENGAGED_PHASES and ("safety" in pair or "motor" in pair)
-    if not killed or probe_v is None:
-        verdict = "not measured: " + ("the kill never came" if not killed else "the probe never ran")
+    if not killed or probe_v is None or js.get("machine_stalled"):
+        verdict = "not measured: " + ("the kill never came" if not killed else
+                                      "the probe never ran" if probe_v is None else
+                                      f"the machine stalled ({js.get('unexplained_gap_ms')} ms)")
     elif in_flight:
         ok = probe_v <= 0.02 and done and standing_ok and latched
         verdict = "kept" if ok else "BROKEN"

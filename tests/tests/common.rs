@@ -188,3 +188,39 @@ pub fn replay_counts(stdout: &str, core: &str) -> (u64, u64) {
     let words: Vec<&str> = line.split_whitespace().collect();
     (words[1].parse().unwrap(), words[3].parse().unwrap())
 }
+
+/// `qolo up` (no scenario) on `inst` for `secs` with its stdout read line by line on a thread;
+/// returns once it says the mesh is ready (or after 30 s), with the lines seen so far.
+pub fn launch_until_ready(
+    inst: &str,
+    log_dir: &Path,
+    secs: &str,
+) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
+    use std::io::BufRead;
+    let mut cmd = Command::new(bin_dir().join("qolo"));
+    cmd.args(["up", "--config", "deploy/config/vm.toml", "--duration-s", secs])
+        .args(["--status-every-s", "0", "--instance", inst, "--log-dir"])
+        .arg(log_dir)
+        .current_dir(root())
+        .env_remove("QOLO_CONFIG")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null());
+    qolo_mesh::die_with_parent(&mut cmd);
+    let mut child = cmd.spawn().expect("start qolo up");
+    let out = child.stdout.take().expect("piped stdout");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let until = Instant::now() + Duration::from_secs(30);
+    while Instant::now() < until {
+        match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(l) if l.contains("mesh ready") => break,
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+            _ => {}
+        }
+    }
+    (child, rx)
+}

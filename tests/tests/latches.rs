@@ -5,9 +5,8 @@
 
 mod common;
 use common::*;
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 /// A store saying: drive_fault and wheel_feedback_stale latched, at rest (the format of
@@ -144,31 +143,7 @@ fn kill_9_of_the_launcher_and_qolo_clean_leave_nothing_of_the_instance() {
     let dir = std::env::temp_dir().join(&inst);
     let _ = std::fs::remove_dir_all(&dir);
     forget_instance(&inst);
-    let mut cmd = Command::new(bin_dir().join("qolo"));
-    cmd.args([
-        "up",
-        "--config",
-        "deploy/config/vm.toml",
-        "--duration-s",
-        "60",
-    ])
-    .args(["--status-every-s", "0", "--instance", &inst, "--log-dir"])
-    .arg(&dir)
-    .current_dir(root())
-    .env_remove("QOLO_CONFIG")
-    .stdout(Stdio::piped())
-    .stderr(Stdio::null());
-    qolo_mesh::die_with_parent(&mut cmd);
-    let mut child = cmd.spawn().unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let until = Instant::now() + Duration::from_secs(30);
-    while Instant::now() < until {
-        match lines.next() {
-            Some(Ok(l)) if l.contains("mesh ready") => break,
-            Some(Ok(_)) => {}
-            _ => break,
-        }
-    }
+    let (mut child, _lines) = launch_until_ready(&inst, &dir, "60");
     assert!(
         qolo_mesh::credentials_dir(&inst).exists(),
         "the key is where it is handed out"
@@ -243,29 +218,7 @@ fn a_full_subscriber_table_names_its_holders() {
     let dir = std::env::temp_dir().join(&inst);
     let _ = std::fs::remove_dir_all(&dir);
     forget_instance(&inst);
-    let mut cmd = Command::new(bin_dir().join("qolo"));
-    cmd.args([
-        "up",
-        "--config",
-        "deploy/config/vm.toml",
-        "--duration-s",
-        "25",
-    ])
-    .args(["--status-every-s", "0", "--instance", &inst, "--log-dir"])
-    .arg(&dir)
-    .current_dir(root())
-    .env_remove("QOLO_CONFIG")
-    .stdout(Stdio::piped())
-    .stderr(Stdio::null());
-    qolo_mesh::die_with_parent(&mut cmd);
-    let mut child = cmd.spawn().unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    while let Some(Ok(l)) = lines.next() {
-        if l.contains("mesh ready") {
-            break;
-        }
-    }
-    std::thread::spawn(move || for _ in lines {});
+    let (mut child, _lines) = launch_until_ready(&inst, &dir, "25");
     let cfg = qolo_config::Config::default();
     let rogue = qolo_mesh::Mesh::join("rogue", &inst, &cfg.mesh).unwrap();
     let mut held = Vec::new();
