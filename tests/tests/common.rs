@@ -198,13 +198,19 @@ pub fn launch_until_ready(
 ) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
     use std::io::BufRead;
     let mut cmd = Command::new(bin_dir().join("qolo"));
-    cmd.args(["up", "--config", "deploy/config/vm.toml", "--duration-s", secs])
-        .args(["--status-every-s", "0", "--instance", inst, "--log-dir"])
-        .arg(log_dir)
-        .current_dir(root())
-        .env_remove("QOLO_CONFIG")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null());
+    cmd.args([
+        "up",
+        "--config",
+        "deploy/config/vm.toml",
+        "--duration-s",
+        secs,
+    ])
+    .args(["--status-every-s", "0", "--instance", inst, "--log-dir"])
+    .arg(log_dir)
+    .current_dir(root())
+    .env_remove("QOLO_CONFIG")
+    .stdout(Stdio::piped())
+    .stderr(Stdio::null());
     qolo_mesh::die_with_parent(&mut cmd);
     let mut child = cmd.spawn().expect("start qolo up");
     let out = child.stdout.take().expect("piped stdout");
