@@ -38,6 +38,9 @@ from canopen.sdo import SdoAbortedError
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 PERIOD_S = 0.0025
+# A request that comes this long after an unanswered one is a client's retry after its SDO
+# timeout (Qolo's master: 50 ms, services/motor/src/master/cia402.rs), not impatience.
+SDO_CLIENT_TIMEOUT_MS = 45.0
 BOOT_S = 0.02  # from NMT reset to the boot-up frame
 A_PHYS = 20000.0  # what the motor itself can do [velocity units/s^2] (cyclic synchronous mode)
 A_COAST = 1000.0  # deceleration without torque (friction)
@@ -102,10 +105,14 @@ class RecordingNetwork(canopen.Network):
     def __init__(self, bus):
         super().__init__(bus)
         self.last_sent = {}
+        self.sent_at = {}
         self.sent = 0
 
     def send_message(self, can_id, data, remote=False):
         self.last_sent[can_id] = bytes(data)
+        # stamped before the frame leaves: whatever the master sends in answer to it is
+        # later (on the guest's one CPU the master may run before this call returns)
+        self.sent_at[can_id] = time.time()
         self.sent += 1
         try:
             super().send_message(can_id, data, remote)
@@ -142,7 +149,10 @@ class Drive:
         self.hb_last = None
         self.hb_timed_out = False
         self.emcy_sent = set()
-        self.sdo_answered_at = 0.0
+        # the SDO exchange in hand: the request's bytes, when it (and any repeat of it) came,
+        # and when its first answer was sent
+        self.sdo_txn = None
+        self.sdo_retries = []
         # records
         self.states = []
         self.nmt_log = []
@@ -351,14 +361,40 @@ class Drive:
             self.b.violate(self, f"CiA 301: SDO request of {len(data)} bytes (it has 8)")
             return
         ccs = data[0] >> 5
-        if ccs != 4 and ts < self.sdo_answered_at - 1e-4:
-            self.b.violate(self, "CiA 301: SDO request sent before the previous one to the same server was answered")
         index = data[1] | data[2] << 8
         sub = data[3]
         value = int.from_bytes(data[4:8], "little")
+        # ts is the kernel's stamp of the request; an answer's stamp is taken when it is handed
+        # to the kernel (both CLOCK_REALTIME): a request stamped before the answer to the one
+        # in hand was sent did not wait for it. The same request again, after the client's own
+        # SDO timeout (this drive late: the guest held it), is a retry of the exchange in hand:
+        # listed, not judged; its first answer answers both.
+        txn = self.sdo_txn
+        if ccs == 4:
+            self.sdo_txn = None  # the client aborted the exchange: the next one is new
+        elif txn is not None and bytes(data) == txn["data"]:
+            waited_ms = (ts - txn["last"]) * 1e3
+            if txn["answered"] is not None and ts < txn["answered"] - 1e-4:
+                if waited_ms >= SDO_CLIENT_TIMEOUT_MS:
+                    self.sdo_retries.append({"t": round(t, 4), "object": obj_name(index, sub), "waited_ms": round(waited_ms, 1),
+                                             "answered_after_ms": round((txn["answered"] - txn["first"]) * 1e3, 1)})
+                else:
+                    self.b.violate(self, "CiA 301: SDO request sent before the previous one to the same server was answered",
+                                   f"{obj_name(index, sub)} repeated at {t:.4f} s, {waited_ms:.1f} ms after the first, "
+                                   f"{(txn['answered'] - ts) * 1e3:.1f} ms before the answer was sent")
+            txn["last"] = ts
+        else:
+            if txn is not None and txn["answered"] is not None and ts < txn["answered"] - 1e-4:
+                self.b.violate(self, "CiA 301: SDO request sent before the previous one to the same server was answered",
+                               f"{obj_name(index, sub)} at {t:.4f} s, {(txn['answered'] - ts) * 1e3:.1f} ms before the answer "
+                               f"to {txn['object']} was sent")
+            self.sdo_txn = txn = {"data": bytes(data), "object": obj_name(index, sub), "first": ts, "last": ts, "answered": None}
         self.b.network.last_sent.pop(0x580 + self.id, None)
+        self.b.network.sent_at.pop(0x580 + self.id, None)
         self.node.sdo.on_request(0x600 + self.id, bytearray(data), ts)
-        self.sdo_answered_at = time.time()
+        answered = self.b.network.sent_at.get(0x580 + self.id)
+        if self.sdo_txn is not None and self.sdo_txn["answered"] is None and answered is not None:
+            self.sdo_txn["answered"] = answered
         for f in self.b.after_store:
             f()
         self.b.after_store.clear()
@@ -419,6 +455,7 @@ class Drive:
         self.consumer = None
         self.hb_last = None
         self.hb_timed_out = False
+        self.sdo_txn = None
         self.booting_until = self.b.now() + BOOT_S
 
     def finish_boot(self):
@@ -664,7 +701,7 @@ class Drive:
             "followed_s": round(self.followed_s, 3), "max_target_oe": self.max_target_oe,
             "tpdo_sent": self.tpdo_sent, "tpdo_velocity_while_moving": self.tpdo_velocity_moving,
             "rpdo_lengths": self.rpdo_lengths, "rpdo_not_operational": self.rpdo_not_operational,
-            "consumer": self.consumer, "consumer_timeouts": self.consumer_timeouts,
+            "consumer": self.consumer, "consumer_timeouts": self.consumer_timeouts, "sdo_retries": self.sdo_retries,
             "commands_by_state": self.cw_by_state,
         }
 
@@ -689,6 +726,7 @@ class Bench:
         self.fault_injected = None
         self.rx = 0
         self.done = False
+        self.moving = False
 
     def now(self):
         return time.time()
@@ -696,10 +734,12 @@ class Bench:
     def t(self, ts=None):
         return (time.time() if ts is None else ts) - self.t0
 
-    def violate(self, drive, rule):
+    def violate(self, drive, rule, example=None):
         v = self.violations.get(rule)
         if v is None:
             self.violations[rule] = {"rule": rule, "nodes": [drive.id] if drive else [], "first_t": round(self.t(), 4), "count": 1}
+            if example:
+                self.violations[rule]["first"] = example
         else:
             v["count"] += 1
             if drive and drive.id not in v["nodes"]:
@@ -770,9 +810,25 @@ class Bench:
             self.fault_injected = round(self.t(), 4)
             self.drives[1].fault(0x1000)
         if a.term_file and self.t_term is None and os.path.exists(a.term_file):
-            self.t_term = self.t()
+            # the phase script writes when it sent SIGTERM (CLOCK_REALTIME); read late, the
+            # file's time is still the signal's
+            try:
+                self.t_term = float(open(a.term_file).read().split()[0]) - self.t0
+            except (ValueError, IndexError, OSError):
+                self.t_term = self.t()
         if a.stop_file and os.path.exists(a.stop_file):
             self.done = True
+        if a.moving_file:
+            # there while every drive is enabled and commanded to move: the SIGTERM checks'
+            # precondition (the phase script waits for it)
+            moving = all(d.s402 == OE and d.target != 0 for d in self.drives.values())
+            if moving != self.moving:
+                self.moving = moving
+                if moving:
+                    with open(a.moving_file, "w") as f:
+                        f.write(f"{self.t():.4f}\n")
+                elif os.path.exists(a.moving_file):
+                    os.remove(a.moving_file)
 
     def run(self):
         next_tick = time.time()
@@ -781,14 +837,20 @@ class Bench:
         stall = 0.0
         while not self.done:
             msg = self.bus.recv(max(0.0, next_tick - time.time()))
+            # Frames until the tick is due, not until none is queued: on the slow guest frames
+            # can come faster than this loop takes them, and a loop that drains first starved
+            # its own ticks for seconds (the velocity model frozen, TPDOs reporting a stale
+            # speed, the trigger files unread).
             while msg is not None:
                 self.on_frame(msg)
-                msg = self.bus.recv(0.0)
+                msg = self.bus.recv(0.0) if time.time() < next_tick else None
             now = time.time()
             if now < next_tick:
                 continue
             dt = now - last_tick
-            stall = max(stall, dt)
+            if dt > stall:
+                stall = dt
+                self.longest_tick_gap_at = round(self.t(now), 3)
             last_tick = now
             self.tick(now, min(dt, 0.02))
             ticks += 1
@@ -805,8 +867,13 @@ class Bench:
     def evaluate(self):
         checks = []
 
-        def check(ok, rule, detail=""):
-            checks.append({"rule": rule, "ok": bool(ok), "detail": detail})
+        def check(ok, rule, detail="", not_measured=None):
+            """not_measured: why the rule could not be judged (its precondition was never
+            reached); such a check is not ok, and is reported as "not measured", not as broken."""
+            c = {"rule": rule, "ok": bool(ok) and not not_measured, "detail": detail}
+            if not_measured:
+                c["not_measured"] = not_measured
+            checks.append(c)
 
         scenario = self.args.scenario
         t_last = self.t(self.last_master_frame) if self.last_master_frame else None
@@ -848,7 +915,10 @@ class Bench:
                 check(d.tpdo_velocity_moving > 0, f"CiA 301/402 (b): drive {n} sent its velocity actual (0x606C) in a TPDO while turning",
                       f"valid TPDOs at NMT start map {tx_maps}; sent {d.tpdo_sent}")
                 # (d) SIGTERM
-                if self.t_term is not None:
+                if self.t_term is None:
+                    check(False, f"CiA 402 (d): after SIGTERM the targets to drive {n} ramp down to 0 before it is disabled",
+                          not_measured="the drives never saw the SIGTERM (no --term-file, or it never appeared)")
+                else:
                     end_state = d.state_at(t_last) if t_last else d.s402
                     check(end_state != OE and d.s402 != OE, f"CiA 402 (d): after SIGTERM drive {n} is not left in OPERATION ENABLED",
                           f"state at the master's last frame: {end_state}, at the end: {d.s402}")
@@ -860,10 +930,18 @@ class Bench:
                     seq = [v0] + after
                     steps = [abs(b - a) for a, b in zip(seq, seq[1:])]
                     ok = v0 != 0 and seq[-1] == 0 and len(after) >= 3 and max(steps, default=0) <= 0.25 * abs(v0)
+                    # The ramp is judged only where there was one to make: the drive enabled and
+                    # commanded to move when SIGTERM came. A drive still being started then
+                    # (a guest that stalled seconds at start-up) has nothing to ramp down.
+                    precondition = None
+                    if not enabled_at_term or v0 == 0:
+                        precondition = (f"drive {n} was in {d.state_at(self.t_term)} with target {v0} at SIGTERM "
+                                        f"({self.t_term:.3f} s): never enabled and moving by then, so nothing to ramp down")
                     check(ok, f"CiA 402 (d): after SIGTERM the targets to drive {n} ramp down to 0 before it is disabled",
                           f"target at SIGTERM {v0}, then {len(after)} changes, largest step {max(steps, default=0)}, last {seq[-1]}"
                           + (f"; left OPERATION ENABLED at {t_off:.3f} s" if t_off else "")
-                          + ("" if enabled_at_term else f"; in {d.state_at(self.t_term)} at SIGTERM"))
+                          + ("" if enabled_at_term else f"; in {d.state_at(self.t_term)} at SIGTERM"),
+                          not_measured=precondition)
             if scenario == "abort" and d.refuse:
                 check(d.refused, f"(f) setup: the master wrote {obj_name(*d.refuse)} to drive {n}, which refused it (abort 0x06090030)",
                       f"refused at {d.refused[:5]}")
@@ -876,7 +954,8 @@ class Bench:
                 check(not any(s[1] == OE for s in d.states), f"CiA 402 (f): the master never enables drive {n} after its configuration was refused",
                       f"states: {d.states[-8:]}")
         for v in self.violations.values():
-            check(False, v["rule"], f"{v['count']}x, first at {v['first_t']:.3f} s, node(s) {v['nodes']}")
+            check(False, v["rule"], f"{v['count']}x, first at {v['first_t']:.3f} s, node(s) {v['nodes']}"
+                  + (f" ({v['first']})" if v.get("first") else ""))
         return checks
 
     def result(self):
@@ -891,6 +970,8 @@ class Bench:
             "frames_received": self.rx, "frames_sent": self.network.sent,
             "send_errors": getattr(self.network, "send_errors", 0),
             "longest_tick_gap_ms": getattr(self, "longest_tick_gap_ms", None),
+            "longest_tick_gap_at_s": getattr(self, "longest_tick_gap_at", None),
+            "t0_wall": round(self.t0, 6),
             "master_heartbeat": self.hb_figures,
             "checks": checks,
             "violations": list(self.violations.values()),
@@ -910,6 +991,7 @@ def parse(argv=None):
     p.add_argument("--term-file", help="appears when the master is sent SIGTERM")
     p.add_argument("--stop-file", help="the run ends when this file appears")
     p.add_argument("--ready-file", help="written once the drives have booted")
+    p.add_argument("--moving-file", help="there while every drive is enabled and commanded to move")
     p.add_argument("--duration-s", type=float, default=60.0)
     return p.parse_args(argv)
 

@@ -3,13 +3,20 @@
 of canopen_drives.py (Qolo's master against canopen LocalNode drives) and canopen_master.py
 (Qolo's simulated drive against canopen's BaseNode402), adds what only the master's own files
 show (its JSON events, its stderr, how it exited), and prints one line per check; every
-failed check is one line naming the rule it violates. Exit status 1 if any failed.
+failed check is one line naming the rule it violates, or saying "not measured: <why>" when its
+precondition was never reached. Each phase ends with a verdict by the rule of stalls.py (a
+phase that failed while the guest stalled longer than its bound is not measured, not
+violated); WORKDIR/verdicts-conformance.json has them for vcan-test.sh. Exit status 1 if a
+rule was violated, 3 if a phase was not measured and none violated.
 
-  check_conformance.py WORKDIR"""
+  check_conformance.py WORKDIR [CONSUMER_MS [PHASE...]]   (conf-full conf-abort conf-sim)"""
 import json
 import re
 import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from stalls import Guest, Phase, write_verdicts  # noqa: E402
 
 NUMBER = (int, float)
 SPEED_KEY = re.compile(r"measur|actual|speed|veloc", re.I)
@@ -68,48 +75,59 @@ def master_side(res, jsonl, stderr, exit_file=None):
 
 def main():
     w = Path(sys.argv[1])
-    failures = []
+    consumer_ms = float(sys.argv[2]) if len(sys.argv) > 2 else 150.0
+    want = sys.argv[3:] or ["conf-full", "conf-abort", "conf-sim"]
+    guest = Guest(w)
+    phases = []
 
-    def report(ok, rule, detail, label):
-        line = f"{label}: {rule}" + (f": {detail}" if detail else "")
-        print(("ok    " if ok else "FAIL  ") + line)
-        if not ok:
-            failures.append(line)
+    def report(p, c, label):
+        nm = c.get("not_measured")
+        p.check(c["ok"], f"{label}: {c['rule']}" + ("" if c["ok"] or nm else f": {c['detail']}"), nm)
 
     for tag in ("full", "abort"):
-        p = w / f"conf-drives-{tag}.json"
-        label = f"conformance {tag} (qolo-can-exercise vs canopen drives)"
-        if not p.exists():
-            report(False, "canopen_drives.py wrote its result", f"{p.name} missing (guest log: {w / 'guest.log'})", label)
+        if f"conf-{tag}" not in want:
             continue
-        res = json.loads(p.read_text())
+        # the bound: the consumer heartbeat time the master writes into the drives; a guest
+        # stall longer than it makes them time out rightly
+        p = Phase(f"conf-{tag}", guest, consumer_ms, "the drives' consumer heartbeat time, which such a stall trips rightly")
+        phases.append(p)
+        f = w / f"conf-drives-{tag}.json"
+        label = f"conformance {tag} (qolo-can-exercise vs canopen drives)"
+        if not f.exists():
+            p.check(False, f"{label}: canopen_drives.py wrote its result: {f.name} missing (guest log: {w / 'guest.log'})")
+            continue
+        res = json.loads(f.read_text())
         print(f"      {label}: canopen {res.get('canopen')}, python-can {res.get('python_can')}, "
               f"{res.get('frames_received')} frames received, {res.get('frames_sent')} sent, longest tick gap "
-              f"{res.get('longest_tick_gap_ms')} ms, master heartbeat {res.get('master_heartbeat')}")
+              f"{res.get('longest_tick_gap_ms')} ms at {res.get('longest_tick_gap_at_s')} s, master heartbeat {res.get('master_heartbeat')}")
         for n, d in res.get("nodes", {}).items():
             print(f"      {label}: node {n}: final {d['final_state']} / NMT {d['final_nmt']}, resets at {d['resets'][:6]}, "
                   f"PDOs at NMT start {json.dumps(d['pdo_at_start'][-1]['pdo']) if d['pdo_at_start'] else 'never started'}")
+            for r in d.get("sdo_retries", []):
+                print(f"      {label}: node {n}: SDO {r['object']} asked again at {r['t']:.3f} s, {r['waited_ms']} ms after "
+                      f"the first (its answer was sent after {r['answered_after_ms']} ms): the master's retry after its timeout")
         for c in res["checks"]:
-            report(c["ok"], c["rule"], "" if c["ok"] else c["detail"], label)
+            report(p, c, label)
         for ok, rule, detail in master_side(res, w / f"conf-master-{tag}.jsonl", w / f"conf-master-{tag}.stderr",
                                             w / f"conf-master-{tag}.exit"):
-            report(ok, rule, "" if ok else detail, label)
-    p = w / "conf-canopen-master.json"
-    label = "conformance sim drive (qolo-can-drives vs canopen BaseNode402)"
-    if not p.exists():
-        report(False, "canopen_master.py wrote its result", f"{p.name} missing (guest log: {w / 'guest.log'})", label)
-    else:
-        res = json.loads(p.read_text())
-        print(f"      {label}: drive started with {res.get('drive_args')!r}")
-        for c in res["checks"]:
-            report(c["ok"], c["rule"], "" if c["ok"] else c["detail"], label)
-    if failures:
-        print(f"conformance: {len(failures)} rule(s) violated", file=sys.stderr)
-        for f in failures:
-            print("  " + f, file=sys.stderr)
-        return 1
-    print("conformance: all checks passed")
-    return 0
+            p.check(ok, f"{label}: {rule}" + ("" if ok else f": {detail}"))
+    if "conf-sim" in want:
+        # canopen's master judges the sim drive's heartbeat period to +/-30 % of 100 ms
+        p = Phase("conf-sim", guest, 30.0, "the sim drive's heartbeat tolerance (30 % of 100 ms)")
+        phases.append(p)
+        f = w / "conf-canopen-master.json"
+        label = "conformance sim drive (qolo-can-drives vs canopen BaseNode402)"
+        if not f.exists():
+            p.check(False, f"{label}: canopen_master.py wrote its result: {f.name} missing (guest log: {w / 'guest.log'})")
+        else:
+            res = json.loads(f.read_text())
+            print(f"      {label}: drive started with {res.get('drive_args')!r}")
+            for c in res["checks"]:
+                report(p, c, label)
+    rc = write_verdicts(w, phases, "conformance")
+    print("conformance: " + {0: "all checks passed", 1: "a rule was violated", 3: "some phase not measured"}[rc],
+          file=sys.stderr if rc else sys.stdout)
+    return rc
 
 
 if __name__ == "__main__":

@@ -178,6 +178,11 @@ class RefMaster:
                             i, s, _ = r[st["step"] - len(w)]
                             self.send(0x600 + n, [0x40, i & 0xFF, i >> 8, s, 0, 0, 0, 0])
                         st["pending"] = now
+                        if "sdo_pipeline" in self.flaws and st["step"] == 0 and not st.get("piped"):
+                            # the next request at once, without waiting for the answer
+                            i, s, v, size = w[1]
+                            self.send(0x600 + n, [0x23 | (4 - size) << 2, i & 0xFF, i >> 8, s] + list(v.to_bytes(4, "little")))
+                            st["piped"] = True
                 elif st["phase"] == "start":
                     self.send(0x000, [0x01, n])
                     st["phase"] = "run"
@@ -285,7 +290,16 @@ CASES = {
                ["drive 1 is not left in OPERATION", "drive 2 is not left in OPERATION", "drive 1's consumer-heartbeat",
                 "drive 2's consumer-heartbeat", "targets to drive 1 ramp", "targets to drive 2 ramp"]),
     "slow-heartbeat": (("slow_heartbeat",), "full", [], ["heartbeat period median"]),
+    "sdo-pipeline": (("sdo_pipeline",), "full", [], ["SDO request sent before the previous one"]),
     "reset-loop": (("reset_loop",), "abort", ["--abort", "0x6085:0"], ["reset drive 2 in a loop"]),
+}
+
+
+# name -> substrings of the rules that must be "not measured" (their precondition never reached)
+NOT_MEASURED = {
+    # the drives are never enabled: no ramp at SIGTERM to judge
+    "no-mapping": ["targets to drive 1 ramp", "targets to drive 2 ramp"],
+    "map-while-valid": ["targets to drive 1 ramp", "targets to drive 2 ramp"],
 }
 
 
@@ -306,6 +320,12 @@ def main():
                 os.remove(os.path.join(wd, f))
         res = part1(name, flaws, scenario, extra, wd)
         failed = [c["rule"] for c in res["checks"] if not c["ok"]]
+        # a check whose precondition was never reached says so: never "violated"
+        for c in res["checks"]:
+            if any(w in c["rule"] for w in NOT_MEASURED.get(name, [])) and not c.get("not_measured"):
+                problems.append(f"{name}: {c['rule']} should be not measured ({c['detail']})")
+            if c.get("not_measured") and not any(w in c["rule"] for w in NOT_MEASURED.get(name, [])):
+                problems.append(f"{name}: unexpected not measured: {c['rule']} ({c['not_measured']})")
         for want in must_fail:
             if not any(want in r for r in failed):
                 problems.append(f"{name}: expected a failure naming {want!r}")

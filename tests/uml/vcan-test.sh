@@ -7,6 +7,10 @@
 # qolo-can-exercise against drives emulated with the canopen package (canopen_drives.py), and
 # qolo-can-drives against canopen's master (canopen_master.py): code this project did not write
 # checking CiA 301/402 on both sides. conformance_selftest.py tests those scripts on the host.
+# The phases are run by guest-phases.sh; guesttick measures the guest's own stalls meanwhile.
+# One rule (stalls.py): a phase whose precondition was never reached, or that failed while the
+# guest stalled longer than its bound, is "not measured: <why>" and is run once more, in a
+# second boot (target/uml/run2); only a second such run fails, and it says "not measured".
 #
 #   tests/uml/vcan-test.sh [--no-install]      (needs the workspace binaries built: debug,
 #                                                and python3 with the canopen package)
@@ -44,14 +48,20 @@ T=${QOLO_UML_TIMEOUT_MS:-150}
 # UML 6.1 fails on hosts with AMX ("ptrace set fp regs failed, errno = 14"): its XSTATE
 # buffer is smaller than the host's. noxstate makes it fall back to the legacy FP registers.
 gcc -O2 -o "$WORK/noxstate" tests/uml/noxstate.c
-# The guest's init. No dot in its path: kmod reads module options from the kernel command
-# line. The legacy FP registers hold no AVX state: glibc in the guest must not use AVX.
-cat > "$WORK/guestinit" <<GUEST
+gcc -O2 -o "$WORK/guesttick" tests/uml/guesttick.c
+ALL="cia402 busoff jw conf-full conf-abort conf-sim"
+boot() {  # WORKDIR PHASE...: one guest, these phases; 0 if it finished
+  local w=$1
+  shift
+  rm -rf "$w" && mkdir -p "$w"
+  # The guest's init. No dot in its path: kmod reads module options from the kernel command
+  # line. The legacy FP registers hold no AVX state: glibc in the guest must not use AVX.
+  cat > "$w/guestinit" <<GUEST
 #!/bin/sh
 export PATH=/usr/sbin:/usr/bin:/sbin:/bin
 export GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX,-AVX2,-AVX512F,-AVX512VL,-AVX512BW,-AVX512DQ,-AVX512CD,-AVX_Fast_Unaligned_Load,-EVEX,-FMA,-FMA4
 export PYTHONDONTWRITEBYTECODE=1
-W=$WORK
+W=$w
 exec > \$W/guest.log 2>&1
 mount -t proc proc /proc
 mount -t sysfs sys /sys
@@ -60,44 +70,71 @@ for m in net/can/can.ko net/can/can-raw.ko net/can/can-bcm.ko drivers/net/can/de
   insmod \$M/\$m || echo "insmod \$m failed"
 done
 ip link add dev vcan0 type vcan && ip link set up vcan0 && echo vcan0 up
-# 1. cia402: start-up, drive, quick stop, fault reset, then the master is killed.
-$BIN/qolo-can-drives --timeout-ms $T --profile cia402 --duration-s 9.5 --out \$W/drives-cia402.jsonl --fault-trigger \$W/fault &
-D=\$!
-$BIN/qolo-can-exercise --consumer-ms $T --profile cia402 --plan full --out \$W/master-cia402.jsonl --fault-trigger \$W/fault &
-X=\$!
-sleep 8; kill -9 \$X; echo "master killed"
-wait \$D
-# 2. cia402: the interface goes down mid-run, and comes back.
-$BIN/qolo-can-drives --timeout-ms $T --profile cia402 --duration-s 7 --out \$W/drives-busoff.jsonl &
-D=\$!
-$BIN/qolo-can-exercise --consumer-ms $T --profile cia402 --plan cruise --out \$W/master-busoff.jsonl &
-X=\$!
-sleep 3.5; ip link set vcan0 down; echo "vcan0 down"; sleep 1; ip link set vcan0 up; echo "vcan0 up"
-sleep 2; kill -9 \$X
-wait \$D
-# 3. yamaha-jw: drive, then the master is killed.
-$BIN/qolo-can-drives --timeout-ms $T --profile yamaha-jw --duration-s 5 --out \$W/drives-jw.jsonl &
-D=\$!
-$BIN/qolo-can-exercise --consumer-ms $T --profile yamaha-jw --plan cruise --out \$W/master-jw.jsonl &
-X=\$!
-sleep 3.5; kill -9 \$X; echo "master killed"
-wait \$D
-# 4-6. CANopen conformance with the canopen package (tests/uml/conformance-phases.sh).
-/bin/bash $ROOT/tests/uml/conformance-phases.sh \$W $BIN $PY $T
+$WORK/guesttick \$W/guest-ticks.txt 5 &
+G=\$!
+/bin/bash $ROOT/tests/uml/guest-phases.sh \$W $BIN $PY $T $*
+kill \$G
 echo done > \$W/guest.done
 halt -f
 GUEST
-chmod +x "$WORK/guestinit"
-start=$(date +%s)
-"$WORK/noxstate" linux.uml mem=512M rootfstype=hostfs rw init="$WORK/guestinit" con=null con0=fd:0,fd:1 \
-  < /dev/null > "$WORK/uml.log" 2>&1 || true
-echo "vcan-test: guest ran $(( $(date +%s) - start )) s"
-if [[ ! -f $WORK/guest.done ]]; then
-  echo "vcan-test: the guest did not finish; its log:" >&2
-  tail -20 "$WORK/guest.log" "$WORK/uml.log" >&2 || true
-  exit 1
-fi
+  chmod +x "$w/guestinit"
+  local start=$SECONDS
+  "$WORK/noxstate" linux.uml mem=512M rootfstype=hostfs rw init="$w/guestinit" con=null con0=fd:0,fd:1 \
+    < /dev/null > "$w/uml.log" 2>&1 || true
+  echo "vcan-test: guest ran $((SECONDS - start)) s ($*)"
+  if [[ ! -f $w/guest.done ]]; then
+    echo "vcan-test: the guest did not finish; its log:" >&2
+    tail -20 "$w/guest.log" "$w/uml.log" >&2 || true
+    return 1
+  fi
+}
+judge() {  # WORKDIR PHASE...: the checks of these phases; prints "PHASE VERDICT" lines to WORKDIR/verdicts
+  local w=$1 rc=0
+  shift
+  local vc=() cc=()
+  for p in "$@"; do case $p in conf-*) cc+=("$p") ;; *) vc+=("$p") ;; esac; done
+  ((${#vc[@]})) && { python3 tests/uml/check.py "$w" "$T" "${vc[@]}" || true; }
+  ((${#cc[@]})) && { python3 tests/uml/check_conformance.py "$w" "$T" "${cc[@]}" || true; }
+  python3 - "$w" "$@" > "$w/verdicts" <<'PY'
+import json, sys
+from pathlib import Path
+w = Path(sys.argv[1])
+v = {}
+for f in ("verdicts-check.json", "verdicts-conformance.json"):
+    if (w / f).exists():
+        v.update(json.loads((w / f).read_text()))
+for p in sys.argv[2:]:
+    d = v.get(p, {"verdict": "violated", "why": "no verdict: its checker did not run to the end"})
+    print(p, d["verdict"].replace(" ", "_"), d["why"])
+PY
+}
+# One boot with every phase; the phases not measured are booted once more.
 rc=0
-python3 tests/uml/check.py "$WORK" "$T" || rc=1
-python3 tests/uml/check_conformance.py "$WORK" || rc=1
+boot "$WORK/run1" $ALL || exit 1
+judge "$WORK/run1" $ALL
+again=$(awk '$2 == "not_measured" {print $1}' "$WORK/run1/verdicts" | tr '\n' ' ')
+final=$WORK/run1/verdicts
+if [[ -n $again ]]; then
+  echo "vcan-test: not measured, run once more: $again"
+  awk '$2 == "not_measured" {print "  " $0}' "$WORK/run1/verdicts"
+  # shellcheck disable=SC2086
+  if boot "$WORK/run2" $again; then
+    # shellcheck disable=SC2086
+    judge "$WORK/run2" $again
+    final=$WORK/final-verdicts
+    awk '$2 != "not_measured"' "$WORK/run1/verdicts" > "$final"
+    cat "$WORK/run2/verdicts" >> "$final"
+  else
+    exit 1
+  fi
+fi
+echo "vcan-test: verdicts${again:+ (rerun: $again)}:"
+while read -r phase verdict why; do
+  case $verdict in
+    passed) echo "  $phase: passed" ;;
+    not_measured) echo "  $phase: FAILED, not measured twice: $why"; rc=1 ;;
+    *) echo "  $phase: FAILED, violated: $why"; rc=1 ;;
+  esac
+done < "$final"
+((rc == 0)) && echo "vcan-test: all phases passed" || echo "vcan-test: FAILED" >&2
 exit $rc
