@@ -514,7 +514,7 @@ class Drive:
     # --- power state machine --------------------------------------------------------------
     def to(self, state, transition):
         if state != self.s402 or not self.states:
-            self.states.append([round(self.b.t(), 4), state, transition])
+            self.states.append([round(self.b.t_event(), 4), state, transition])
         self.s402 = state
         if state == QSA and self.get(0x605A) == 0:
             self.to(SOD, "12 (quick stop option 0)")
@@ -554,7 +554,7 @@ class Drive:
 
     def set_target(self, value):
         if value != self.target and len(self.targets) < 20000:
-            self.targets.append([round(self.b.t(), 4), value])
+            self.targets.append([round(self.b.t_event(), 4), value])
         self.target = value
 
     def effective_target(self):
@@ -712,6 +712,7 @@ class Bench:
         self.args = args
         self.t0 = time.time()
         self.network = RecordingNetwork(bus)
+        self.frame_ts = None  # the kernel's stamp of the frame in hand
         self.after_store = []
         self.violations = {}
         refuse = None
@@ -733,6 +734,12 @@ class Bench:
 
     def t(self, ts=None):
         return (time.time() if ts is None else ts) - self.t0
+
+    def t_event(self):
+        """When what is being done now happened on the bus: the kernel's stamp of the frame in
+        hand (it may be read late, behind a queue), else now. States and targets are kept on
+        this timeline, the one of the master's frames and of the SIGTERM."""
+        return self.t(self.frame_ts)
 
     def violate(self, drive, rule, example=None):
         v = self.violations.get(rule)
@@ -794,14 +801,15 @@ class Bench:
             if d.booting_until is None and d.on_rpdo(cid, data, ts):
                 return
 
-    def tick(self, now, dt):
+    def tick(self, now, dt, drained=True):
         for d in self.drives.values():
             if d.booting_until is not None:
                 if now >= d.booting_until:
                     d.finish_boot()
                 continue
             d.step(dt)
-            d.check_consumer(now)
+            if drained:
+                d.check_consumer(now)
             d.event_tpdos(now)
 
     def poll_files(self):
@@ -840,10 +848,19 @@ class Bench:
             # Frames until the tick is due, not until none is queued: on the slow guest frames
             # can come faster than this loop takes them, and a loop that drains first starved
             # its own ticks for seconds (the velocity model frozen, TPDOs reporting a stale
-            # speed, the trigger files unread).
+            # speed, the trigger files unread). A tick taken with frames still queued does not
+            # judge the heartbeat consumer: a heartbeat may be among them.
+            drained = True
             while msg is not None:
-                self.on_frame(msg)
-                msg = self.bus.recv(0.0) if time.time() < next_tick else None
+                self.frame_ts = msg.timestamp
+                try:
+                    self.on_frame(msg)
+                finally:
+                    self.frame_ts = None
+                if time.time() >= next_tick + PERIOD_S:
+                    drained = False
+                    break
+                msg = self.bus.recv(0.0)
             now = time.time()
             if now < next_tick:
                 continue
@@ -852,7 +869,7 @@ class Bench:
                 stall = dt
                 self.longest_tick_gap_at = round(self.t(now), 3)
             last_tick = now
-            self.tick(now, min(dt, 0.02))
+            self.tick(now, min(dt, 0.02), drained)
             ticks += 1
             next_tick += PERIOD_S
             if next_tick < now:
