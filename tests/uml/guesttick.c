@@ -1,13 +1,13 @@
-// The guest's own stall meter for vcan-test.sh: wakes every 2 ms (CLOCK_MONOTONIC, SCHED_FIFO
-// when allowed, so that the guest's own busy processes do not hold it) and writes one line per
-// wake-up that came more than THRESHOLD_MS after the one before:
+// The guest's own stall meter for vcan-test.sh: wakes every 2 ms (CLOCK_MONOTONIC) and writes
+// one line per wake-up that came more than THRESHOLD_MS after the one before:
 //   REALTIME_S GAP_MS
 // REALTIME_S (CLOCK_REALTIME, the clock of python-can's frame stamps and of `date +%s.%N`) is
 // when the late wake-up happened, so the stall covered [REALTIME_S - GAP_MS/1000, REALTIME_S].
 // A first line "start REALTIME_S" says it ran. Lines are written only at a stall: writes to
-// hostfs are slow in the guest.
+// hostfs are slow in the guest. It runs at normal priority on purpose: what it measures is how
+// long a process of the guest may wait for the CPU, the guest held by the host or its one CPU
+// taken by others (the python drives), which is what the master and the drives suffer too.
 //   guesttick FILE [THRESHOLD_MS]        (runs until killed)
-#include <sched.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
@@ -29,9 +29,7 @@ int main(int argc, char **argv) {
         perror(argv[1]);
         return 1;
     }
-    struct sched_param p = {.sched_priority = 50};
-    int fifo = sched_setscheduler(0, SCHED_FIFO, &p) == 0;
-    fprintf(out, "start %.6f%s\n", secs(CLOCK_REALTIME), fifo ? "" : " (not SCHED_FIFO)");
+    fprintf(out, "start %.6f\n", secs(CLOCK_REALTIME));
     fflush(out);
     struct timespec nap = {.tv_sec = 0, .tv_nsec = 2000000};
     double last = secs(CLOCK_MONOTONIC);
