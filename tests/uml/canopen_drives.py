@@ -41,6 +41,9 @@ PERIOD_S = 0.0025
 # A request that comes this long after an unanswered one is a client's retry after its SDO
 # timeout (Qolo's master: 50 ms, services/motor/src/master/cia402.rs), not impatience.
 SDO_CLIENT_TIMEOUT_MS = 45.0
+# A command this soon after the statusword of a new state first went out may have been sent
+# before the master heard of it (several SYNC periods, and the guest's scheduling).
+CROSSING_S = 0.05
 BOOT_S = 0.02  # from NMT reset to the boot-up frame
 A_PHYS = 20000.0  # what the motor itself can do [velocity units/s^2] (cyclic synchronous mode)
 A_COAST = 1000.0  # deceleration without torque (friction)
@@ -169,6 +172,8 @@ class Drive:
         self.rpdo_lengths = {}
         self.rpdo_not_operational = 0
         self.cw_by_state = {}
+        self.state_reported_at = None  # when a TPDO first carried the statusword of this state
+        self.crossed = []
         self.to(NRSO, "0")
 
     # --- object dictionary access -------------------------------------------------------
@@ -515,6 +520,7 @@ class Drive:
     def to(self, state, transition):
         if state != self.s402 or not self.states:
             self.states.append([round(self.b.t_event(), 4), state, transition])
+            self.state_reported_at = None
         self.s402 = state
         if state == QSA and self.get(0x605A) == 0:
             self.to(SOD, "12 (quick stop option 0)")
@@ -543,10 +549,21 @@ class Drive:
             elif cmd == ENABLE and 5 <= option <= 8:
                 self.to(OE, "16")
             else:
+                # A command sent before the master could know the new state crossed the change
+                # on the bus (on the slow guest a TPDO may reach it tens of ms late): not a rule
+                # broken. Judged only once a statusword saying QUICK STOP ACTIVE went out
+                # CROSSING_S before the command.
+                ts = self.b.frame_ts
+                told = self.state_reported_at
+                if told is None or ts is None or ts - told < CROSSING_S:
+                    if len(self.crossed) < 100:
+                        self.crossed.append([round(self.b.t_event(), 4), cmd, None if told is None else round((ts - told) * 1e3, 1)])
+                    return
                 allowed = "Disable voltage (transition 12)" + (
                     " or Enable operation (transition 16)" if 5 <= option <= 8 else "")
                 self.b.violate(self, f"CiA 402: {cmd} (controlword 0x{cw:04X}) sent in QUICK STOP ACTIVE, "
-                                     f"where it has no transition: only {allowed} leaves it")
+                                     f"where it has no transition: only {allowed} leaves it",
+                               f"{(ts - told) * 1e3:.1f} ms after a TPDO said QUICK STOP ACTIVE")
             return
         nxt = TRANSITIONS.get((s, cmd))
         if nxt:
@@ -670,6 +687,8 @@ class Drive:
         c = self.tpdo_sent.setdefault(name, {"count": 0, "bytes": len(data)})
         c["count"] += 1
         c["bytes"] = len(data)
+        if self.state_reported_at is None and any(e >> 16 == 0x6041 for e in p["map"]):
+            self.state_reported_at = time.time()
         if abs(self.v) >= 1.0 and any(e >> 16 == 0x606C for e in p["map"]):
             self.tpdo_velocity_moving += 1
 
@@ -702,6 +721,7 @@ class Drive:
             "tpdo_sent": self.tpdo_sent, "tpdo_velocity_while_moving": self.tpdo_velocity_moving,
             "rpdo_lengths": self.rpdo_lengths, "rpdo_not_operational": self.rpdo_not_operational,
             "consumer": self.consumer, "consumer_timeouts": self.consumer_timeouts, "sdo_retries": self.sdo_retries,
+            "commands_crossing_a_state_change": self.crossed,
             "commands_by_state": self.cw_by_state,
         }
 
