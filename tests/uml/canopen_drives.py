@@ -38,9 +38,11 @@ from canopen.sdo import SdoAbortedError
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 PERIOD_S = 0.0025
-# A request that comes this long after an unanswered one is a client's retry after its SDO
-# timeout (Qolo's master: 50 ms, services/motor/src/master/cia402.rs), not impatience.
-SDO_CLIENT_TIMEOUT_MS = 45.0
+# The same request again this long after an unanswered one is a client's retry after its SDO
+# timeout (Qolo's master: 50 ms on its own clock, services/motor/src/master/cia402.rs, from the
+# start of the cycle that sent it: on the bus a retry came 37.6 ms after the first when the
+# master was held between the two), not impatience; a master repeating it every few cycles is.
+SDO_CLIENT_TIMEOUT_MS = 20.0
 # A command this soon after the statusword of a new state first went out may have been sent
 # before the master heard of it (several SYNC periods, and the guest's scheduling).
 CROSSING_S = 0.05

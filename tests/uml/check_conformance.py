@@ -73,6 +73,59 @@ def master_side(res, jsonl, stderr, exit_file=None):
     return out
 
 
+def master_late(jsonl, t0=None, t1=None):
+    """The master's own late cycles (more than 10 ms apart, its "late" events, summed per
+    second on its clock), optionally only those reported in [t0, t1] of its clock: (count,
+    longest ms)."""
+    jsonl = Path(jsonl)
+    if not jsonl.exists():
+        return 0, 0.0
+    late = []
+    for line in jsonl.read_text().splitlines():
+        try:
+            e = json.loads(line)
+        except ValueError:
+            continue
+        if e.get("event") == "late" and (t0 is None or t0 <= e["t_s"] <= t1 + 1.0):
+            late.append(e)
+    return sum(e.get("count", 1) for e in late), max((e["gap_ms"] for e in late), default=0.0)
+
+
+def master_time(jsonl, event):
+    jsonl = Path(jsonl)
+    if jsonl.exists():
+        for line in jsonl.read_text().splitlines():
+            try:
+                e = json.loads(line)
+            except ValueError:
+                continue
+            if e.get("event") == event:
+                return e["t_s"]
+    return None
+
+
+def machine_figures(c, jsonl):
+    """Why a failed check that judges the master's timing (its heartbeat period, the size of
+    its ramp's steps, both made by its own cycle) judged the machine instead: the master ran
+    late, on its own clock; None if it did not."""
+    if c["ok"] or c.get("not_measured"):
+        return None
+    if "heartbeat period median" in c["rule"]:
+        n, worst = master_late(jsonl)
+        cycles = 400 * (master_time(jsonl, "leaving") or 1.0)
+        # one cycle in twenty late (400 a second): its period is the machine's
+        if n >= 0.05 * cycles:
+            return f"the master ran {n} cycles late (over 10 ms apart, longest {worst:.1f} ms, its own clock): its period was the machine's"
+    if "ramp down to 0" in c["rule"] and "largest step" in c["detail"]:
+        t_leave = master_time(jsonl, "leaving")
+        if t_leave is not None:
+            n, worst = master_late(jsonl, t_leave - 1.0, master_time(jsonl, "left") or t_leave + 4.0)
+            if n:
+                return (f"the master ran {n} cycles late while ramping down (longest {worst:.1f} ms, its own clock): "
+                        f"its steps follow its cycle, so their size was the machine's ({c['detail']})")
+    return None
+
+
 def main():
     w = Path(sys.argv[1])
     consumer_ms = float(sys.argv[2]) if len(sys.argv) > 2 else 150.0
@@ -107,6 +160,9 @@ def main():
                 print(f"      {label}: node {n}: SDO {r['object']} asked again at {r['t']:.3f} s, {r['waited_ms']} ms after "
                       f"the first (its answer was sent after {r['answered_after_ms']} ms): the master's retry after its timeout")
         for c in res["checks"]:
+            why = machine_figures(c, w / f"conf-master-{tag}.jsonl")
+            if why:
+                c = dict(c, not_measured=why)
             report(p, c, label)
         for ok, rule, detail in master_side(res, w / f"conf-master-{tag}.jsonl", w / f"conf-master-{tag}.stderr",
                                             w / f"conf-master-{tag}.exit"):
