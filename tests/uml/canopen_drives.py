@@ -710,7 +710,9 @@ class Drive:
                 self.send_tpdo(p, data, rt, now)
 
     def state_at(self, t):
-        i = bisect.bisect_right([s[0] for s in self.states], t) - 1
+        """The state after everything that happened by t; the states' times are rounded to
+        0.1 ms, so a change made by the frame stamped t (the master's last, say) counts."""
+        i = bisect.bisect_right([s[0] for s in self.states], round(t, 4) + 1e-9) - 1
         return self.states[i][1] if i >= 0 else NRSO
 
     def report(self):
