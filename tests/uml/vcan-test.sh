@@ -84,7 +84,7 @@ GUEST
   echo "vcan-test: guest ran $((SECONDS - start)) s ($*)"
   if [[ ! -f $w/guest.done ]]; then
     echo "vcan-test: the guest did not finish; its log:" >&2
-    tail -20 "$w/guest.log" "$w/uml.log" >&2 || true
+    tail -n 20 "$w/guest.log" "$w/uml.log" >&2 || true
     return 1
   fi
 }
