@@ -4,7 +4,9 @@
 //! the service manager's side of sd_notify(3): a datagram socket per unit.
 
 mod common;
+mod stall;
 use common::*;
+use stall::{Failed, StallMeter};
 use std::os::unix::fs::PermissionsExt;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
@@ -23,6 +25,26 @@ impl Drop for Unit {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// At least `min` watchdog kicks from `u` within `within`: a count of a rate, so judged by the
+/// one rule (a stall of more than the slack it leaves makes it not measured, and it is counted
+/// once more).
+fn kicks_at_least(meter: &StallMeter, u: &Unit, within: Duration, min: usize) {
+    // at 10 Hz, `within` holds 10 x within kicks; the slack is what the missing ones take
+    let slack = within.saturating_sub(Duration::from_millis(100) * min as u32) / 2;
+    meter.judge(
+        &format!("{}: at least {min} watchdog kicks in {within:?}", u.name),
+        slack,
+        || {
+            let n = kicks(u, within);
+            if n >= min {
+                Ok(())
+            } else {
+                Err(Failed::Check(format!("{n} kicks")))
+            }
+        },
+    );
 }
 
 /// Datagrams from `u` within `within`, stopping early at `want`.
@@ -142,6 +164,7 @@ fn stacks(pid: u32) -> String {
 #[test]
 fn the_mesh_as_systemd_runs_it_ready_watchdog_restart_and_modes() {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
+    let meter = StallMeter::start();
     let inst = instance("device");
     let dir = std::env::temp_dir().join(&inst);
     let _ = std::fs::remove_dir_all(&dir);
@@ -180,8 +203,7 @@ fn the_mesh_as_systemd_runs_it_ready_watchdog_restart_and_modes() {
     }
     // every loop kicks its watchdog (heartbeat 10 Hz in vm.toml)
     for u in units.iter().chain(std::iter::once(&owner)) {
-        let n = kicks(u, Duration::from_millis(1500));
-        assert!(n >= 5, "{}: {n} kicks in 1.5 s", u.name);
+        kicks_at_least(&meter, u, Duration::from_millis(1500), 5);
     }
     assert_eq!(open_to_others(&inst), Vec::<String>::new());
 
@@ -192,10 +214,10 @@ fn the_mesh_as_systemd_runs_it_ready_watchdog_restart_and_modes() {
     assert_eq!(kicks(safety, Duration::from_millis(1500)), 0);
     // ...while the others kick on: one stopped process takes nobody down
     for u in units.iter().filter(|u| u.name != "safety") {
-        assert!(kicks(u, Duration::from_millis(500)) >= 2, "{}", u.name);
+        kicks_at_least(&meter, u, Duration::from_millis(500), 2);
     }
     signal(safety, "-CONT");
-    assert!(kicks(safety, Duration::from_millis(1500)) >= 5);
+    kicks_at_least(&meter, safety, Duration::from_millis(1500), 5);
 
     // a killed motor is started again, as Restart=on-failure does, and says READY again
     let k = units.iter().position(|u| u.name == "motor").unwrap();
@@ -204,7 +226,7 @@ fn the_mesh_as_systemd_runs_it_ready_watchdog_restart_and_modes() {
     units.remove(k);
     let motor = start(&dir, &inst, "motor", "qolo-motor", &[]);
     ready(&motor, &dir);
-    assert!(kicks(&motor, Duration::from_millis(1500)) >= 5);
+    kicks_at_least(&meter, &motor, Duration::from_millis(1500), 5);
     units.push(motor);
 
     // nobody else may own the instance beside the owner: not a second owner, not qolo up
@@ -233,7 +255,7 @@ fn the_mesh_as_systemd_runs_it_ready_watchdog_restart_and_modes() {
         key
     );
     for u in &units {
-        assert!(kicks(u, Duration::from_millis(500)) >= 2, "{}", u.name);
+        kicks_at_least(&meter, u, Duration::from_millis(500), 2);
     }
 
     // a clean stop, as systemctl stop qolo.target does: the chain, then the owner
