@@ -125,16 +125,20 @@ all_active && ok "5 s healthy: no restarts, every watchdog fed" || bad "a unit f
 # 3. kill -9 of the motor: systemd restarts it, nothing else goes down
 phase kill-motor
 ((UP)) || unmeasured "the mesh never came up: nothing to kill"
+# restarts counted from this phase's start: what an earlier phase did is its own verdict
+declare -A r0; for u in $CHAIN; do r0[$u]=$(restarts $u); done
 p=$(pid qolo-motor); kill -9 "$p"; sleep 3
-[[ $(pid qolo-motor) != "$p" && $(restarts qolo-motor) == 1 ]] && ok "motor killed (pid $p): restarted as pid $(pid qolo-motor)" || bad "motor not restarted: pid $(pid qolo-motor), restarts $(restarts qolo-motor)"
+[[ $(pid qolo-motor) != "$p" && $(restarts qolo-motor) == $((r0[qolo-motor] + 1)) ]] && ok "motor killed (pid $p): restarted as pid $(pid qolo-motor)" || bad "motor not restarted: pid $(pid qolo-motor), restarts $(restarts qolo-motor) (${r0[qolo-motor]} before)"
 for u in qolo-mesh qolo-sim qolo-sensors qolo-intent qolo-safety; do
-  [[ $(restarts $u) == 0 ]] || bad "$u restarted when the motor died"
+  [[ $(restarts $u) == "${r0[$u]}" ]] || bad "$u restarted when the motor died"
 done
 # 4. kill -STOP of the supervisor: its loop stops kicking, the watchdog fires, it comes back
 phase stop-supervisor
 ((UP)) || unmeasured "the mesh never came up: no supervisor to stop"
+wd() { journalctl -b -u qolo-safety.service --no-pager | grep -c "Watchdog timeout"; }
+w0=$(wd)
 p=$(pid qolo-safety); kill -STOP "$p"; sleep 4
-journalctl -b -u qolo-safety.service --no-pager | grep -q "Watchdog timeout" && ok "supervisor stopped (pid $p): watchdog timeout" || bad "no watchdog timeout for the stopped supervisor"
+(($(wd) > w0)) && ok "supervisor stopped (pid $p): watchdog timeout" || bad "no watchdog timeout for the stopped supervisor"
 [[ $(pid qolo-safety) != "$p" ]] && ok "supervisor restarted as pid $(pid qolo-safety)" || bad "supervisor not restarted"
 # 5. the mesh recovers: all active, and stays so
 phase recover
