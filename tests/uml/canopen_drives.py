@@ -737,6 +737,7 @@ class Bench:
         self.t0 = time.time()
         self.network = RecordingNetwork(bus)
         self.frame_ts = None  # the kernel's stamp of the frame in hand
+        self.sync_ts = []  # the master's SYNCs: it sends one every cycle
         self.after_store = []
         self.violations = {}
         refuse = None
@@ -807,6 +808,8 @@ class Bench:
                     self.violate(None, f"CiA 301: SYNC with {len(data)} data bytes (0x1019 does not exist: no counter)")
                 d.on_sync(ts)
         if cid == 0x80:
+            if len(self.sync_ts) < 200000:
+                self.sync_ts.append(ts)
             return
         if 0x701 <= cid <= 0x77F:
             node = cid - 0x700
@@ -903,6 +906,13 @@ class Bench:
                 if self.t() > self.args.duration_s:
                     self.done = True
         self.longest_tick_gap_ms = round(stall * 1e3, 1)
+
+    def sync_median_ms(self):
+        """The master's cycle as the bus saw it: the median interval of its SYNCs after its
+        first 0.5 s."""
+        ts = [t for t in self.sync_ts if self.sync_ts and t - self.sync_ts[0] > 0.5]
+        iv = [(b - a) * 1e3 for a, b in zip(ts, ts[1:])]
+        return round(statistics.median(iv), 3) if iv else None
 
     # --- the scenario's checks ---------------------------------------------------------------------
     def evaluate(self):
@@ -1014,6 +1024,7 @@ class Bench:
             "longest_tick_gap_at_s": getattr(self, "longest_tick_gap_at", None),
             "t0_wall": round(self.t0, 6),
             "master_heartbeat": self.hb_figures,
+            "master_sync_median_ms": self.sync_median_ms(),
             "checks": checks,
             "violations": list(self.violations.values()),
             "nodes": {str(n): d.report() for n, d in self.drives.items()},

@@ -86,7 +86,8 @@ def death(drives, label, silent_max_ms, phase):
     # The drive measures the silence on its own clock: a guest stall of more than the slack
     # around the master's death lengthens it, and then the bound is not measured.
     kill = GUEST.mark(phase, "kill")
-    stalled = P.stall_over(kill - 0.2, kill + silent_max_ms / 1e3 + 0.5, SLACK_MS) if kill else None
+    # the window: from just before the kill (the master's last frame) to the latest stop allowed
+    stalled = P.stall_over(kill - 0.05, kill + silent_max_ms / 1e3 + 0.02, SLACK_MS) if kill else None
     for e in outs:
         print(f"      {label}: wheel {e['wheel']} stopped {e['master_silent_ms']:.1f} ms after the master's last frame, at {e['speed_mps']:.2f} m/s")
         ok = e["master_silent_ms"] <= silent_max_ms

@@ -104,13 +104,18 @@ def master_time(jsonl, event):
     return None
 
 
-def machine_figures(c, jsonl):
+def machine_figures(c, jsonl, res):
     """Why a failed check that judges the master's timing (its heartbeat period, the size of
     its ramp's steps, both made by its own cycle) judged the machine instead: the master ran
     late, on its own clock; None if it did not."""
     if c["ok"] or c.get("not_measured"):
         return None
     if "heartbeat period median" in c["rule"]:
+        # the master sends a SYNC every cycle, its heartbeat at the first cycle it is due
+        sync = res.get("master_sync_median_ms")
+        if sync is not None and sync > 1.2 * 2.5:
+            return (f"the master's SYNC, sent every cycle, came every {sync} ms (median), not 2.5 ms: its cycle, and the "
+                    f"heartbeat scheduled on it, ran at the machine's pace")
         n, worst = master_late(jsonl)
         cycles = 400 * (master_time(jsonl, "leaving") or 1.0)
         # one cycle in twenty late (400 a second): its period is the machine's
@@ -160,7 +165,7 @@ def main():
                 print(f"      {label}: node {n}: SDO {r['object']} asked again at {r['t']:.3f} s, {r['waited_ms']} ms after "
                       f"the first (its answer was sent after {r['answered_after_ms']} ms): the master's retry after its timeout")
         for c in res["checks"]:
-            why = machine_figures(c, w / f"conf-master-{tag}.jsonl")
+            why = machine_figures(c, w / f"conf-master-{tag}.jsonl", res)
             if why:
                 c = dict(c, not_measured=why)
             report(p, c, label)

@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 PASSED, VIOLATED, NOT_MEASURED = "passed", "violated", "not measured"
+NAP_MS = 2.0  # guesttick's nap
 
 
 class Guest:
@@ -42,6 +43,13 @@ class Guest:
         """The longest stall that overlaps [t0, t1]: (ms, its start), or (0.0, None)."""
         hits = [(ms, a) for a, b, ms in self.stalls if b >= t0 and a <= t1]
         return max(hits, default=(0.0, None))
+
+    def lost(self, t0, t1):
+        """What a process of the guest lost in [t0, t1] to stalls (the sum of those over the
+        meter's threshold, clipped to the window) [ms], and how many."""
+        # a gap is the meter's 2 ms nap and the stall after it
+        hits = [max(0.0, (min(b, t1) - max(a, t0)) * 1e3 - NAP_MS) for a, b, _ in self.stalls if b >= t0 and a <= t1]
+        return sum(hits), len(hits)
 
     def phase_stall(self, phase):
         """(ms, at [s into the phase], duration of the phase [s]) of its longest stall; None if
@@ -75,6 +83,9 @@ class Phase:
         ms, at = self.guest.worst(t0, t1)
         if ms > bound_ms:
             return f"the guest stalled {ms:.1f} ms (its own clock) {at - t0:+.3f} s into the window, over its bound of {bound_ms:g} ms"
+        lost, n = self.guest.lost(t0, t1)
+        if lost > bound_ms:
+            return f"the guest lost {lost:.1f} ms in {n} stalls (its own clock) in the window, over its bound of {bound_ms:g} ms"
         return None
 
     def verdict(self):
