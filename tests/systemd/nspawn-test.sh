@@ -83,6 +83,17 @@ FAILED=0
 echo "boot start $(date +%s.%N)" >> /out/marks.txt
 CHAIN="qolo-mesh qolo-sim qolo-logger qolo-sensors qolo-intent qolo-safety qolo-motor"
 pid() { systemctl show -p MainPID --value "$1.service"; }
+# the main pid of a running unit, waiting up to 5 s for one being restarted; empty if none.
+# Never 0: kill -STOP 0 would stop this script's own process group.
+live_pid() {
+  local p
+  for _ in $(seq 1 50); do
+    p=$(pid "$1")
+    [[ -n $p && $p != 0 ]] && systemctl is-active -q "$1.service" && { echo "$p"; return 0; }
+    sleep 0.1
+  done
+  return 1
+}
 restarts() { systemctl show -p NRestarts --value "$1.service"; }
 all_active() { for u in $CHAIN; do systemctl is-active -q "$u.service" || return 1; done; }
 wait_active() { for _ in $(seq 1 "$1"); do all_active && return 0; sleep 0.5; done; return 1; }
@@ -127,19 +138,23 @@ phase kill-motor
 ((UP)) || unmeasured "the mesh never came up: nothing to kill"
 # restarts counted from this phase's start: what an earlier phase did is its own verdict
 declare -A r0; for u in $CHAIN; do r0[$u]=$(restarts $u); done
-p=$(pid qolo-motor); kill -9 "$p"; sleep 3
+if p=$(live_pid qolo-motor); then
+kill -9 "$p"; sleep 3
 [[ $(pid qolo-motor) != "$p" && $(restarts qolo-motor) == $((r0[qolo-motor] + 1)) ]] && ok "motor killed (pid $p): restarted as pid $(pid qolo-motor)" || bad "motor not restarted: pid $(pid qolo-motor), restarts $(restarts qolo-motor) (${r0[qolo-motor]} before)"
 for u in qolo-mesh qolo-sim qolo-sensors qolo-intent qolo-safety; do
   [[ $(restarts $u) == "${r0[$u]}" ]] || bad "$u restarted when the motor died"
 done
+else unmeasured "no motor running to kill (restarting)"; fi
 # 4. kill -STOP of the supervisor: its loop stops kicking, the watchdog fires, it comes back
 phase stop-supervisor
 ((UP)) || unmeasured "the mesh never came up: no supervisor to stop"
 wd() { journalctl -b -u qolo-safety.service --no-pager | grep -c "Watchdog timeout"; }
 w0=$(wd)
-p=$(pid qolo-safety); kill -STOP "$p"; sleep 4
+if p=$(live_pid qolo-safety); then
+kill -STOP "$p"; sleep 4
 (($(wd) > w0)) && ok "supervisor stopped (pid $p): watchdog timeout" || bad "no watchdog timeout for the stopped supervisor"
 [[ $(pid qolo-safety) != "$p" ]] && ok "supervisor restarted as pid $(pid qolo-safety)" || bad "supervisor not restarted"
+else unmeasured "no supervisor running to stop (restarting)"; fi
 # 5. the mesh recovers: all active, and stays so
 phase recover
 wait_active 20 && sleep 3 && all_active && ok "mesh recovered: every unit active" || bad "mesh did not recover: $(systemctl is-active $CHAIN | tr '\n' ' ')"
