@@ -3,7 +3,9 @@
 //! killed (`kill -9`) two thirds of the way through.
 
 mod common;
+mod stall;
 use common::*;
+use stall::{Failed, StallMeter};
 use std::time::{Duration, Instant};
 
 /// Topics at the control rate.
@@ -75,8 +77,21 @@ fn check_file(r: &serde_json::Value, what: &str) {
 #[test]
 fn a_minute_recorded_read_by_the_official_reader_with_a_killed_logger_in_it() {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
+    let meter = StallMeter::start();
+    // How much of the minute each file covers, and the hole between them, are times (the
+    // start-up, the kill, the logger's restart): a run during which the machine stalled over
+    // 1 s (each bound leaves 1 s or more) is not measured and is run once more.
+    meter.judge(
+        "a minute recorded: the files' spans and the logger's restart gap",
+        Duration::from_secs(1),
+        a_minute_recorded,
+    );
+}
+
+fn a_minute_recorded() -> Result<(), Failed> {
     let inst = instance("record");
     let dir = std::env::temp_dir().join(&inst);
+    forget_instance(&inst);
     let _ = std::fs::remove_dir_all(&dir);
     let before_ns = wall_ns();
     let killer = {
@@ -153,13 +168,15 @@ fn a_minute_recorded_read_by_the_official_reader_with_a_killed_logger_in_it() {
     let gap_s = (next["first_log_ns"].as_u64().unwrap() - killed["last_log_ns"].as_u64().unwrap())
         as f64
         / 1e9;
-    assert!(
-        span(&killed) > 38.0 && span(&killed) + span(&next) > 57.0,
-        "{} s + {} s",
-        span(&killed),
-        span(&next)
-    );
-    assert!(gap_s < 1.5, "{gap_s} s between the two files");
+    if !(span(&killed) > 38.0 && span(&killed) + span(&next) > 57.0 && gap_s < 1.5) {
+        let _ = std::fs::remove_dir_all(&dir);
+        forget_instance(&inst);
+        return Err(Failed::Check(format!(
+            "{} s + {} s, {gap_s} s between the two files",
+            span(&killed),
+            span(&next)
+        )));
+    }
     // the run's metadata, in both files
     for r in [&killed, &next] {
         let meta = &r["metadata"]["qolo"];
@@ -247,6 +264,7 @@ fn a_minute_recorded_read_by_the_official_reader_with_a_killed_logger_in_it() {
     }
     let _ = std::fs::remove_dir_all(&dir);
     forget_instance(&inst);
+    Ok(())
 }
 
 /// Rotation every 2 s, retention of 3 MB (a file holds 2.7 MB here), and the log directory
