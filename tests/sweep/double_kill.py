@@ -52,9 +52,10 @@ PHASES = {
     "armed": (True, [("wait", {"hold_s": 3.0}), ("wait", {"hold_s": 4.0})], 2.5, 0.0),
     "driving": (True, [("wait", {"hold_s": 1.0}), ("lean", {"forward": 0.8, "hold_s": 5.0}),
                        ("wait", {"hold_s": 3.0})], 2.0, 0.25),
+    # (the base's mean speed turning is small: the kill is timed, 2 s into the turn)
     "turning": (True, [("wait", {"hold_s": 1.0}),
                        ("lean", {"forward": 0.5, "rotate": 0.7, "hold_s": 5.0}),
-                       ("wait", {"hold_s": 3.0})], 2.5, 0.05),
+                       ("wait", {"hold_s": 3.0})], 3.0, 0.0),
     "sitting_down": (True, [("wait", {"hold_s": 1.0}), ("sit_down", {}), ("wait", {"hold_s": 2.0}),
                             ("stand_up", {}), ("wait", {"hold_s": 1.5})], 2.5, 0.0),
 }
@@ -102,9 +103,19 @@ def one(bin_dir, pair, phase, work):
                           "--instance", inst, "--scenario", path, "--json-summary", summary,
                           "--truth", truth, "--log-dir", d, "--status-every-s", "0"],
                          capture_output=True, text=True, timeout=300)
-    killed = "SIGKILL to" in out.stdout
+    m = re.search(r"SIGKILL to .* at t = ([0-9.]+) s", out.stdout)
+    killed = m is not None
     rows = list(csv.DictReader(open(truth))) if os.path.exists(truth) else []
     probe = [r for r in rows if int(r["step"]) == probe_idx]
+    # the phase was reached: at the kill the base did what the phase says
+    if killed and rows:
+        at = float(m.group(1))
+        r = min(rows, key=lambda r: abs(float(r["t_s"]) - at))
+        vl, vr = float(r["v_left"]), float(r["v_right"])
+        if phase == "turning" and abs(vl - vr) < 0.05:
+            killed = False  # not turning at the kill
+        if phase == "driving" and (vl + vr) / 2 < 0.2:
+            killed = False
     probe_v = max((max(abs(float(r["v_left"])), abs(float(r["v_right"]))) for r in probe), default=None)
     try:
         js = json.load(open(summary))
@@ -115,7 +126,7 @@ def one(bin_dir, pair, phase, work):
     latched = latched_after_kill(os.path.join(d, inst, "safety.log"))
     in_flight = phase in ENGAGED_PHASES and ("safety" in pair or "motor" in pair)
     if not killed or probe_v is None or js.get("machine_stalled"):
-        verdict = "not measured: " + ("the kill never came" if not killed else
+        verdict = "not measured: " + ("the kill never came in its phase" if not killed else
                                       "the probe never ran" if probe_v is None else
                                       f"the machine stalled ({js.get('unexplained_gap_ms')} ms)")
     elif in_flight:
