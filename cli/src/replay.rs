@@ -316,10 +316,13 @@ pub fn check_safety(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
             // A (re)started supervisor restores what its predecessor kept latched (the latch
             // file): the last latched set of the run before, or for the file's first run,
             // the best guess there is, its own first one.
+            // A predecessor whose store was failing (`latch_store` not kept) left only what its
+            // last good write held, which the file does not say: then the run's own first.
             sup = qolo_safety::Supervisor::new(cfg.safety.clone());
             sup.restore_latched(previous_latched.unwrap_or(s.latched_faults));
         }
-        previous_latched = Some(s.latched_faults);
+        previous_latched =
+            (s.latch_store & qolo_msg::LATCH_STORE_NOT_KEPT == 0).then_some(s.latched_faults);
         if s.cycle_ns == 0 {
             epochs.stop(format!(
                 "the status at {t_s:.3} s does not say what its cycle judged (recorded before cycle_ns existed)"

@@ -224,6 +224,10 @@ section! {
         /// How long a process waits for its services to be there at start; then it exits
         /// non-zero, naming the service (the instance's owner is not running).
         open_timeout_s: f64 = 3.0, unit "s", range [0.1, 60.0];
+        /// Under systemd, a service kicks its watchdog for a heartbeat window only while at
+        /// most this share of the window's cycles were late: a loop that runs but is
+        /// chronically late is restarted like a hung one (1.0: only a hung loop is).
+        watchdog_late_share: f64 = 0.1, unit "", range [0.0, 1.0];
     }
 }
 

@@ -38,6 +38,8 @@ pub struct Mesh {
     instance: String,
     running: Arc<AtomicBool>,
     open_timeout: Duration,
+    /// `mesh.watchdog_late_share`: for the heartbeat's watchdog rule.
+    watchdog_late_share: f64,
 }
 
 /// Checks a mesh instance name. It becomes a file-name prefix (`/dev/shm/iox2_NAME_...`), a
@@ -333,6 +335,7 @@ impl Mesh {
             instance: instance.into(),
             running,
             open_timeout: Duration::from_secs_f64(cfg.open_timeout_s),
+            watchdog_late_share: cfg.watchdog_late_share,
         })
     }
 
@@ -356,6 +359,11 @@ impl Mesh {
     /// A clone of the shutdown flag (for a second thread).
     pub fn running_flag(&self) -> Arc<AtomicBool> {
         self.running.clone()
+    }
+
+    /// `mesh.watchdog_late_share` as this node joined with it.
+    pub fn watchdog_late_share(&self) -> f64 {
+        self.watchdog_late_share
     }
 
     /// This node's name.

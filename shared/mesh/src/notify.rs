@@ -16,10 +16,13 @@ pub struct ServiceManager {
     watchdog_ns: Option<u64>,
     ready_sent: bool,
     misses_before: u64,
+    /// A loop is healthy over a heartbeat window when at most this share of its cycles were
+    /// late (`mesh.watchdog_late_share`).
+    max_late_share: f64,
 }
 
-/// A loop is healthy over a heartbeat window when at most this share of its cycles were late.
-const MAX_LATE_SHARE: u64 = 10; // one in ten
+/// [`ServiceManager`]'s share of late cycles until told otherwise (the config's default).
+const MAX_LATE_SHARE: f64 = 0.1;
 
 impl ServiceManager {
     /// From the environment systemd gives a `Type=notify` service.
@@ -76,7 +79,15 @@ impl ServiceManager {
             watchdog_ns,
             ready_sent: false,
             misses_before: 0,
+            max_late_share: MAX_LATE_SHARE,
         }
+    }
+
+    /// The share of a window's cycles that may be late while the loop still kicks its
+    /// watchdog (`mesh.watchdog_late_share`, 0 to 1).
+    pub fn with_late_share(mut self, share: f64) -> ServiceManager {
+        self.max_late_share = share.clamp(0.0, 1.0);
+        self
     }
 
     /// The unit's watchdog interval [ns], if it has one.
@@ -98,7 +109,7 @@ impl ServiceManager {
         }
         // A window without work is no fault of ours (an upstream process is down, and the
         // loop woke on its timeouts): only late work counts. A hung loop calls nothing.
-        let healthy = late.saturating_mul(MAX_LATE_SHARE) <= cycles;
+        let healthy = late as f64 <= self.max_late_share * cycles as f64;
         if self.watchdog_ns.is_none() || !healthy {
             return None;
         }
@@ -130,6 +141,21 @@ mod tests {
         let mut buf = [0u8; 256];
         let n = l.recv(&mut buf).ok()?;
         Some(String::from_utf8_lossy(buf.get(..n)?).into_owned())
+    }
+
+    #[test]
+    fn the_late_share_is_the_config_s() {
+        let (_l, path, dir) = listener();
+        let mut sm =
+            ServiceManager::from_vars(Some(&path), Some("1000000"), None, 1).with_late_share(0.5);
+        assert_eq!(sm.window(1, 0), Some("READY=1"));
+        // 20 late of 40: at the share, healthy; 21 more of 40: not
+        assert_eq!(sm.window(40, 20), Some("WATCHDOG=1"));
+        assert_eq!(sm.window(40, 41), None);
+        // 1.0: only a loop that stops calling stops kicking
+        let mut sm = sm.with_late_share(1.0);
+        assert_eq!(sm.window(40, 81), Some("WATCHDOG=1"));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

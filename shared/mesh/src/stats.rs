@@ -127,7 +127,7 @@ impl HeartbeatTx {
     /// A heartbeat publisher for this node.
     pub fn new(mesh: &Mesh, rate_hz: f64) -> Result<HeartbeatTx, MeshError> {
         let period_ns = (1e9 / rate_hz) as u64;
-        let manager = ServiceManager::from_env();
+        let manager = ServiceManager::from_env().with_late_share(mesh.watchdog_late_share());
         if let Some(w) = manager.watchdog_ns().filter(|w| *w < 3 * period_ns) {
             tracing::warn!(
                 "WatchdogSec= ({} ms) is under three heartbeat periods ({} ms): one late \
