@@ -356,11 +356,7 @@ pub fn check_safety(cfg: &qolo_config::Config, rec: &Recording) -> Compared {
                 intent,
                 wheels,
                 // what the cycle saw of its latch store, as it recorded it
-                store: qolo_safety::StoreView {
-                    predecessor_engaged: s.latch_store & qolo_msg::LATCH_STORE_PREDECESSOR_ENGAGED
-                        != 0,
-                    not_kept: s.latch_store & qolo_msg::LATCH_STORE_NOT_KEPT != 0,
-                },
+                store: qolo_safety::StoreView::from_bits(s.latch_store),
             },
             now,
         );

@@ -1,8 +1,9 @@
 #![allow(dead_code)] // each test file uses a different subset of these helpers
 //! Helpers: find the workspace's binaries, run them, give each run its own mesh instance.
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -189,14 +190,12 @@ pub fn replay_counts(stdout: &str, core: &str) -> (u64, u64) {
     (words[1].parse().unwrap(), words[3].parse().unwrap())
 }
 
-/// `qolo up` (no scenario) on `inst` for `secs` with its stdout read line by line on a thread;
-/// returns once it says the mesh is ready (or after 30 s), with the lines seen so far.
-pub fn launch_until_ready(
+/// `qolo up` on `inst` for `secs`, its stdout read line by line on a thread.
+pub fn launch(
     inst: &str,
     log_dir: &Path,
     secs: &str,
-) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
-    use std::io::BufRead;
+) -> (Child, std::sync::mpsc::Receiver<String>) {
     let mut cmd = Command::new(bin_dir().join("qolo"));
     cmd.args([
         "up",
@@ -210,16 +209,47 @@ pub fn launch_until_ready(
     .current_dir(root())
     .env_remove("QOLO_CONFIG")
     .stdout(Stdio::piped())
-    .stderr(Stdio::null());
+    .stderr(Stdio::piped());
     qolo_mesh::die_with_parent(&mut cmd);
-    let mut child = cmd.spawn().expect("start qolo up");
-    let out = child.stdout.take().expect("piped stdout");
+    let mut child = cmd.spawn().unwrap();
+    let out = child.stdout.take().unwrap();
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
-        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
             let _ = tx.send(line);
         }
     });
+    (child, rx)
+}
+
+/// Waits for a line containing `what`; returns the lines seen.
+pub fn wait_for(
+    rx: &std::sync::mpsc::Receiver<String>,
+    what: &str,
+    within: Duration,
+) -> Vec<String> {
+    let until = Instant::now() + within;
+    let mut seen = Vec::new();
+    while Instant::now() < until {
+        if let Ok(l) = rx.recv_timeout(Duration::from_millis(100)) {
+            let hit = l.contains(what);
+            seen.push(l);
+            if hit {
+                return seen;
+            }
+        }
+    }
+    panic!("no line with {what:?} within {within:?}: {seen:?}");
+}
+
+/// [`launch`], returning once it says the mesh is ready (or after 30 s, or when it ended),
+/// with the lines seen so far left in the receiver.
+pub fn launch_until_ready(
+    inst: &str,
+    log_dir: &Path,
+    secs: &str,
+) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
+    let (child, rx) = launch(inst, log_dir, secs);
     let until = Instant::now() + Duration::from_secs(30);
     while Instant::now() < until {
         match rx.recv_timeout(Duration::from_millis(100)) {
@@ -229,4 +259,34 @@ pub fn launch_until_ready(
         }
     }
     (child, rx)
+}
+
+/// `qolo up --scenario SCENARIO` on `inst` (vm.toml), its log, summary (`DIR/summary.json`)
+/// and truth trace (`DIR/truth.csv`) in `dir`; returns the process output and the summary
+/// (`null` if none was written).
+pub fn up_scenario(scenario: &str, inst: &str, dir: &Path) -> (Output, serde_json::Value) {
+    let summary = dir.join("summary.json");
+    let truth = dir.join("truth.csv");
+    let out = run(
+        "qolo",
+        &[
+            "up",
+            "--config",
+            "deploy/config/vm.toml",
+            "--instance",
+            inst,
+            "--scenario",
+            scenario,
+            "--json-summary",
+            summary.to_str().expect("a UTF-8 temp path"),
+            "--truth",
+            truth.to_str().expect("a UTF-8 temp path"),
+            "--log-dir",
+            dir.to_str().expect("a UTF-8 temp path"),
+            "--status-every-s",
+            "0",
+        ],
+    );
+    let text = std::fs::read_to_string(&summary).unwrap_or_default();
+    (out, serde_json::from_str(&text).unwrap_or_default())
 }

@@ -31,30 +31,17 @@ fn short_drive(dir: &Path, extra: &str) -> std::path::PathBuf {
 }
 
 fn up(inst: &str, dir: &Path, scenario: &Path) -> (std::process::Output, serde_json::Value) {
-    let summary = dir.join("summary.json");
-    let out = run(
-        "qolo",
-        &[
-            "up",
-            "--config",
-            "deploy/config/vm.toml",
-            "--instance",
-            inst,
-            "--scenario",
-            scenario.to_str().unwrap(),
-            "--json-summary",
-            summary.to_str().unwrap(),
-            "--log-dir",
-            dir.to_str().unwrap(),
-            "--status-every-s",
-            "0",
-        ],
-    );
-    let json = std::fs::read_to_string(&summary)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
-    (out, json)
+    up_scenario(scenario.to_str().unwrap(), inst, dir)
+}
+
+/// A fresh instance for `tag` and an empty folder for its files.
+fn fresh(tag: &str) -> (String, std::path::PathBuf) {
+    let inst = instance(tag);
+    let dir = std::env::temp_dir().join(&inst);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    forget_instance(&inst);
+    (inst, dir)
 }
 
 fn plant_latches(inst: &str) {
@@ -67,11 +54,7 @@ fn plant_latches(inst: &str) {
 #[test]
 fn a_scenario_starts_as_a_fresh_device_and_says_what_it_forgot() {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
-    let inst = instance("fresh");
-    let dir = std::env::temp_dir().join(&inst);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    forget_instance(&inst);
+    let (inst, dir) = fresh("fresh");
     plant_latches(&inst);
     let (out, json) = up(&inst, &dir, &short_drive(&dir, ""));
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -99,11 +82,7 @@ fn a_scenario_starts_as_a_fresh_device_and_says_what_it_forgot() {
 #[test]
 fn inherited_latches_that_keep_a_run_from_arming_are_not_measured_and_say_how_to_clear() {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
-    let inst = instance("kept");
-    let dir = std::env::temp_dir().join(&inst);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    forget_instance(&inst);
+    let (inst, dir) = fresh("kept");
     plant_latches(&inst);
     let (out, json) = up(&inst, &dir, &short_drive(&dir, "keep_latches = true"));
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -139,10 +118,7 @@ fn inherited_latches_that_keep_a_run_from_arming_are_not_measured_and_say_how_to
 #[test]
 fn kill_9_of_the_launcher_and_qolo_clean_leave_nothing_of_the_instance() {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
-    let inst = instance("k9");
-    let dir = std::env::temp_dir().join(&inst);
-    let _ = std::fs::remove_dir_all(&dir);
-    forget_instance(&inst);
+    let (inst, dir) = fresh("k9");
     let (mut child, _lines) = launch_until_ready(&inst, &dir, "60");
     assert!(
         qolo_mesh::credentials_dir(&inst).exists(),
@@ -214,10 +190,7 @@ fn an_instance_folder_open_to_others_is_refused() {
 #[test]
 fn a_full_subscriber_table_names_its_holders() {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
-    let inst = instance("full");
-    let dir = std::env::temp_dir().join(&inst);
-    let _ = std::fs::remove_dir_all(&dir);
-    forget_instance(&inst);
+    let (inst, dir) = fresh("full");
     let (mut child, _lines) = launch_until_ready(&inst, &dir, "25");
     let cfg = qolo_config::Config::default();
     let rogue = qolo_mesh::Mesh::join("rogue", &inst, &cfg.mesh).unwrap();

@@ -3,54 +3,9 @@
 
 mod common;
 use common::*;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-/// `qolo up` on `inst` for `secs`, its stdout read line by line on a thread.
-fn launch(inst: &str, log_dir: &Path, secs: &str) -> (Child, std::sync::mpsc::Receiver<String>) {
-    let mut cmd = Command::new(bin_dir().join("qolo"));
-    cmd.args([
-        "up",
-        "--config",
-        "deploy/config/vm.toml",
-        "--duration-s",
-        secs,
-    ])
-    .args(["--status-every-s", "0", "--instance", inst, "--log-dir"])
-    .arg(log_dir)
-    .current_dir(root())
-    .env_remove("QOLO_CONFIG")
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped());
-    qolo_mesh::die_with_parent(&mut cmd);
-    let mut child = cmd.spawn().unwrap();
-    let out = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(out).lines().map_while(Result::ok) {
-            let _ = tx.send(line);
-        }
-    });
-    (child, rx)
-}
-
-/// Waits for a line containing `what`; returns the lines seen.
-fn wait_for(rx: &std::sync::mpsc::Receiver<String>, what: &str, within: Duration) -> Vec<String> {
-    let until = Instant::now() + within;
-    let mut seen = Vec::new();
-    while Instant::now() < until {
-        if let Ok(l) = rx.recv_timeout(Duration::from_millis(100)) {
-            let hit = l.contains(what);
-            seen.push(l);
-            if hit {
-                return seen;
-            }
-        }
-    }
-    panic!("no line with {what:?} within {within:?}: {seen:?}");
-}
 
 /// Pids of the processes whose parent is `pid`.
 fn children_of(pid: u32) -> Vec<u32> {

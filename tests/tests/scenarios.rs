@@ -3,38 +3,15 @@
 mod common;
 use common::*;
 
-/// Runs scenario `name` once; returns the process output and the parsed summary.
+/// Runs scenario `name` once, in a fresh `dir`; returns the process output and the summary.
 fn attempt(
     name: &str,
     inst: &str,
     dir: &std::path::Path,
 ) -> (std::process::Output, serde_json::Value) {
-    let summary = dir.join("summary.json");
-    let truth = dir.join("truth.csv");
     let _ = std::fs::remove_dir_all(dir);
     std::fs::create_dir_all(dir).unwrap();
-    let out = run(
-        "qolo",
-        &[
-            "up",
-            "--config",
-            "deploy/config/vm.toml",
-            "--instance",
-            inst,
-            "--scenario",
-            name,
-            "--json-summary",
-            summary.to_str().unwrap(),
-            "--truth",
-            truth.to_str().unwrap(),
-            "--log-dir",
-            dir.to_str().unwrap(),
-            "--status-every-s",
-            "0",
-        ],
-    );
-    let text = std::fs::read_to_string(&summary).unwrap_or_default();
-    (out, serde_json::from_str(&text).unwrap_or_default())
+    up_scenario(name, inst, dir)
 }
 
 /// Only timing bounds [ms] failed: what a pause of the whole VM at the wrong moment does.

@@ -70,6 +70,29 @@ pub struct StoreView {
     pub not_kept: bool,
 }
 
+impl StoreView {
+    /// As `SafetyStatus::latch_store` bits (`qolo_msg::LATCH_STORE_*`).
+    pub fn bits(self) -> u8 {
+        (if self.predecessor_engaged {
+            qolo_msg::LATCH_STORE_PREDECESSOR_ENGAGED
+        } else {
+            0
+        }) | if self.not_kept {
+            qolo_msg::LATCH_STORE_NOT_KEPT
+        } else {
+            0
+        }
+    }
+
+    /// From `SafetyStatus::latch_store` bits (a recorded cycle's view, for a replay).
+    pub fn from_bits(bits: u8) -> StoreView {
+        StoreView {
+            predecessor_engaged: bits & qolo_msg::LATCH_STORE_PREDECESSOR_ENGAGED != 0,
+            not_kept: bits & qolo_msg::LATCH_STORE_NOT_KEPT != 0,
+        }
+    }
+}
+
 impl Inputs {
     /// Takes the newer samples in. True if one changes a state a rule reads, not only a
     /// value of motion: a flag of the intent, a switch, the bus, a drive's state, fault,

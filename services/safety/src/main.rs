@@ -255,7 +255,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         let start = now_ns();
         let mut out = sup.step(&inputs, start);
         // what the cycle saw of the store, for the status (a replay's input)
-        let mut latch_store = store_bits(inputs.store);
+        let mut latch_store = inputs.store.bits();
         // Engaging is recorded before it is acted on: a restart must find it.
         let plan = keeper.plan(out.record(), start);
         if let Plan::Before(rec) = plan {
@@ -310,11 +310,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         if let Plan::After(rec) = plan {
             keep(&store, &mut keeper, rec, start);
         }
-        inputs.store.not_kept = keeper.failing();
-        // The predecessor's end is kept as a latch now: its cause is gone, a reset may clear it.
-        if inputs.store.predecessor_engaged && keeper.holds_lost_engaged() {
-            inputs.store.predecessor_engaged = false;
-        }
+        keeper.update_view(&mut inputs.store);
         let why_now = (out.inhibit, out.active_faults, out.latched_faults);
         if why_now != last_why {
             let why: Vec<_> = inhibit_names(out.inhibit).collect();
@@ -410,19 +406,6 @@ impl LatchStore {
         qolo_mesh::ensure_instance_dir(&self.instance)?;
         qolo_mesh::write_atomic(&self.path, rec.to_text().as_bytes())
             .map_err(|e| format!("{}: {e}", self.describe()))
-    }
-}
-
-/// The store view as [`SafetyStatus::latch_store`] bits.
-fn store_bits(v: qolo_safety::StoreView) -> u8 {
-    (if v.predecessor_engaged {
-        qolo_msg::LATCH_STORE_PREDECESSOR_ENGAGED
-    } else {
-        0
-    }) | if v.not_kept {
-        qolo_msg::LATCH_STORE_NOT_KEPT
-    } else {
-        0
     }
 }
 

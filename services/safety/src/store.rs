@@ -159,10 +159,17 @@ impl Keeper {
         self.failing
     }
 
-    /// The store holds the latch that a predecessor's engaged end causes.
-    pub fn holds_lost_engaged(&self) -> bool {
-        self.saved
+    /// What the next cycle sees of the store, after this cycle's writes: whether it keeps the
+    /// latches, and the predecessor's engaged end only until the latch it causes is kept (its
+    /// cause is then gone, and a reset may clear it).
+    pub fn update_view(&self, view: &mut crate::StoreView) {
+        view.not_kept = self.failing;
+        if self
+            .saved
             .is_some_and(|s| s.latched & fault::SUPERVISOR_LOST_ENGAGED != 0)
+        {
+            view.predecessor_engaged = false;
+        }
     }
 }
 
@@ -191,6 +198,23 @@ mod tests {
             "qolo-latch-store 1\nlatched -1\nengaged 0\n",
         ] {
             assert!(Record::parse(bad).is_err(), "{bad:?} was read");
+        }
+    }
+
+    #[test]
+    fn the_view_reads_back_from_its_status_bits_and_the_withheld_bit_is_not_a_view() {
+        for predecessor_engaged in [false, true] {
+            for not_kept in [false, true] {
+                let v = crate::StoreView {
+                    predecessor_engaged,
+                    not_kept,
+                };
+                assert_eq!(crate::StoreView::from_bits(v.bits()), v);
+                assert_eq!(
+                    crate::StoreView::from_bits(v.bits() | qolo_msg::LATCH_STORE_WITHHELD),
+                    v
+                );
+            }
         }
     }
 

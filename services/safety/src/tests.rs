@@ -744,7 +744,7 @@ fn restored_latched_faults_hold_until_reset() {
 
 /// What the loop does with the store between cycles, as main.rs does it (the file stands in
 /// as `store_works`): write what the keeper plans, withhold an engaging output it could not
-/// record, and drop the predecessor's flag once its latch is kept.
+/// record, and let the keeper say what the next cycle sees (`Keeper::update_view`).
 fn step_with_store(
     s: &mut Supervisor,
     f: &mut Feed,
@@ -769,10 +769,7 @@ fn step_with_store(
         }
         store::Plan::Nothing => {}
     }
-    w.store.not_kept = k.failing();
-    if w.store.predecessor_engaged && k.holds_lost_engaged() {
-        w.store.predecessor_engaged = false;
-    }
+    k.update_view(&mut w.store);
     out
 }
 

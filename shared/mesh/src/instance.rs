@@ -154,18 +154,21 @@ pub fn read_private(path: &Path) -> std::io::Result<Option<String>> {
 /// Removes the instance's credentials (the key), wherever a version of `qolo up` kept them.
 /// Returns how many were there.
 pub fn remove_credentials(instance: &str) -> usize {
-    let mut n = 0;
-    for p in [credentials_dir(instance), legacy_paths(instance)[0].clone()] {
-        if std::fs::symlink_metadata(&p).is_ok() {
-            let gone = if std::fs::symlink_metadata(&p).is_ok_and(|m| m.is_dir()) {
-                std::fs::remove_dir_all(&p)
-            } else {
-                std::fs::remove_file(&p)
-            };
-            n += usize::from(gone.is_ok());
-        }
+    let [legacy_key, ..] = legacy_paths(instance);
+    [credentials_dir(instance), legacy_key]
+        .iter()
+        .filter(|p| remove_path(p))
+        .count()
+}
+
+/// Removes `p` whatever it is (a folder with what is in it, a file, a link; a link is never
+/// followed). True if something was there and is gone.
+fn remove_path(p: &Path) -> bool {
+    match std::fs::symlink_metadata(p) {
+        Ok(m) if m.is_dir() => std::fs::remove_dir_all(p).is_ok(),
+        Ok(_) => std::fs::remove_file(p).is_ok(),
+        Err(_) => false,
     }
-    n
 }
 
 /// Removes what is left of an instance's private files but the latch store: the credentials,
@@ -173,22 +176,15 @@ pub fn remove_credentials(instance: &str) -> usize {
 /// nothing else is in it. With `latches`, the latch store goes too (a fresh device). Returns
 /// how many paths were removed.
 pub fn remove_private(instance: &str, latches: bool) -> usize {
-    let mut n = remove_credentials(instance);
-    let dir = instance_dir(instance);
-    let mut paths: Vec<PathBuf> = legacy_paths(instance)[1..].to_vec();
-    paths.push(latch_file(instance).with_extension("tmp"));
+    let [_, legacy_latch, legacy_tmp] = legacy_paths(instance);
+    let store = latch_file(instance);
+    let mut paths = vec![legacy_latch, legacy_tmp, store.with_extension("tmp")];
     if latches {
-        paths.push(latch_file(instance));
+        paths.push(store);
     }
-    for p in paths {
-        if std::fs::symlink_metadata(&p).is_ok_and(|m| m.is_dir()) {
-            n += usize::from(std::fs::remove_dir_all(&p).is_ok());
-        } else if std::fs::remove_file(&p).is_ok() {
-            n += 1;
-        }
-    }
+    let mut n = remove_credentials(instance) + paths.iter().filter(|p| remove_path(p)).count();
     // only if empty: the latch store stays unless asked
-    if std::fs::remove_dir(&dir).is_ok() {
+    if std::fs::remove_dir(instance_dir(instance)).is_ok() {
         n += 1;
     }
     n
