@@ -17,7 +17,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 ROOT_DIR=$PWD
-BIN=${QOLO_BIN_DIR:-$ROOT_DIR/target/debug}
+BIN=$(realpath "${QOLO_BIN_DIR:-$ROOT_DIR/target/debug}")
 WORK=$ROOT_DIR/target/systemd
 TREE=$WORK/root
 OUT=$WORK/out
@@ -33,12 +33,19 @@ if ((${#need[@]})); then
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
 fi
 t0=$SECONDS
-# The tree is made once and reused (target/ is not in git; CI makes it anew).
+# The tree is made once per recipe and reused: in target/systemd, or, when .ci/run passes its
+# cache (QOLO_CACHE_DIR, shared by the clones of one machine), there under the recipe's hash.
+SUITE=bookworm
+PACKAGES=systemd,systemd-sysv,dbus,procps
+if [[ -n ${QOLO_CACHE_DIR:-} ]]; then
+  recipe="$SUITE minbase $PACKAGES $MIRROR hostname=qolo-test journal=volatile"
+  TREE=$QOLO_CACHE_DIR/nspawn-$(printf %s "$recipe" | sha256sum | cut -c1-16)
+fi
 if [[ ! -f $TREE/.tree-done ]]; then
-  rm -rf "$TREE" && mkdir -p "$WORK"
-  echo "nspawn-test: debootstrap bookworm (about a minute)"
-  debootstrap --variant=minbase --include=systemd,systemd-sysv,dbus,procps \
-    bookworm "$TREE" "$MIRROR" > "$WORK/debootstrap.log" 2>&1 \
+  rm -rf "$TREE" && mkdir -p "$WORK" "$(dirname "$TREE")"
+  echo "nspawn-test: debootstrap $SUITE into $TREE (about a minute)"
+  debootstrap --variant=minbase --include=$PACKAGES \
+    $SUITE "$TREE" "$MIRROR" > "$WORK/debootstrap.log" 2>&1 \
     || { tail -20 "$WORK/debootstrap.log" >&2; exit 1; }
   echo qolo-test > "$TREE/etc/hostname"
   # a volatile journal: each boot's starts empty
@@ -205,9 +212,13 @@ EOF
 ln -sf /etc/systemd/system/guest-checks.service "$TREE/etc/systemd/system/multi-user.target.wants/guest-checks.service"
 
 tb=$SECONDS
+# the binaries are seen in the guest where they are on the host (a QOLO_BIN_DIR outside the tree
+# too: a cargo target dir of its own)
+bin_bind=()
+[[ $BIN == "$ROOT_DIR"/* ]] || bin_bind=(--bind-ro="$BIN")
 # --register=no/--keep-unit: no machined or D-Bus on the host (its PID 1 is not systemd).
 timeout 300 systemd-nspawn -q -b -D "$TREE" --register=no --keep-unit --console=pipe \
-  --bind="$OUT":/out --bind-ro="$ROOT_DIR" < /dev/null > "$WORK/console.log" 2>&1 \
+  --bind="$OUT":/out --bind-ro="$ROOT_DIR" "${bin_bind[@]}" < /dev/null > "$WORK/console.log" 2>&1 \
   || echo "nspawn-test: nspawn exit $?"
 # left behind when the host's /run is no tmpfs
 rm -rf /run/systemd/nspawn/propagate/"$(basename "$TREE")"
