@@ -735,6 +735,7 @@ pub fn run(args: UpArgs) -> ExitCode {
     qolo_mesh::remove_instance_leftovers(&instance);
     // the key, and a latch store that holds nothing: a clean end leaves only what matters
     qolo_mesh::remove_credentials(&instance);
+    qolo_mesh::remove_wake_words(&instance);
     crate::latches::forget_if_empty(&instance);
     let _ = std::fs::remove_file(qolo_mesh::lock_path(&instance));
     watch.disarm();

@@ -157,7 +157,7 @@ fn run(
         let (mut waiting, mut urgent) = (false, false);
         loop {
             let wake = pacer.wake_ns(deadline, waiting);
-            drive_rx.wait(Duration::from_nanos(wake.saturating_sub(now_ns())));
+            drive_rx.wait_until(wake);
             if let Some(rx) = drive_rx.latest() {
                 if rx.restarted {
                     tracing::warn!("drive command publisher restarted");

@@ -16,7 +16,6 @@ use qolo_safety::store::{Keeper, Plan, Record};
 use qolo_safety::{fault_names, inhibit_names, Inputs, Supervisor};
 use std::fmt;
 use std::process::ExitCode;
-use std::time::Duration;
 
 #[derive(Parser)]
 #[command(version, about = "Qolo safety supervisor: gates every drive command")]
@@ -238,7 +237,7 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         let (mut waiting, mut urgent) = (false, false);
         loop {
             let wake = pacer.wake_ns(deadline, waiting);
-            intent_rx.wait(Duration::from_nanos(wake.saturating_sub(now_ns())));
+            intent_rx.wait_until(wake);
             // The core judges seq and epoch itself: a restarted publisher is its business.
             let intent = intent_rx.latest().map(|rx| rx.msg);
             waiting |= intent.is_some();

@@ -228,6 +228,10 @@ section! {
         /// most this share of the window's cycles were late: a loop that runs but is
         /// chronically late is restarted like a hung one (1.0: only a hung loop is).
         watchdog_late_share: f64 = 0.1, unit "", range [0.0, 1.0];
+        /// A woken consumer looks for its input this long before it sleeps on the topic's
+        /// wake-up word: on an isolated core it may save the wake-up's latency, anywhere else
+        /// it burns the core's time (0: sleeps at once; BENCHMARKS.md has what it measured).
+        wake_spin_us: f64 = 0.0, unit "us", range [0.0, 1000.0];
     }
 }
 

@@ -1,6 +1,7 @@
 //! The instance's private folder, `/dev/shm/qolo_<instance>.d`: what only the instance's own
 //! user and group may write (0770, made by its owner, checked by everyone who writes in it).
-//! It holds the supervisor's latch store and, for `qolo up`, the credentials folder. Top-level
+//! It holds the supervisor's latch store, the control topics' wake-up words (`wake/`, see
+//! `crate::wake`) and, for `qolo up`, the credentials folder. Top-level
 //! `/dev/shm` is writable by every local user, so nothing the control path relies on lives
 //! there directly: a path planted there beforehand (a file, a folder, a link) must never
 //! decide whether a latch is kept.
@@ -25,6 +26,38 @@ pub fn latch_file(instance: &str) -> PathBuf {
 /// Where `qolo up` hands the command key to the processes that seal or check commands.
 pub fn credentials_dir(instance: &str) -> PathBuf {
     instance_dir(instance).join("credentials")
+}
+
+/// The folder of the topics' wake-up words (made by the instance's owner).
+pub fn wake_dir(instance: &str) -> PathBuf {
+    instance_dir(instance).join("wake")
+}
+
+/// The wake-up word of the topic `service` (`qolo/sensors/torso` is `wake/qolo.sensors.torso`).
+pub fn wake_file(instance: &str, service: &str) -> PathBuf {
+    wake_dir(instance).join(service.replace('/', "."))
+}
+
+/// Makes the folder of the wake-up words if it is missing (0770, in the instance's checked
+/// private folder), and checks it as that one.
+pub fn ensure_wake_dir(instance: &str) -> Result<PathBuf, String> {
+    ensure_instance_dir(instance)?;
+    let dir = wake_dir(instance);
+    match std::fs::DirBuilder::new().mode(0o770).create(&dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(format!("making {}: {e}", dir.display())),
+    }
+    check_private(&dir)?;
+    // the group's too, whatever the umask (the words are written by every process)
+    let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o770));
+    Ok(dir)
+}
+
+/// Removes the wake-up words, once no process of the instance runs (a launcher's end); true if
+/// they were there. On the device they stay: a restarted owner keeps the files its processes map.
+pub fn remove_wake_words(instance: &str) -> bool {
+    remove_path(&wake_dir(instance))
 }
 
 /// Where earlier versions kept the key and the latches, directly in `/dev/shm`: removed with
@@ -172,13 +205,18 @@ fn remove_path(p: &Path) -> bool {
 }
 
 /// Removes what is left of an instance's private files but the latch store: the credentials,
-/// the legacy paths, a temporary file of a write that was cut off, and the folder itself if
-/// nothing else is in it. With `latches`, the latch store goes too (a fresh device). Returns
-/// how many paths were removed.
+/// the wake-up words, the legacy paths, a temporary file of a write that was cut off, and the
+/// folder itself if nothing else is in it. With `latches`, the latch store goes too (a fresh
+/// device). Returns how many paths were removed.
 pub fn remove_private(instance: &str, latches: bool) -> usize {
     let [_, legacy_latch, legacy_tmp] = legacy_paths(instance);
     let store = latch_file(instance);
-    let mut paths = vec![legacy_latch, legacy_tmp, store.with_extension("tmp")];
+    let mut paths = vec![
+        legacy_latch,
+        legacy_tmp,
+        store.with_extension("tmp"),
+        wake_dir(instance),
+    ];
     if latches {
         paths.push(store);
     }

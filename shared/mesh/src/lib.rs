@@ -2,9 +2,10 @@
 //!
 //! A process calls [`Mesh::join`] once, opens its typed [`Pub`]s and [`Sub`]s from the service
 //! table in `qolo-msg`, and runs its loop until [`Mesh::running`] turns false (SIGINT/SIGTERM).
-//! Consumers sleep in [`Sub::wait`] until the producer notifies, so nothing polls; producers pace
-//! themselves with [`Tick`], which sleeps to absolute monotonic deadlines.
-// The unsafe calls of the runtime: borrowing the listener's fd for ppoll (mesh.rs), the
+//! Consumers sleep in [`Sub::wait_until`] on the topic's futex word until the producer
+//! publishes, so nothing polls; producers pace themselves with [`Tick`], which sleeps to
+//! absolute monotonic deadlines.
+// The unsafe calls of the runtime: the wake-up word's mapping and futex calls (wake.rs), the
 // pre-exec hook that ties a child to its launcher (launch.rs), and the scheduler calls that
 // libc alone offers (realtime.rs), and the counting allocator (alloc.rs).
 #![deny(unsafe_code)]
@@ -22,6 +23,7 @@ pub mod notify;
 pub mod pace;
 pub mod realtime;
 pub mod stats;
+pub mod wake;
 
 pub use clock::{now_ns, Tick};
 pub use config::{
@@ -34,7 +36,7 @@ pub use credentials::{
 pub use freshness::{Freshness, Received};
 pub use instance::{
     check_private, credentials_dir, ensure_instance_dir, instance_dir, latch_file, read_private,
-    remove_credentials, remove_private, write_atomic,
+    remove_credentials, remove_private, remove_wake_words, wake_dir, wake_file, write_atomic,
 };
 pub use launch::{
     claim_instance, die_with_parent, launcher_of, lock_path, spawn_unsized_segment_sweeper,

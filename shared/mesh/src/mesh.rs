@@ -1,9 +1,8 @@
-//! Node set-up and typed publish/subscribe with event wake-up.
+//! Node set-up and typed publish/subscribe, woken through the topics' wake-up words (`crate::wake`).
 
 use crate::clock::now_ns;
 use crate::freshness::{Freshness, Received};
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
+use crate::wake::WakeWord;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -40,6 +39,8 @@ pub struct Mesh {
     open_timeout: Duration,
     /// `mesh.watchdog_late_share`: for the heartbeat's watchdog rule.
     watchdog_late_share: f64,
+    /// `mesh.wake_spin_us` [ns].
+    wake_spin_ns: u64,
 }
 
 /// Checks a mesh instance name. It becomes a file-name prefix (`/dev/shm/iox2_NAME_...`), a
@@ -257,11 +258,10 @@ impl qolo_msg::TopicVisitor for Creator<'_> {
         let pubsub = pubsub_builder::<T>(&self.mesh.node, &name)
             .open_or_create()
             .map_err(|e| err(format!("creating service {}", T::SERVICE), e))?;
-        let event = event_builder::<T>(&self.mesh.node, &name)
-            .open_or_create()
-            .map_err(|e| err(format!("creating event service {}", T::SERVICE), e))?;
+        let word = crate::instance::wake_file(&self.mesh.instance, T::SERVICE);
+        crate::wake::WakeWord::create(&word)
+            .map_err(|e| err(format!("creating the wake-up word {}", word.display()), e))?;
         self.held.push(Box::new(pubsub));
-        self.held.push(Box::new(event));
         Ok(())
     }
 }
@@ -282,19 +282,6 @@ fn pubsub_builder<'a, T: Topic>(
         .max_nodes(q.max_nodes)
         .enable_safe_overflow(true)
         .subscriber_max_borrowed_samples(2)
-}
-
-/// The same for the topic's event service (the wake-ups).
-fn event_builder<T: Topic>(
-    node: &Node<ipc::Service>,
-    name: &ServiceName,
-) -> iceoryx2::service::builder::event::Builder<ipc::Service> {
-    let q = T::QOS;
-    node.service_builder(name)
-        .event()
-        .max_notifiers(q.max_publishers)
-        .max_listeners(q.max_subscribers)
-        .max_nodes(q.max_nodes)
 }
 
 impl Mesh {
@@ -336,12 +323,14 @@ impl Mesh {
             running,
             open_timeout: Duration::from_secs_f64(cfg.open_timeout_s),
             watchdog_late_share: cfg.watchdog_late_share,
+            wake_spin_ns: (cfg.wake_spin_us * 1000.0) as u64,
         })
     }
 
     /// Creates (or takes over) every service of the table and keeps it until the returned
     /// owner is dropped. Only the instance's long-lived owner calls this.
     pub fn own_services(&self) -> Result<ServiceOwner, MeshError> {
+        crate::instance::ensure_wake_dir(&self.instance).map_err(MeshError)?;
         let mut c = Creator {
             mesh: self,
             held: Vec::new(),
@@ -439,16 +428,19 @@ impl Mesh {
         })
     }
 
-    fn event<T: Topic>(
-        &self,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, MeshError> {
-        use iceoryx2::service::builder::event::EventOpenError as E;
-        let name = service_name(T::SERVICE)?;
-        self.open_port(&format!("event service {}", T::SERVICE), || {
-            event_builder::<T>(&self.node, &name)
-                .open()
-                .map_err(|e| open_failure!(e, E))
+    /// The topic's wake-up word, once the instance's owner has made it.
+    fn wake_word<T: Topic>(&self) -> Result<WakeWord, MeshError> {
+        let path = crate::instance::wake_file(&self.instance, T::SERVICE);
+        self.open_port(&format!("the wake-up word of {}", T::SERVICE), || {
+            WakeWord::open(&path).map_err(|e| match e.kind() {
+                // not made yet: the owner is starting ("DoesNotExist" names it in the hint)
+                std::io::ErrorKind::NotFound => {
+                    OpenFailure::Transient(format!("DoesNotExist: {}", path.display()))
+                }
+                _ => OpenFailure::Fatal(format!("{}: {e}", path.display())),
+            })
         })
+        .map(|w| w.with_spin_ns(self.wake_spin_ns))
     }
 
     /// A port that could not be opened, with who holds the service's slots of that kind (pid
@@ -506,16 +498,10 @@ impl Mesh {
             });
             self.full_table(e, "publisher", T::QOS.max_publishers, &holders)
         })?;
-        let event = self.event::<T>()?;
-        let notifier = self.open_port(&format!("a notifier on {}", T::SERVICE), || {
-            event
-                .notifier_builder()
-                .create()
-                .map_err(|e| OpenFailure::Transient(format!("{e:?}")))
-        })?;
+        let wake = self.wake_word::<T>()?;
         Ok(Pub {
             publisher,
-            notifier,
+            wake,
             seq: 0,
             epoch: new_epoch(),
             seal: None,
@@ -529,10 +515,11 @@ impl Mesh {
         cleanup_dead_nodes(&self.config);
         let service = self.pubsub::<T>().ok()?;
         let publisher = service.publisher_builder().create().ok()?;
-        let notifier = self.event::<T>().ok()?.notifier_builder().create().ok()?;
+        let path = crate::instance::wake_file(&self.instance, T::SERVICE);
+        let wake = WakeWord::open(&path).ok()?;
         Some(Pub {
             publisher,
-            notifier,
+            wake,
             seq: 0,
             epoch: new_epoch(),
             seal: None,
@@ -603,50 +590,18 @@ impl Mesh {
                 });
                 self.full_table(e, "subscriber", T::QOS.max_subscribers, &holders)
             })?;
-        let listener = if wake {
-            let event = self.event::<T>()?;
-            Some(
-                self.open_port(&format!("a listener on {}", T::SERVICE), || {
-                    event
-                        .listener_builder()
-                        .create()
-                        .map_err(|e| OpenFailure::Transient(format!("{e:?}")))
-                })
-                .map_err(|e| {
-                    let mut holders = Vec::new();
-                    event.dynamic_config().list_listeners(|l| {
-                        holders.push(l.node_id);
-                        CallbackProgression::Continue
-                    });
-                    self.full_table(e, "listener", T::QOS.max_subscribers, &holders)
-                })?,
-            )
+        let wake = if wake {
+            Some(self.wake_word::<T>()?)
         } else {
             None
         };
         Ok(Sub {
             subscriber,
-            listener,
+            wake,
             freshness: Freshness::default(),
             gate: None,
         })
     }
-}
-
-/// Waits until the listener's socket is readable or `timeout` passes.
-#[allow(unsafe_code)]
-fn wait_readable(listener: &Listener<ipc::Service>, timeout: Duration) -> bool {
-    use iceoryx2::prelude::FileDescriptorBased;
-    use nix::poll::{ppoll, PollFd, PollFlags};
-    use nix::sys::time::TimeSpec;
-    use std::os::fd::BorrowedFd;
-    // SAFETY: the descriptor belongs to `listener`, which is borrowed for the whole call and so
-    // stays open; we only poll it and never close it.
-    let fd = unsafe { BorrowedFd::borrow_raw(listener.file_descriptor().native_handle()) };
-    let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
-    let ts = TimeSpec::from_duration(timeout);
-    // EINTR or an error: report "not readable"; the caller's loop re-checks its deadlines.
-    matches!(ppoll(&mut fds, Some(ts), None), Ok(n) if n > 0)
 }
 
 fn service_name(name: &str) -> Result<ServiceName, MeshError> {
@@ -667,10 +622,10 @@ type SealFn<T> = fn(&CommandKey, &mut T);
 /// How a sealed subscriber's gate admits a `T`.
 type AdmitFn<T> = fn(&mut Gate, &T) -> bool;
 
-/// Typed publisher: fills in the header and wakes the listeners.
+/// Typed publisher: fills in the header and wakes the consumers that sleep on the topic.
 pub struct Pub<T: Topic> {
     publisher: Publisher<ipc::Service, T, ()>,
-    notifier: Notifier<ipc::Service>,
+    wake: WakeWord,
     seq: u64,
     epoch: u64,
     /// The key and the sealing of `T`, for a sealed publisher.
@@ -717,8 +672,8 @@ impl<T: Topic> Pub<T> {
                 .map_err(|e| err(format!("sending on {}", T::SERVICE), e))
         })?;
         if wake {
-            // notify() may report MissedDeadline although delivered (DESIGN.md 9).
-            let _ = self.notifier.notify();
+            // a system call only if a consumer sleeps on the topic
+            self.wake.notify();
         }
         Ok(())
     }
@@ -736,28 +691,32 @@ impl<T: Topic> Pub<T> {
 /// Typed subscriber with optional event wake-up and seq/epoch tracking.
 pub struct Sub<T: Topic> {
     subscriber: Subscriber<ipc::Service, T, ()>,
-    listener: Option<Listener<ipc::Service>>,
+    /// The topic's wake-up word, for a subscriber that sleeps until the producer publishes.
+    wake: Option<WakeWord>,
     freshness: Freshness,
     /// A sealed subscriber's gate, and how it admits a `T`.
     gate: Option<(Gate, AdmitFn<T>)>,
 }
 
 impl<T: Topic> Sub<T> {
-    /// Sleeps until the producer notifies or `timeout` passes. Returns true if woken by a
-    /// notification. The timeout is precise to tens of microseconds: it is a ppoll() on the
-    /// listener's socket (high-resolution timer), where the listener's own timed wait uses a
-    /// socket receive timeout that the kernel rounds up to whole jiffies (4 ms here).
+    /// Sleeps until a sample is there to read or `timeout` passes: [`Sub::wait_until`] from now.
     pub fn wait(&self, timeout: Duration) -> bool {
-        match &self.listener {
-            Some(l) => {
-                if wait_readable(l, timeout) {
-                    matches!(l.try_wait(|_| {}), Ok(n) if n > 0)
-                } else {
-                    false
-                }
-            }
+        let timeout_ns = u64::try_from(timeout.as_nanos()).unwrap_or(u64::MAX);
+        self.wait_until(now_ns().saturating_add(timeout_ns))
+    }
+
+    /// Sleeps until a sample is there to read (true; admitted or not: the caller's drain
+    /// decides) or until `deadline_ns` (CLOCK_MONOTONIC; false), to the microsecond: a futex
+    /// wait on the topic's word (`crate::wake`). A subscriber without wake-up sleeps to the
+    /// deadline.
+    pub fn wait_until(&self, deadline_ns: u64) -> bool {
+        match &self.wake {
+            Some(w) => w.wait_until(deadline_ns, || {
+                // a subscriber that cannot reach a publisher has nothing to read: sleep on
+                self.subscriber.has_samples().unwrap_or(false)
+            }),
             None => {
-                std::thread::sleep(timeout);
+                crate::clock::sleep_until(deadline_ns);
                 false
             }
         }
