@@ -45,7 +45,15 @@ fn bench_runs_the_mesh_its_floors_and_its_peer_and_judges_the_targets() {
     let chains: Vec<&str> = runs.iter().map(|r| r["what"].as_str().unwrap()).collect();
     assert_eq!(
         chains,
-        ["mesh", "iceoryx2", "iceoryx2-ppoll", "inproc", "uds"]
+        [
+            "mesh",
+            "iceoryx2",
+            "iceoryx2-ppoll",
+            "iceoryx2-futex",
+            "iceoryx2-semaphore",
+            "inproc",
+            "uds"
+        ]
     );
     for r in runs {
         let rep = &r["report"];

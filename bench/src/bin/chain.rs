@@ -292,6 +292,8 @@ mod tests {
         for transport in [
             Transport::Iceoryx2,
             Transport::Iceoryx2Ppoll,
+            Transport::Iceoryx2Futex,
+            Transport::Iceoryx2Semaphore,
             Transport::Uds,
         ] {
             let cfg = RunConfig {

@@ -184,6 +184,8 @@ impl Drop for Fleet {
                 .filter(|n| !n.ends_with(".global_mgmt"))
                 .collect();
             let n = qolo_mesh::remove_instance_leftovers(instance);
+            // the futex chain's wake-up words
+            qolo_mesh::remove_private(instance, true);
             if n > 0 && !names.is_empty() {
                 eprintln!(
                     "qolo-bench-chain: removed {n} iceoryx2 file(s) instance {instance} left \
@@ -401,6 +403,7 @@ fn sweep_stale_instances() {
             qolo_mesh::cleanup_dead_nodes(&config);
         }
         qolo_mesh::remove_instance_leftovers(&instance);
+        qolo_mesh::remove_private(&instance, true);
         let removed = before.saturating_sub(instance_file_names(&instance).len());
         if removed > 0 {
             eprintln!(
@@ -425,6 +428,7 @@ fn prepare_instance(instance: &str) -> Result<(), String> {
         ));
     }
     qolo_mesh::remove_instance_leftovers(instance);
+    qolo_mesh::remove_private(instance, true);
     Ok(())
 }
 

@@ -8,7 +8,13 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::Service;
+use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
+use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
 use qolo_mesh::clock::{now_ns, sleep_until};
+use qolo_mesh::wake::WakeWord;
 use std::io::{BufRead, Write};
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::time::Duration;
@@ -63,6 +69,10 @@ pub enum Transport {
     Iceoryx2,
     /// iceoryx2, waking as qolo-mesh does: ppoll() on the listener's descriptor, then try_wait.
     Iceoryx2Ppoll,
+    /// iceoryx2 for the data, a futex word per hop for the wake-up: qolo-mesh's own.
+    Iceoryx2Futex,
+    /// iceoryx2 with its semaphore event ([`SemaphoreIpc`]), in `Listener::timed_wait`.
+    Iceoryx2Semaphore,
     /// SOCK_SEQPACKET socket pairs, blocking in recv().
     Uds,
 }
@@ -73,6 +83,8 @@ impl Transport {
         match self {
             Transport::Iceoryx2 => "iceoryx2",
             Transport::Iceoryx2Ppoll => "iceoryx2-ppoll",
+            Transport::Iceoryx2Futex => "iceoryx2-futex",
+            Transport::Iceoryx2Semaphore => "iceoryx2-semaphore",
             Transport::Uds => "uds",
         }
     }
@@ -82,6 +94,8 @@ impl Transport {
         match self {
             Transport::Iceoryx2 => "iceoryx2-bare",
             Transport::Iceoryx2Ppoll => "iceoryx2-ppoll",
+            Transport::Iceoryx2Futex => "iceoryx2-futex",
+            Transport::Iceoryx2Semaphore => "iceoryx2-semaphore",
             Transport::Uds => "uds",
         }
     }
@@ -397,14 +411,51 @@ fn ioerr(what: impl std::fmt::Display, e: impl std::fmt::Debug) -> String {
     format!("{what}: {e:?}")
 }
 
-type PubSub =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u64], ()>;
-type Event = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+type PubSub<S> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u64], ()>;
+type Event<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
+
+/// iceoryx2's `ipc` service with one concept changed, as its `service_variant_customization`
+/// example does: the event is a semaphore in shared memory instead of a Unix datagram. Its
+/// listener has no descriptor, and its timed wait is iceoryx2's adaptive spin-then-sleep loop.
+#[derive(Debug, Clone)]
+pub struct SemaphoreIpc {}
+
+impl iceoryx2::service::Service for SemaphoreIpc {
+    type StaticStorage = iceoryx2_cal::static_storage::recommended::Ipc;
+    type ConfigSerializer = iceoryx2_cal::serialize::recommended::Recommended;
+    type PersistentDynamicStorage<T: std::fmt::Debug + Send + Sync + ZeroCopySend + 'static> =
+        iceoryx2_cal::dynamic_storage::recommended::PersistentIpc<T>;
+    type Bag = iceoryx2_cal::bag::recommended::Recommended;
+    type DynamicStorage<T: std::fmt::Debug + Send + Sync + ZeroCopySend + 'static> =
+        iceoryx2_cal::dynamic_storage::recommended::Ipc<T>;
+    type ServiceNameHasher = iceoryx2_cal::hash::recommended::Recommended;
+    type SharedMemory = iceoryx2_cal::shared_memory::recommended::Ipc<PoolAllocator>;
+    type ResizableSharedMemory =
+        iceoryx2_cal::resizable_shared_memory::recommended::Ipc<PoolAllocator>;
+    type Connection = iceoryx2_cal::zero_copy_connection::recommended::Ipc;
+    // the one change
+    type Event = iceoryx2_cal::event::SemaphoreShmCountingBitSet;
+    type Monitoring = iceoryx2_cal::monitoring::recommended::Ipc;
+    type Reactor = iceoryx2_cal::reactor::recommended::Ipc;
+    type ArcThreadSafetyPolicy<T: Send + std::fmt::Debug + Abandonable> =
+        iceoryx2_cal::arc_sync_policy::single_threaded::SingleThreaded<T>;
+    type BlackboardMgmt<KeyType: Send + Sync + std::fmt::Debug + ZeroCopySend + 'static> =
+        iceoryx2_cal::dynamic_storage::recommended::Ipc<KeyType>;
+    type BlackboardPayload = iceoryx2_cal::shared_memory::recommended::Ipc<BumpAllocator>;
+    type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
+}
+
+impl iceoryx2::service::internal::ServiceInternal<SemaphoreIpc> for SemaphoreIpc {}
 
 /// The hop's publish-subscribe service, with the QoS of the mesh's control topics
-/// (`qolo_msg::CONTROL_QOS`: no history, the newest wins, one publisher), and its event
-/// service. Both ends open it with the same settings; the first creates it.
-fn hop_services(node: &Node<ipc::Service>, hop: usize) -> Result<(PubSub, Event), String> {
+/// (`qolo_msg::CONTROL_QOS`: no history, the newest wins, one publisher), and, unless the hop
+/// wakes through a futex word, its event service. Both ends open them with the same settings;
+/// the first creates them.
+fn hop_services<S: Service>(
+    node: &Node<S>,
+    hop: usize,
+    event: bool,
+) -> Result<(PubSub<S>, Option<Event<S>>), String> {
     let q = qolo_msg::CONTROL_QOS;
     let name = ServiceName::new(HOP_SERVICES[hop])
         .map_err(|e| ioerr(format!("service name {}", HOP_SERVICES[hop]), e))?;
@@ -420,6 +471,9 @@ fn hop_services(node: &Node<ipc::Service>, hop: usize) -> Result<(PubSub, Event)
         .subscriber_max_borrowed_samples(2)
         .open_or_create()
         .map_err(|e| ioerr(format!("service {}", HOP_SERVICES[hop]), e))?;
+    if !event {
+        return Ok((pubsub, None));
+    }
     let event = node
         .service_builder(&name)
         .event()
@@ -428,50 +482,98 @@ fn hop_services(node: &Node<ipc::Service>, hop: usize) -> Result<(PubSub, Event)
         .max_nodes(q.max_nodes)
         .open_or_create()
         .map_err(|e| ioerr(format!("event service {}", HOP_SERVICES[hop]), e))?;
-    Ok((pubsub, event))
+    Ok((pubsub, Some(event)))
+}
+
+/// The hop's wake-up word (qolo-mesh's), in the run's instance folder; whichever end comes
+/// first makes it.
+fn hop_word(instance: &str, hop: usize) -> Result<WakeWord, String> {
+    let dir = qolo_mesh::instance::ensure_wake_dir(instance)?;
+    let path = dir.join(HOP_SERVICES[hop].replace('/', "."));
+    WakeWord::create(&path).map_err(|e| ioerr(format!("wake-up word {}", path.display()), e))
 }
 
 /// A node of the run's instance, with iceoryx2's own signal handling off (the parent stops us
 /// with the stop message, or kills us).
-pub fn iox_node(role: Role, instance: &str) -> Result<Node<ipc::Service>, String> {
+pub fn iox_node<S: Service>(role: Role, instance: &str) -> Result<Node<S>, String> {
     let config = qolo_mesh::instance_config(instance).map_err(|e| e.to_string())?;
     let name = NodeName::new(role.name()).map_err(|e| ioerr("node name", e))?;
     NodeBuilder::new()
         .name(&name)
         .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
+        .create::<S>()
         .map_err(|e| ioerr(format!("node {} in {instance}", role.name()), e))
 }
 
-/// A subscriber (buffer 4, as the services take theirs) and a listener.
-pub struct IoxIn {
-    subscriber: Subscriber<ipc::Service, [u64], ()>,
-    listener: Listener<ipc::Service>,
-    ppoll: bool,
+/// How an iceoryx2 stage sleeps until the previous one published.
+enum InWake<S: Service> {
+    /// `Listener::blocking_wait`.
+    Blocking(Listener<S>),
+    /// ppoll() on the listener's descriptor, then try_wait (how qolo-mesh woke before its
+    /// futex words); the poll function is the `ipc` service's.
+    Ppoll(Listener<S>, fn(&Listener<S>, Duration) -> bool),
+    /// `Listener::timed_wait` (the semaphore event has no descriptor to poll).
+    Timed(Listener<S>),
+    /// A futex word beside the data, as qolo-mesh's `Sub::wait_until` sleeps.
+    Futex(WakeWord),
 }
 
-impl IoxIn {
-    /// Opens the reading end of `hop`; `ppoll`: wait as qolo-mesh does.
-    pub fn open(node: &Node<ipc::Service>, hop: usize, ppoll: bool) -> Result<IoxIn, String> {
-        let (pubsub, event) = hop_services(node, hop)?;
-        Ok(IoxIn {
-            subscriber: pubsub
-                .subscriber_builder()
-                .buffer_size(4)
-                .create()
-                .map_err(|e| ioerr("subscriber", e))?,
-            listener: event
+/// A subscriber (buffer 4, as the services take theirs) and how it is woken.
+pub struct IoxIn<S: Service> {
+    subscriber: Subscriber<S, [u64], ()>,
+    wake: InWake<S>,
+}
+
+/// How an iceoryx2 input of `transport` is woken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InKind {
+    /// `Listener::blocking_wait`.
+    Blocking,
+    /// ppoll() on the descriptor (ipc only).
+    Ppoll,
+    /// `Listener::timed_wait`.
+    Timed,
+    /// The futex word.
+    Futex,
+}
+
+impl<S: Service> IoxIn<S> {
+    /// Opens the reading end of `hop`, woken as `kind` says (`ppoll`: the poll function, for
+    /// [`InKind::Ppoll`]).
+    pub fn open(
+        node: &Node<S>,
+        hop: usize,
+        kind: InKind,
+        instance: &str,
+        ppoll: Option<fn(&Listener<S>, Duration) -> bool>,
+    ) -> Result<IoxIn<S>, String> {
+        let (pubsub, event) = hop_services(node, hop, kind != InKind::Futex)?;
+        let subscriber = pubsub
+            .subscriber_builder()
+            .buffer_size(4)
+            .create()
+            .map_err(|e| ioerr("subscriber", e))?;
+        let listener = || {
+            event
+                .as_ref()
+                .ok_or("no event service")?
                 .listener_builder()
                 .create()
-                .map_err(|e| ioerr("listener", e))?,
-            ppoll,
-        })
+                .map_err(|e| ioerr("listener", e))
+        };
+        let wake = match kind {
+            InKind::Blocking => InWake::Blocking(listener()?),
+            InKind::Ppoll => InWake::Ppoll(listener()?, ppoll.ok_or("ppoll without a poll")?),
+            InKind::Timed => InWake::Timed(listener()?),
+            InKind::Futex => InWake::Futex(hop_word(instance, hop)?),
+        };
+        Ok(IoxIn { subscriber, wake })
     }
 }
 
-/// qolo-mesh's `wait_readable` (mesh.rs), verbatim in what it asks of the kernel.
-fn wait_readable(listener: &Listener<ipc::Service>, timeout: Duration) -> bool {
+/// qolo-mesh's former `wait_readable`, verbatim in what it asks of the kernel.
+pub fn wait_readable(listener: &Listener<ipc::Service>, timeout: Duration) -> bool {
     use nix::poll::{ppoll, PollFd, PollFlags};
     use nix::sys::time::TimeSpec;
     use std::os::fd::BorrowedFd;
@@ -482,22 +584,35 @@ fn wait_readable(listener: &Listener<ipc::Service>, timeout: Duration) -> bool {
     matches!(ppoll(&mut fds, Some(TimeSpec::from_duration(timeout)), None), Ok(n) if n > 0)
 }
 
-impl Input for IoxIn {
+impl<S: Service> Input for IoxIn<S> {
     fn wait(&mut self) -> Result<Wake, String> {
-        if self.ppoll {
-            // as qolo_mesh::Sub::wait: ppoll, then collect the notifications without blocking
-            if wait_readable(&self.listener, PPOLL_TIMEOUT) {
-                let _ = self.listener.try_wait(|_| {});
-                Ok(Wake::Woken)
-            } else {
-                Ok(Wake::Timeout)
+        let woken = match &self.wake {
+            InWake::Blocking(l) => {
+                l.blocking_wait(|_| {})
+                    .map_err(|e| ioerr("blocking_wait", e))?;
+                true
             }
-        } else {
-            self.listener
-                .blocking_wait(|_| {})
-                .map_err(|e| ioerr("blocking_wait", e))?;
-            Ok(Wake::Woken)
-        }
+            InWake::Ppoll(l, poll) => {
+                // as qolo_mesh::Sub::wait was: ppoll, then collect the notifications
+                let readable = poll(l, PPOLL_TIMEOUT);
+                if readable {
+                    let _ = l.try_wait(|_| {});
+                }
+                readable
+            }
+            InWake::Timed(l) => {
+                let mut n = 0;
+                l.timed_wait(|_| n += 1, PPOLL_TIMEOUT)
+                    .map_err(|e| ioerr("timed_wait", e))?;
+                n > 0
+            }
+            InWake::Futex(w) => {
+                let sub = &self.subscriber;
+                let deadline = now_ns() + PPOLL_TIMEOUT.as_nanos() as u64;
+                w.wait_until(deadline, || sub.has_samples().unwrap_or(false))
+            }
+        };
+        Ok(if woken { Wake::Woken } else { Wake::Timeout })
     }
 
     fn drain<F: FnMut(&[u64]) -> Result<(), String>>(&mut self, mut f: F) -> Result<usize, String> {
@@ -511,31 +626,50 @@ impl Input for IoxIn {
     }
 }
 
-/// A publisher of `[u64]` slices and a notifier.
-pub struct IoxOut {
-    publisher: Publisher<ipc::Service, [u64], ()>,
-    notifier: Notifier<ipc::Service>,
+/// How an iceoryx2 stage wakes the next.
+enum OutWake<S: Service> {
+    /// An event notifier.
+    Notifier(Notifier<S>),
+    /// The futex word.
+    Futex(WakeWord),
 }
 
-impl IoxOut {
-    /// Opens the writing end of `hop`, for messages of `words` words.
-    pub fn open(node: &Node<ipc::Service>, hop: usize, words: usize) -> Result<IoxOut, String> {
-        let (pubsub, event) = hop_services(node, hop)?;
-        Ok(IoxOut {
-            publisher: pubsub
-                .publisher_builder()
-                .initial_max_slice_len(words)
-                .create()
-                .map_err(|e| ioerr("publisher", e))?,
-            notifier: event
-                .notifier_builder()
-                .create()
-                .map_err(|e| ioerr("notifier", e))?,
-        })
+/// A publisher of `[u64]` slices and how it wakes the next stage.
+pub struct IoxOut<S: Service> {
+    publisher: Publisher<S, [u64], ()>,
+    wake: OutWake<S>,
+}
+
+impl<S: Service> IoxOut<S> {
+    /// Opens the writing end of `hop`, for messages of `words` words; `futex`: wakes through
+    /// the word instead of the event service.
+    pub fn open(
+        node: &Node<S>,
+        hop: usize,
+        words: usize,
+        futex: bool,
+        instance: &str,
+    ) -> Result<IoxOut<S>, String> {
+        let (pubsub, event) = hop_services(node, hop, !futex)?;
+        let publisher = pubsub
+            .publisher_builder()
+            .initial_max_slice_len(words)
+            .create()
+            .map_err(|e| ioerr("publisher", e))?;
+        let wake = match event {
+            Some(event) => OutWake::Notifier(
+                event
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| ioerr("notifier", e))?,
+            ),
+            None => OutWake::Futex(hop_word(instance, hop)?),
+        };
+        Ok(IoxOut { publisher, wake })
     }
 }
 
-impl Output for IoxOut {
+impl<S: Service> Output for IoxOut<S> {
     fn publish<F: FnMut(usize) -> u64>(&mut self, words: usize, fill: F) -> Result<bool, String> {
         // loaned from the shared segment and written there in place: zero-copy
         let sample = self
@@ -544,8 +678,15 @@ impl Output for IoxOut {
             .map_err(|e| ioerr("loan", e))?
             .write_from_fn(fill);
         sample.send().map_err(|e| ioerr("send", e))?;
-        // notify() may say MissedDeadline although delivered (DESIGN.md 9): not an error
-        let _ = self.notifier.notify();
+        match &self.wake {
+            // notify() may say MissedDeadline although delivered (DESIGN.md 9): not an error
+            OutWake::Notifier(n) => {
+                let _ = n.notify();
+            }
+            OutWake::Futex(w) => {
+                w.notify();
+            }
+        }
         Ok(true)
     }
 }
@@ -764,23 +905,42 @@ fn run_child(a: &ChildArgs, fifo: i32) -> Result<(), String> {
             let out = a.out_fd.map(|fd| UdsOut::new(fd, out_words)).transpose()?;
             play(a, inp, out, out_words, fifo)
         }
-        Transport::Iceoryx2 | Transport::Iceoryx2Ppoll => {
-            let ppoll = a.transport == Transport::Iceoryx2Ppoll;
-            let node = iox_node(a.role, &a.instance)?;
-            let inp = a
-                .role
-                .input_hop()
-                .map(|h| IoxIn::open(&node, h, ppoll))
-                .transpose()?;
-            let out = a
-                .role
-                .output_hop()
-                .map(|h| IoxOut::open(&node, h, out_words))
-                .transpose()?;
-            // the ports go before the node
-            play(a, inp, out, out_words, fifo)
+        Transport::Iceoryx2 | Transport::Iceoryx2Ppoll | Transport::Iceoryx2Futex => {
+            let kind = match a.transport {
+                Transport::Iceoryx2 => InKind::Blocking,
+                Transport::Iceoryx2Ppoll => InKind::Ppoll,
+                _ => InKind::Futex,
+            };
+            let poll: fn(&Listener<ipc::Service>, Duration) -> bool = wait_readable;
+            iox_child::<ipc::Service>(a, out_words, fifo, kind, Some(poll))
+        }
+        Transport::Iceoryx2Semaphore => {
+            iox_child::<SemaphoreIpc>(a, out_words, fifo, InKind::Timed, None)
         }
     }
+}
+
+/// An iceoryx2 child on service variant `S`, woken as `kind` says.
+fn iox_child<S: Service>(
+    a: &ChildArgs,
+    out_words: usize,
+    fifo: i32,
+    kind: InKind,
+    ppoll: Option<fn(&Listener<S>, Duration) -> bool>,
+) -> Result<(), String> {
+    let node = iox_node::<S>(a.role, &a.instance)?;
+    let inp = a
+        .role
+        .input_hop()
+        .map(|h| IoxIn::open(&node, h, kind, &a.instance, ppoll))
+        .transpose()?;
+    let out = a
+        .role
+        .output_hop()
+        .map(|h| IoxOut::open(&node, h, out_words, kind == InKind::Futex, &a.instance))
+        .transpose()?;
+    // the ports go before the node
+    play(a, inp, out, out_words, fifo)
 }
 
 fn say(line: &str, bytes: &[u8]) -> Result<(), String> {
