@@ -26,6 +26,20 @@ fn only_timing_failed(json: &serde_json::Value) -> bool {
             .all(|a| a["unit"] == "ms" && a["measured"].is_number())
 }
 
+/// The assertions a run missed, with what they measured: for the rerun's line.
+fn missed(json: &serde_json::Value) -> String {
+    let failed: Vec<String> = json["assertions"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter(|a| a["passed"] != true)
+                .map(|a| format!("{} {} (bound {})", a["name"], a["measured"], a["bound"]))
+                .collect()
+        })
+        .unwrap_or_default();
+    failed.join(", ")
+}
+
 fn scenario(name: &str) {
     let _one_at_a_time = MESH.lock().unwrap_or_else(|e| e.into_inner());
     // instance names are short: the first two letters of each word
@@ -48,10 +62,12 @@ fn scenario(name: &str) {
         && (only_timing_failed(&json) || json["machine_stalled"] == true)
     {
         let _ = std::fs::copy(&summary, keep.join(format!("{name}.first-attempt.json")));
-        eprintln!(
-            "scenario {name}: only timing bounds missed, or the machine stalled ({} ms); running it once more",
-            json["unexplained_gap_ms"]
-        );
+        qolo_tests::say_not_measured(&format!(
+            "scenario {name}: not measured: only timing bounds missed, or the machine stalled \
+             ({} ms): {}; running it once more",
+            json["unexplained_gap_ms"],
+            missed(&json)
+        ));
         // the second run is on a fresh machine: a fault the first run latched (as this
         // scenario's own fault may) would otherwise keep the supervisor inhibited
         forget_instance(&inst);

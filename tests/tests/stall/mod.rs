@@ -94,7 +94,7 @@ impl StallMeter {
                 }
             };
             assert!(k == 0, "{msg}; it was so twice");
-            eprintln!("{msg}; running it once more");
+            qolo_tests::say_not_measured(&format!("{msg}; running it once more"));
         }
     }
 }
