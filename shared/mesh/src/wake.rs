@@ -178,13 +178,14 @@ impl WakeWord {
             if ready() {
                 return true;
             }
+            // (a deadline already gone: no registration, so no needless wake for the producer)
+            if crate::clock::now_ns() >= deadline_ns {
+                return false;
+            }
             let seen = self.register();
             // a send between the first look and the registration saw no sleeper: look again
             if ready() {
                 return true;
-            }
-            if crate::clock::now_ns() >= deadline_ns {
-                return false;
             }
             match self.sleep(seen, deadline_ns) {
                 Slept::Woken => {}

@@ -111,6 +111,8 @@ fn step_once_asleep(kid: Kid, instance: &str) -> std::thread::JoinHandle<()> {
         while watch.load() & SLEEPING == 0 {
             std::thread::yield_now();
         }
+        // registered; asleep microseconds later
+        std::thread::sleep(std::time::Duration::from_millis(50));
         kid.step_and_kill();
     })
 }
@@ -127,29 +129,37 @@ fn no_loop_waits_past_its_deadline_when_a_producer_or_a_consumer_dies_in_the_wak
     let word = WakeWord::open(&qolo_mesh::wake_file(&instance, Intent::SERVICE)).unwrap();
 
     // 1. A producer killed between its send and its wake, five times (a restart storm): the
-    // consumer sleeps to its deadline, not past it, and finds the sample there.
-    for round in 0..5 {
+    // consumer sleeps to its deadline, not past it, and finds the sample there. The stepper
+    // sends 50 ms after the consumer registered (it sleeps microseconds later); a send that
+    // still came before the sleep (the consumer's second look found it: right, but not this
+    // case) is not measured, and the round is done again, up to 15 attempts for 5 rounds.
+    let (mut measured, mut attempts) = (0, 0);
+    while measured < 5 {
+        attempts += 1;
+        assert!(
+            attempts <= 15,
+            "not measured: in {measured} of 15 attempts the producer's send came after the \
+             consumer slept"
+        );
         let producer = Kid::start("producer", &instance);
         let stepper = step_once_asleep(producer, &instance);
         let deadline = now_ns() + 2_000_000_000;
         let got = sub.wait_until(deadline);
         let woke = now_ns();
         stepper.join().unwrap();
-        assert!(
-            got,
-            "round {round}: the sample the dead producer sent is there"
-        );
-        assert!(
-            woke >= deadline,
-            "round {round}: woken though nobody woke it"
-        );
+        assert!(got, "the sample the dead producer sent is there");
+        assert!(sub.latest().is_some(), "and it reads it");
+        if woke < deadline {
+            eprintln!("not measured: the send came before the consumer slept; once more");
+            continue;
+        }
         // a lost wake-up without a deadline would sleep for ever; 5 s late is "for ever"
         assert!(
             woke < deadline + 5_000_000_000,
-            "round {round}: slept {} ms past its fill-in deadline",
+            "slept {} ms past its fill-in deadline",
             (woke - deadline) / 1_000_000
         );
-        assert!(sub.latest().is_some(), "round {round}: and it reads it");
+        measured += 1;
     }
 
     // 2. A consumer killed between its registration and its sleep, five times: the bit it left
