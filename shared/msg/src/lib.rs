@@ -9,6 +9,8 @@
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
+#[macro_use]
+mod wire_enum;
 mod bits;
 pub mod json;
 mod names;
@@ -81,52 +83,35 @@ pub struct TorsoSample {
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
-/// Why a torso channel is invalid.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum ChannelFault {
-    /// Healthy.
-    None = 0,
-    /// Voltage below the open-circuit level: broken wire or floating input.
-    OpenCircuit = 1,
-    /// Voltage at the supply rail.
-    Rail = 2,
-    /// The same raw code too many times in a row.
-    Frozen = 3,
-    /// Not a finite number.
-    NonFinite = 4,
-    /// No variation over the stuck window while other channels varied: a sensor that no
-    /// longer responds (slipped, unplugged behind a pull resistor, or shorted).
-    Stuck = 5,
+wire_enum! {
+    /// Why a torso channel is invalid.
+    pub enum ChannelFault ("channel fault") {
+        /// Healthy.
+        None = 0 => "none",
+        /// Voltage below the open-circuit level: broken wire or floating input.
+        OpenCircuit = 1 => "open_circuit",
+        /// Voltage at the supply rail.
+        Rail = 2 => "rail",
+        /// The same raw code too many times in a row.
+        Frozen = 3 => "frozen",
+        /// Not a finite number.
+        NonFinite = 4 => "non_finite",
+        /// No variation over the stuck window while other channels varied: a sensor that no
+        /// longer responds (slipped, unplugged behind a pull resistor, or shorted).
+        Stuck = 5 => "stuck",
+    }
 }
 
-impl ChannelFault {
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 6] = [
-        "none",
-        "open_circuit",
-        "rail",
-        "frozen",
-        "non_finite",
-        "stuck",
-    ];
-}
-
-/// ADC status codes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum AdcStatus {
-    /// Conversions arrive on time.
-    Ok = 0,
-    /// The ADC did not deliver in time (DRDY timeout, or the sim plant is silent).
-    Timeout = 1,
-    /// The ADC answered with a wrong chip id or a bus error.
-    BusError = 2,
-}
-
-impl AdcStatus {
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 3] = ["ok", "timeout", "bus_error"];
+wire_enum! {
+    /// ADC status codes.
+    pub enum AdcStatus ("ADC status") {
+        /// Conversions arrive on time.
+        Ok = 0 => "ok",
+        /// The ADC did not deliver in time (DRDY timeout, or the sim plant is silent).
+        Timeout = 1 => "timeout",
+        /// The ADC answered with a wrong chip id or a bus error.
+        BusError = 2 => "bus_error",
+    }
 }
 
 /// Debounced digital inputs, published by `sensors` at the control rate.
@@ -165,81 +150,42 @@ pub struct Switches {
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
-/// Bit positions of [`Switches::raw_bits`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum SwitchBit {
-    /// Lever locked.
-    LeverLocked = 0,
-    /// Standing end-switch.
-    Standing = 1,
-    /// Sitting end-switch.
-    Sitting = 2,
-    /// Reset input.
-    Reset = 3,
-    /// Emergency input.
-    Emergency = 4,
-    /// Brake feedback: engaged.
-    BrakeEngaged = 5,
+wire_enum! {
+    /// Bit positions of [`Switches::raw_bits`].
+    pub enum SwitchBit ("switch bit") {
+        /// Lever locked.
+        LeverLocked = 0 => "lever_locked",
+        /// Standing end-switch.
+        Standing = 1 => "standing",
+        /// Sitting end-switch.
+        Sitting = 2 => "sitting",
+        /// Reset input.
+        Reset = 3 => "reset",
+        /// Emergency input.
+        Emergency = 4 => "emergency",
+        /// Brake feedback: engaged.
+        BrakeEngaged = 5 => "brake_engaged",
+    }
 }
 
-impl SwitchBit {
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 6] = [
-        "lever_locked",
-        "standing",
-        "sitting",
-        "reset",
-        "emergency",
-        "brake_engaged",
-    ];
-}
-
-/// Bar region of an intent, as decided by the intention mapper.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum Region {
-    /// Below threshold or no matching gesture.
-    Neutral = 0,
-    /// Centre region: forward.
-    Forward = 1,
-    /// Left curve band: forward and turning.
-    CurveLeft = 2,
-    /// Right curve band: forward and turning.
-    CurveRight = 3,
-    /// Left outer region: turn on the spot.
-    SpinLeft = 4,
-    /// Right outer region: turn on the spot.
-    SpinRight = 5,
-    /// Both ends pressed, centre released.
-    Backward = 6,
-}
-
-impl Region {
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 7] = [
-        "neutral",
-        "forward",
-        "curve_left",
-        "curve_right",
-        "spin_left",
-        "spin_right",
-        "backward",
-    ];
-}
-
-impl Region {
-    /// Decodes a wire value; unknown values read as neutral.
-    pub fn from_u8(v: u8) -> Region {
-        match v {
-            1 => Region::Forward,
-            2 => Region::CurveLeft,
-            3 => Region::CurveRight,
-            4 => Region::SpinLeft,
-            5 => Region::SpinRight,
-            6 => Region::Backward,
-            _ => Region::Neutral,
-        }
+wire_enum! {
+    /// Bar region of an intent, as decided by the intention mapper.
+    #[derive(Serialize)]
+    pub enum Region ("region") unknown reads as Neutral {
+        /// Below threshold or no matching gesture.
+        Neutral = 0 => "neutral",
+        /// Centre region: forward.
+        Forward = 1 => "forward",
+        /// Left curve band: forward and turning.
+        CurveLeft = 2 => "curve_left",
+        /// Right curve band: forward and turning.
+        CurveRight = 3 => "curve_right",
+        /// Left outer region: turn on the spot.
+        SpinLeft = 4 => "spin_left",
+        /// Right outer region: turn on the spot.
+        SpinRight = 5 => "spin_right",
+        /// Both ends pressed, centre released.
+        Backward = 6 => "backward",
     }
 }
 
@@ -281,34 +227,18 @@ pub struct Intent {
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
-/// Mode of the gated drive command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum DriveMode {
-    /// No motion allowed; drives may be disabled.
-    Disabled = 0,
-    /// Motion allowed, following the user's intent within limits.
-    Drive = 1,
-    /// Decelerating at `a_stop` because a permission was lost.
-    ControlledStop = 2,
-    /// Decelerating as fast as the drives allow.
-    QuickStop = 3,
-}
-
-impl DriveMode {
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 4] = ["disabled", "drive", "controlled_stop", "quick_stop"];
-}
-
-impl DriveMode {
-    /// Decodes a wire value; unknown values read as disabled.
-    pub fn from_u8(v: u8) -> DriveMode {
-        match v {
-            1 => DriveMode::Drive,
-            2 => DriveMode::ControlledStop,
-            3 => DriveMode::QuickStop,
-            _ => DriveMode::Disabled,
-        }
+wire_enum! {
+    /// Mode of the gated drive command.
+    #[derive(Serialize)]
+    pub enum DriveMode ("drive mode") unknown reads as Disabled {
+        /// No motion allowed; drives may be disabled.
+        Disabled = 0 => "disabled",
+        /// Motion allowed, following the user's intent within limits.
+        Drive = 1 => "drive",
+        /// Decelerating at `a_stop` because a permission was lost.
+        ControlledStop = 2 => "controlled_stop",
+        /// Decelerating as fast as the drives allow.
+        QuickStop = 3 => "quick_stop",
     }
 }
 
@@ -342,82 +272,35 @@ pub struct DriveCommand {
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
-/// Supervisor state as published in [`SafetyStatus::state`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum SafetyState {
-    /// Motion not permitted; see the inhibit bits.
-    Inhibited = 0,
-    /// Permissions held; waiting for neutral intent held long enough.
-    Arming = 1,
-    /// Driving allowed.
-    Armed = 2,
-    /// A permission was lost while moving: decelerating at `a_stop`.
-    Stopping = 3,
-}
-
-impl SafetyState {
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 4] = ["inhibited", "arming", "armed", "stopping"];
-}
-
-impl SafetyState {
-    /// Decodes a wire value.
-    pub fn from_u8(v: u8) -> Option<SafetyState> {
-        match v {
-            0 => Some(SafetyState::Inhibited),
-            1 => Some(SafetyState::Arming),
-            2 => Some(SafetyState::Armed),
-            3 => Some(SafetyState::Stopping),
-            _ => None,
-        }
+wire_enum! {
+    /// Supervisor state as published in [`SafetyStatus::state`].
+    #[derive(Serialize)]
+    pub enum SafetyState ("safety state") {
+        /// Motion not permitted; see the inhibit bits.
+        Inhibited = 0 => "inhibited",
+        /// Permissions held; waiting for neutral intent held long enough.
+        Arming = 1 => "arming",
+        /// Driving allowed.
+        Armed = 2 => "armed",
+        /// A permission was lost while moving: decelerating at `a_stop`.
+        Stopping = 3 => "stopping",
     }
 }
 
-/// Posture as derived from end-switches and lever (paper stages 1-5).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum Posture {
-    /// No evidence yet.
-    Unknown = 0,
-    /// Sitting switch on.
-    Seated = 1,
-    /// Between the switches, coming from seated.
-    StandingUp = 2,
-    /// Standing switch on.
-    Standing = 3,
-    /// Between the switches, coming from standing.
-    SittingDown = 4,
-}
-
-impl Posture {
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 5] = [
-        "unknown",
-        "seated",
-        "standing_up",
-        "standing",
-        "sitting_down",
-    ];
-}
-
-impl Posture {
-    /// Decodes a wire value; unknown values read as unknown.
-    pub fn from_u8(v: u8) -> Posture {
-        match v {
-            1 => Posture::Seated,
-            2 => Posture::StandingUp,
-            3 => Posture::Standing,
-            4 => Posture::SittingDown,
-            _ => Posture::Unknown,
-        }
-    }
-    /// The name used in traces and scenario files.
-    pub fn name(self) -> &'static str {
-        Posture::NAMES
-            .get(self as usize)
-            .copied()
-            .unwrap_or("unknown")
+wire_enum! {
+    /// Posture as derived from end-switches and lever (paper stages 1-5).
+    #[derive(Serialize)]
+    pub enum Posture ("posture") unknown reads as Unknown {
+        /// No evidence yet.
+        Unknown = 0 => "unknown",
+        /// Sitting switch on.
+        Seated = 1 => "seated",
+        /// Between the switches, coming from seated.
+        StandingUp = 2 => "standing_up",
+        /// Standing switch on.
+        Standing = 3 => "standing",
+        /// Between the switches, coming from standing.
+        SittingDown = 4 => "sitting_down",
     }
 }
 
@@ -511,37 +394,20 @@ pub struct Wheel {
     pub error_register: u8,
 }
 
-/// State of one wheel drive as seen by the motor process.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum DriveState {
-    /// Nothing heard from the drive yet.
-    Unknown = 0,
-    /// Powered but not enabled (CiA 402 switch-on disabled, ready, switched on).
-    Disabled = 1,
-    /// Operation enabled: following the commanded speed.
-    Enabled = 2,
-    /// Quick stop active.
-    QuickStop = 3,
-    /// Fault or fault reaction active.
-    Fault = 4,
-}
-
-impl DriveState {
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 5] = ["unknown", "disabled", "enabled", "quick_stop", "fault"];
-}
-
-impl DriveState {
-    /// Decodes a wire value.
-    pub fn from_u8(v: u8) -> DriveState {
-        match v {
-            1 => DriveState::Disabled,
-            2 => DriveState::Enabled,
-            3 => DriveState::QuickStop,
-            4 => DriveState::Fault,
-            _ => DriveState::Unknown,
-        }
+wire_enum! {
+    /// State of one wheel drive as seen by the motor process.
+    #[derive(Serialize)]
+    pub enum DriveState ("drive state") unknown reads as Unknown {
+        /// Nothing heard from the drive yet.
+        Unknown = 0 => "unknown",
+        /// Powered but not enabled (CiA 402 switch-on disabled, ready, switched on).
+        Disabled = 1 => "disabled",
+        /// Operation enabled: following the commanded speed.
+        Enabled = 2 => "enabled",
+        /// Quick stop active.
+        QuickStop = 3 => "quick_stop",
+        /// Fault or fault reaction active.
+        Fault = 4 => "fault",
     }
 }
 
@@ -562,69 +428,20 @@ impl core::fmt::Display for UnknownCode {
 
 impl std::error::Error for UnknownCode {}
 
-/// State of the wheels' CAN bus as published in [`WheelState::bus_state`]: the CAN
-/// controller's error levels, worst last (the order compares: `>= ErrorPassive` is a fault).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize)]
-#[repr(u8)]
-pub enum BusState {
-    /// Error active: healthy.
-    #[default]
-    ErrorActive = 0,
-    /// Error counters past the warning level.
-    ErrorWarning = 1,
-    /// Error passive: the controller may no longer flag errors; frames may be lost.
-    ErrorPassive = 2,
-    /// Bus off, or the interface is down: nothing is sent.
-    BusOff = 3,
-}
-
-impl BusState {
-    /// Every state, in code order.
-    pub const ALL: [BusState; 4] = [
-        BusState::ErrorActive,
-        BusState::ErrorWarning,
-        BusState::ErrorPassive,
-        BusState::BusOff,
-    ];
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 4] =
-        ["error_active", "error_warning", "error_passive", "bus_off"];
-
-    /// The wire value.
-    pub const fn as_u8(self) -> u8 {
-        self as u8
-    }
-
-    /// Decodes a wire value; `None` for a code no state has.
-    pub const fn from_u8(v: u8) -> Option<BusState> {
-        match v {
-            0 => Some(BusState::ErrorActive),
-            1 => Some(BusState::ErrorWarning),
-            2 => Some(BusState::ErrorPassive),
-            3 => Some(BusState::BusOff),
-            _ => None,
-        }
-    }
-
-    /// The state's name, as in [`BusState::NAMES`].
-    pub const fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
-    }
-}
-
-impl From<BusState> for u8 {
-    fn from(s: BusState) -> u8 {
-        s.as_u8()
-    }
-}
-
-impl TryFrom<u8> for BusState {
-    type Error = UnknownCode;
-    fn try_from(code: u8) -> Result<BusState, UnknownCode> {
-        BusState::from_u8(code).ok_or(UnknownCode {
-            what: "bus state",
-            code,
-        })
+wire_enum! {
+    /// State of the wheels' CAN bus as published in [`WheelState::bus_state`]: the CAN
+    /// controller's error levels, worst last (the order compares: `>= ErrorPassive` is a fault).
+    #[derive(PartialOrd, Ord, Hash, Default, Serialize)]
+    pub enum BusState ("bus state") {
+        /// Error active: healthy.
+        #[default]
+        ErrorActive = 0 => "error_active",
+        /// Error counters past the warning level.
+        ErrorWarning = 1 => "error_warning",
+        /// Error passive: the controller may no longer flag errors; frames may be lost.
+        ErrorPassive = 2 => "error_passive",
+        /// Bus off, or the interface is down: nothing is sent.
+        BusOff = 3 => "bus_off",
     }
 }
 
@@ -742,54 +559,24 @@ pub struct Heartbeat {
     pub lost_samples: u64,
 }
 
-/// A node's own state as published in [`Heartbeat::state`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize)]
-#[repr(u8)]
-pub enum NodeState {
-    /// Up, but not yet doing its job (the motor: its drives have not answered yet).
-    #[default]
-    Starting = 0,
-    /// Doing its job.
-    Running = 1,
-    /// Running on with a problem it reports itself (an ADC that does not deliver, a logger
-    /// that cannot write).
-    Degraded = 2,
-    /// Leaving: its loop ended and its safe exit runs.
-    Stopping = 3,
+wire_enum! {
+    /// A node's own state as published in [`Heartbeat::state`].
+    #[derive(Hash, Default, Serialize)]
+    pub enum NodeState ("node state") {
+        /// Up, but not yet doing its job (the motor: its drives have not answered yet).
+        #[default]
+        Starting = 0 => "starting",
+        /// Doing its job.
+        Running = 1 => "running",
+        /// Running on with a problem it reports itself (an ADC that does not deliver, a logger
+        /// that cannot write).
+        Degraded = 2 => "degraded",
+        /// Leaving: its loop ended and its safe exit runs.
+        Stopping = 3 => "stopping",
+    }
 }
 
 impl NodeState {
-    /// Every state, in code order.
-    pub const ALL: [NodeState; 4] = [
-        NodeState::Starting,
-        NodeState::Running,
-        NodeState::Degraded,
-        NodeState::Stopping,
-    ];
-    /// Names of the codes, in code order (what recordings and `qolo health` say).
-    pub const NAMES: [&'static str; 4] = ["starting", "running", "degraded", "stopping"];
-
-    /// The wire value.
-    pub const fn as_u8(self) -> u8 {
-        self as u8
-    }
-
-    /// Decodes a wire value; `None` for a code no state has.
-    pub const fn from_u8(v: u8) -> Option<NodeState> {
-        match v {
-            0 => Some(NodeState::Starting),
-            1 => Some(NodeState::Running),
-            2 => Some(NodeState::Degraded),
-            3 => Some(NodeState::Stopping),
-            _ => None,
-        }
-    }
-
-    /// The state's name, as in [`NodeState::NAMES`].
-    pub const fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
-    }
-
     /// `Running`, or `Degraded` when `healthy` is false.
     pub const fn running_if(healthy: bool) -> NodeState {
         if healthy {
@@ -797,22 +584,6 @@ impl NodeState {
         } else {
             NodeState::Degraded
         }
-    }
-}
-
-impl From<NodeState> for u8 {
-    fn from(s: NodeState) -> u8 {
-        s.as_u8()
-    }
-}
-
-impl TryFrom<u8> for NodeState {
-    type Error = UnknownCode;
-    fn try_from(code: u8) -> Result<NodeState, UnknownCode> {
-        NodeState::from_u8(code).ok_or(UnknownCode {
-            what: "node state",
-            code,
-        })
     }
 }
 
@@ -842,39 +613,22 @@ pub fn fixed_str<const N: usize>(text: &str) -> [u8; N] {
     out
 }
 
-/// The posture `qolo calibrate` asks the user to take ([`CalibrationPrompt::posture`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[repr(u8)]
-pub enum CalibrationPosture {
-    /// No prompt: calibration done, aborted, or not running.
-    None = 0,
-    /// Standing (or seated) relaxed, not leaning into the band.
-    Relaxed = 1,
-    /// Leaning forward into the band as to drive.
-    Forward = 2,
-    /// Leaning left as to curve left.
-    Left = 3,
-    /// Leaning right as to curve right.
-    Right = 4,
-    /// Pressing both ends of the band, centre released (the backward gesture).
-    BothEnds = 5,
-}
-
-impl CalibrationPosture {
-    /// Names of the codes, in code order (what recordings and status lines say).
-    pub const NAMES: [&'static str; 6] =
-        ["none", "relaxed", "forward", "left", "right", "both_ends"];
-
-    /// Decodes a wire value; unknown values read as no prompt.
-    pub fn from_u8(v: u8) -> CalibrationPosture {
-        match v {
-            1 => CalibrationPosture::Relaxed,
-            2 => CalibrationPosture::Forward,
-            3 => CalibrationPosture::Left,
-            4 => CalibrationPosture::Right,
-            5 => CalibrationPosture::BothEnds,
-            _ => CalibrationPosture::None,
-        }
+wire_enum! {
+    /// The posture `qolo calibrate` asks the user to take ([`CalibrationPrompt::posture`]).
+    #[derive(Serialize)]
+    pub enum CalibrationPosture ("calibration posture") unknown reads as None {
+        /// No prompt: calibration done, aborted, or not running.
+        None = 0 => "none",
+        /// Standing (or seated) relaxed, not leaning into the band.
+        Relaxed = 1 => "relaxed",
+        /// Leaning forward into the band as to drive.
+        Forward = 2 => "forward",
+        /// Leaning left as to curve left.
+        Left = 3 => "left",
+        /// Leaning right as to curve right.
+        Right = 4 => "right",
+        /// Pressing both ends of the band, centre released (the backward gesture).
+        BothEnds = 5 => "both_ends",
     }
 }
 
