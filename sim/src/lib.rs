@@ -6,6 +6,7 @@
 #![deny(missing_docs)]
 
 pub mod band;
+pub mod base;
 pub mod body;
 pub mod drive;
 pub mod exo;

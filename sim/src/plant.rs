@@ -2,6 +2,7 @@
 //! the base kinematics, driven by the scripted user.
 
 use crate::band::{Band, Contact, Load, PromptFollower};
+use crate::base::twist;
 use crate::drive::WheelDrive;
 use crate::exo::{Exo, ExoInput};
 use crate::population::UserTraits;
@@ -9,7 +10,6 @@ use crate::scenario::FaultAction;
 use crate::transition::{Goal as TransitionGoal, Mover, Outcome};
 use crate::user::{Anticipation, Feel, Gesture, Goal, Script};
 use qolo_config::Config;
-use qolo_motor::kinematics::base_motion;
 use qolo_msg::{CalibrationPosture, Posture, CHANNELS};
 use qolo_wheelbus::CanFrame;
 
@@ -266,6 +266,12 @@ impl Plant {
         }
     }
 
+    /// The base's track width [m]: twice the configured half track (`motor.half_track_m`,
+    /// whose default 0.274 m is the original Qolo's, see `base`).
+    fn track_m(&self) -> f64 {
+        2.0 * self.cfg.motor.half_track_m
+    }
+
     fn noise(&mut self) -> f64 {
         // xorshift64*: deterministic per seed
         self.rng ^= self.rng >> 12;
@@ -286,10 +292,10 @@ impl Plant {
         out: &mut Vec<CanFrame>,
     ) -> Io {
         let feel = {
-            let (v, w) = base_motion(
+            let (v, w) = twist(
                 self.truth.wheel_mps[0],
                 self.truth.wheel_mps[1],
-                self.cfg.motor.half_track_m,
+                self.track_m(),
             );
             Feel {
                 transition_over: self.transition_over,
@@ -372,7 +378,7 @@ impl Plant {
             }
         }
         let wheel = [self.drives[0].speed_mps(), self.drives[1].speed_mps()];
-        let (v, w) = base_motion(wheel[0], wheel[1], self.cfg.motor.half_track_m);
+        let (v, w) = twist(wheel[0], wheel[1], self.track_m());
         let t = &mut self.truth;
         t.x_m += v * t.theta_rad.cos() * dt_s;
         t.y_m += v * t.theta_rad.sin() * dt_s;
