@@ -103,33 +103,50 @@ fn tap(mesh: &Mesh, topic: &str) -> Result<Box<dyn Tap>, String> {
                 .map_err(|e| e.to_string())?,
         ))
     }
-    match name {
-        n if n == TorsoSample::SERVICE => open::<TorsoSample>(mesh),
-        n if n == Switches::SERVICE => open::<Switches>(mesh),
-        n if n == Intent::SERVICE => open::<Intent>(mesh),
-        n if n == DriveCommand::SERVICE => open::<DriveCommand>(mesh),
-        n if n == SafetyStatus::SERVICE => open::<SafetyStatus>(mesh),
-        n if n == WheelState::SERVICE => open::<WheelState>(mesh),
-        n if n == Heartbeat::SERVICE => open::<Heartbeat>(mesh),
-        n if n == SimTruth::SERVICE => open::<SimTruth>(mesh),
-        _ => Err(format!(
-            "unknown topic {topic:?}: one of {}",
-            TOPICS.map(|(t, _)| t).join(", ")
-        )),
+    struct Find<'a> {
+        mesh: &'a Mesh,
+        name: &'a str,
+        found: Option<Result<Box<dyn Tap>, String>>,
     }
+    impl RecordedVisitor for Find<'_> {
+        type Error = std::convert::Infallible;
+        fn visit<T: Recorded>(&mut self) -> Result<(), Self::Error> {
+            if self.found.is_none() && self.name == T::SERVICE {
+                self.found = Some(open::<T>(self.mesh));
+            }
+            Ok(())
+        }
+    }
+    let mut find = Find {
+        mesh,
+        name,
+        found: None,
+    };
+    let _ = visit_recorded(&mut find);
+    find.found.unwrap_or_else(|| {
+        let names: Vec<&str> = tapped_topics().into_iter().map(|(t, _)| t).collect();
+        Err(format!(
+            "unknown topic {topic:?}: one of {}",
+            names.join(", ")
+        ))
+    })
 }
 
-/// Every topic a monitor taps, and whether it runs only with the sim.
-const TOPICS: [(&str, bool); 8] = [
-    (TorsoSample::SERVICE, false),
-    (Switches::SERVICE, false),
-    (Intent::SERVICE, false),
-    (DriveCommand::SERVICE, false),
-    (SafetyStatus::SERVICE, false),
-    (WheelState::SERVICE, false),
-    (SimTruth::SERVICE, true),
-    (Heartbeat::SERVICE, false),
-];
+/// Every topic a monitor taps (the contract's recorded list, `qolo_msg::visit_recorded`),
+/// and whether it runs only with the sim.
+fn tapped_topics() -> Vec<(&'static str, bool)> {
+    struct List(Vec<(&'static str, bool)>);
+    impl RecordedVisitor for List {
+        type Error = std::convert::Infallible;
+        fn visit<T: Recorded>(&mut self) -> Result<(), Self::Error> {
+            self.0.push((T::SERVICE, qolo_msg::sim_only(T::SERVICE)));
+            Ok(())
+        }
+    }
+    let mut list = List(Vec::new());
+    let _ = visit_recorded(&mut list);
+    list.0
+}
 
 // ---- What was heard ----
 
@@ -417,7 +434,7 @@ pub fn judge(
         nodes.push(r);
     }
     let mut topics = Vec::new();
-    for (topic, sim_only) in TOPICS {
+    for (topic, sim_only) in tapped_topics() {
         if topic == Heartbeat::SERVICE || (sim_only && !exp.sim) {
             continue;
         }
@@ -697,7 +714,7 @@ impl Monitor {
         )
         .map_err(|e| e.to_string())?;
         let mut taps = Vec::new();
-        for (topic, sim_only) in TOPICS {
+        for (topic, sim_only) in tapped_topics() {
             // the status and the wheels are read typed, one subscriber each
             if [
                 Heartbeat::SERVICE,
@@ -1017,7 +1034,7 @@ mod tests {
                 });
             }
         }
-        for (t, _) in TOPICS {
+        for (t, _) in tapped_topics() {
             for k in 0..400u64 {
                 let h = Header {
                     seq: k,

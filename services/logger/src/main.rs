@@ -308,6 +308,21 @@ fn channel<T: Recorded>(mesh: &Mesh) -> Result<Box<dyn Record>, Box<dyn std::err
     }))
 }
 
+/// A channel for every topic of the contract's recorded list (`qolo_msg::visit_recorded`).
+fn channels(mesh: &Mesh) -> Result<Vec<Box<dyn Record>>, Box<dyn std::error::Error>> {
+    struct Open<'a>(&'a Mesh, Vec<Box<dyn Record>>);
+    impl RecordedVisitor for Open<'_> {
+        type Error = Box<dyn std::error::Error>;
+        fn visit<T: Recorded>(&mut self) -> Result<(), Self::Error> {
+            self.1.push(channel::<T>(self.0)?);
+            Ok(())
+        }
+    }
+    let mut open = Open(mesh, Vec::new());
+    visit_recorded(&mut open)?;
+    Ok(open.1)
+}
+
 /// Opens the next segment at the first free name from `base`, with the run's metadata and
 /// every channel.
 fn open_segment(
@@ -504,16 +519,7 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
         ))
     });
     let dir = dir_of(&base).to_path_buf();
-    let mut channels: Vec<Box<dyn Record>> = vec![
-        channel::<TorsoSample>(&mesh)?,
-        channel::<Switches>(&mesh)?,
-        channel::<Intent>(&mesh)?,
-        channel::<DriveCommand>(&mesh)?,
-        channel::<SafetyStatus>(&mesh)?,
-        channel::<WheelState>(&mesh)?,
-        channel::<Heartbeat>(&mesh)?,
-        channel::<SimTruth>(&mesh)?,
-    ];
+    let mut channels = channels(&mesh)?;
     // Message times are the senders' own stamps (CLOCK_MONOTONIC), put on the wall clock by
     // one offset taken now and kept in every segment: a viewer dates the run right, and a
     // later step of the wall clock bends nothing.

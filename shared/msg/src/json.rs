@@ -37,8 +37,8 @@ pub trait Recorded: Topic + JsonSchema + DeserializeOwned {
     const CODED: &'static [Field];
 }
 
-const HEADER: Field = ("header.epoch", Coding::Decimal);
-const SEAL: Field = ("auth_tag", Coding::Hex);
+pub(crate) const HEADER: Field = ("header.epoch", Coding::Decimal);
+pub(crate) const SEAL: Field = ("auth_tag", Coding::Hex);
 
 /// Names of the torso channels as bits of `valid_mask`.
 pub const CHANNEL_NAMES: [&str; CHANNELS] = [
@@ -50,68 +50,6 @@ pub const INTENT_FLAG_NAMES: [&str; 2] = ["ambiguous", "input_invalid"];
 pub const BUS_STATE_NAMES: [&str; 4] = BusState::NAMES;
 /// Names of [`Heartbeat::state`] codes.
 pub const NODE_STATE_NAMES: [&str; 4] = NodeState::NAMES;
-
-impl Recorded for TorsoSample {
-    const CODED: &'static [Field] = &[
-        HEADER,
-        SEAL,
-        ("valid_mask", Coding::Bits(&CHANNEL_NAMES)),
-        ("channel_fault", Coding::Name(&ChannelFault::NAMES)),
-        ("adc_status", Coding::Name(&AdcStatus::NAMES)),
-    ];
-}
-impl Recorded for Switches {
-    const CODED: &'static [Field] = &[HEADER, SEAL, ("raw_bits", Coding::Bits(&SwitchBit::NAMES))];
-}
-impl Recorded for Intent {
-    const CODED: &'static [Field] = &[
-        HEADER,
-        SEAL,
-        ("region", Coding::Name(&Region::NAMES)),
-        ("flags", Coding::Bits(&INTENT_FLAG_NAMES)),
-    ];
-}
-impl Recorded for DriveCommand {
-    const CODED: &'static [Field] = &[HEADER, SEAL, ("mode", Coding::Name(&DriveMode::NAMES))];
-}
-impl Recorded for SafetyStatus {
-    const CODED: &'static [Field] = &[
-        HEADER,
-        SEAL,
-        ("state", Coding::Name(&SafetyState::NAMES)),
-        ("posture", Coding::Name(&Posture::NAMES)),
-        ("inhibit", Coding::Bits(&inhibit::NAMES)),
-        ("active_faults", Coding::Bits(&fault::NAMES)),
-        ("latched_faults", Coding::Bits(&fault::NAMES)),
-        ("input_epoch", Coding::Decimal),
-        ("latch_store", Coding::Bits(&LATCH_STORE_NAMES)),
-    ];
-}
-impl Recorded for WheelState {
-    const CODED: &'static [Field] = &[
-        HEADER,
-        SEAL,
-        ("wheel.drive_state", Coding::Name(&DriveState::NAMES)),
-        ("bus_state", Coding::Name(&BUS_STATE_NAMES)),
-    ];
-}
-impl Recorded for Heartbeat {
-    const CODED: &'static [Field] = &[
-        HEADER,
-        ("node", Coding::Text(NODE_NAME_LEN)),
-        ("build", Coding::Text(16)),
-        ("state", Coding::Name(&NODE_STATE_NAMES)),
-    ];
-}
-impl Recorded for SimTruth {
-    const CODED: &'static [Field] = &[HEADER, ("posture", Coding::Name(&Posture::NAMES))];
-}
-impl Recorded for CalibrationPrompt {
-    const CODED: &'static [Field] = &[
-        HEADER,
-        ("posture", Coding::Name(&CalibrationPosture::NAMES)),
-    ];
-}
 
 /// Why a recorded message could not be read back.
 #[derive(Debug, Clone, PartialEq)]

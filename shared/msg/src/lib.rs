@@ -83,6 +83,16 @@ pub struct TorsoSample {
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
+impl json::Recorded for TorsoSample {
+    const CODED: &'static [json::Field] = &[
+        json::HEADER,
+        json::SEAL,
+        ("valid_mask", json::Coding::Bits(&json::CHANNEL_NAMES)),
+        ("channel_fault", json::Coding::Name(&ChannelFault::NAMES)),
+        ("adc_status", json::Coding::Name(&AdcStatus::NAMES)),
+    ];
+}
+
 wire_enum! {
     /// Why a torso channel is invalid.
     pub enum ChannelFault ("channel fault") {
@@ -148,6 +158,14 @@ pub struct Switches {
     pub raw_bits: u8,
     /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
     pub auth_tag: [u8; AUTH_TAG_LEN],
+}
+
+impl json::Recorded for Switches {
+    const CODED: &'static [json::Field] = &[
+        json::HEADER,
+        json::SEAL,
+        ("raw_bits", json::Coding::Bits(&SwitchBit::NAMES)),
+    ];
 }
 
 wire_enum! {
@@ -227,6 +245,15 @@ pub struct Intent {
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
+impl json::Recorded for Intent {
+    const CODED: &'static [json::Field] = &[
+        json::HEADER,
+        json::SEAL,
+        ("region", json::Coding::Name(&Region::NAMES)),
+        ("flags", json::Coding::Bits(&json::INTENT_FLAG_NAMES)),
+    ];
+}
+
 wire_enum! {
     /// Mode of the gated drive command.
     #[derive(Serialize)]
@@ -270,6 +297,14 @@ pub struct DriveCommand {
     /// The supervisor's seal over every other field: the motor acts only on commands whose
     /// tag it can verify with the command key (`qolo-auth`).
     pub auth_tag: [u8; AUTH_TAG_LEN],
+}
+
+impl json::Recorded for DriveCommand {
+    const CODED: &'static [json::Field] = &[
+        json::HEADER,
+        json::SEAL,
+        ("mode", json::Coding::Name(&DriveMode::NAMES)),
+    ];
 }
 
 wire_enum! {
@@ -348,6 +383,20 @@ pub struct SafetyStatus {
     pub latch_store: u8,
     /// The producer's seal over every other field (`qolo-auth`): consumers act only on it.
     pub auth_tag: [u8; AUTH_TAG_LEN],
+}
+
+impl json::Recorded for SafetyStatus {
+    const CODED: &'static [json::Field] = &[
+        json::HEADER,
+        json::SEAL,
+        ("state", json::Coding::Name(&SafetyState::NAMES)),
+        ("posture", json::Coding::Name(&Posture::NAMES)),
+        ("inhibit", json::Coding::Bits(&inhibit::NAMES)),
+        ("active_faults", json::Coding::Bits(&fault::NAMES)),
+        ("latched_faults", json::Coding::Bits(&fault::NAMES)),
+        ("input_epoch", json::Coding::Decimal),
+        ("latch_store", json::Coding::Bits(&LATCH_STORE_NAMES)),
+    ];
 }
 
 /// [`SafetyStatus::latch_store`] bit: the store said the previous supervisor ended engaged
@@ -496,6 +545,15 @@ pub struct WheelState {
     pub auth_tag: [u8; AUTH_TAG_LEN],
 }
 
+impl json::Recorded for WheelState {
+    const CODED: &'static [json::Field] = &[
+        json::HEADER,
+        json::SEAL,
+        ("wheel.drive_state", json::Coding::Name(&DriveState::NAMES)),
+        ("bus_state", json::Coding::Name(&json::BUS_STATE_NAMES)),
+    ];
+}
+
 impl WheelState {
     /// The bus state; `None` for a code no state has.
     pub fn bus(&self) -> Option<BusState> {
@@ -557,6 +615,15 @@ pub struct Heartbeat {
     /// counts them, others report 0).
     #[serde(default)] // absent from recordings made before it
     pub lost_samples: u64,
+}
+
+impl json::Recorded for Heartbeat {
+    const CODED: &'static [json::Field] = &[
+        json::HEADER,
+        ("node", json::Coding::Text(NODE_NAME_LEN)),
+        ("build", json::Coding::Text(16)),
+        ("state", json::Coding::Name(&json::NODE_STATE_NAMES)),
+    ];
 }
 
 wire_enum! {
@@ -654,6 +721,13 @@ pub struct CalibrationPrompt {
     pub header: Header,
     /// [`CalibrationPosture`] as u8.
     pub posture: u8,
+}
+
+impl json::Recorded for CalibrationPrompt {
+    const CODED: &'static [json::Field] = &[
+        json::HEADER,
+        ("posture", json::Coding::Name(&CalibrationPosture::NAMES)),
+    ];
 }
 
 // ---- The sim's side of the hardware boundary (`qolo/sim/...`). Only sim backends read these.
@@ -816,4 +890,11 @@ pub struct SimTruth {
     pub band_force_n: f64,
     /// Forward acceleration of the base [m/s^2].
     pub accel_mps2: f64,
+}
+
+impl json::Recorded for SimTruth {
+    const CODED: &'static [json::Field] = &[
+        json::HEADER,
+        ("posture", json::Coding::Name(&Posture::NAMES)),
+    ];
 }

@@ -84,34 +84,6 @@ pub const CAN_MASTER_QOS: Qos = Qos {
     ..CAN_QOS
 };
 
-macro_rules! topic {
-    ($ty:ty, $name:expr, $qos:expr) => {
-        impl Topic for $ty {
-            const SERVICE: &'static str = $name;
-            const QOS: Qos = $qos;
-            fn header(&self) -> &Header {
-                &self.header
-            }
-            fn header_mut(&mut self) -> &mut Header {
-                &mut self.header
-            }
-        }
-    };
-}
-
-topic!(TorsoSample, "qolo/sensors/torso", CONTROL_QOS);
-topic!(Switches, "qolo/sensors/switches", CONTROL_QOS);
-topic!(Intent, "qolo/intent/velocity", CONTROL_QOS);
-topic!(DriveCommand, "qolo/safety/drive", COMMAND_QOS);
-topic!(SafetyStatus, "qolo/safety/status", CONTROL_QOS);
-topic!(WheelState, "qolo/motor/wheels", CONTROL_QOS);
-topic!(Heartbeat, "qolo/health/heartbeat", HEARTBEAT_QOS);
-topic!(SimAdc, "qolo/sim/adc", CONTROL_QOS);
-topic!(SimGpio, "qolo/sim/gpio", CONTROL_QOS);
-topic!(SimBrake, "qolo/sim/brake", COMMAND_QOS);
-topic!(SimTruth, "qolo/sim/truth", CONTROL_QOS);
-topic!(CalibrationPrompt, "qolo/calibrate/prompt", CONTROL_QOS);
-
 /// Frames from the master (motor process) to the wheel drives on the sim bus.
 #[derive(
     Debug,
@@ -145,23 +117,6 @@ pub struct CanToDrives(pub SimCanFrame);
 #[type_name("qolo::sim::CanToMaster")]
 pub struct CanToMaster(pub SimCanFrame);
 
-macro_rules! can_topic {
-    ($ty:ty, $name:expr, $qos:expr) => {
-        impl Topic for $ty {
-            const SERVICE: &'static str = $name;
-            const QOS: Qos = $qos;
-            fn header(&self) -> &Header {
-                &self.0.header
-            }
-            fn header_mut(&mut self) -> &mut Header {
-                &mut self.0.header
-            }
-        }
-    };
-}
-can_topic!(CanToDrives, "qolo/sim/can/to_drives", CAN_MASTER_QOS);
-can_topic!(CanToMaster, "qolo/sim/can/to_master", CAN_QOS);
-
 /// Node names, as they appear in heartbeats and in `qolo up`.
 pub mod node {
     /// Sensor acquisition.
@@ -188,22 +143,82 @@ pub trait TopicVisitor {
     fn visit<T: Topic>(&mut self) -> Result<(), Self::Error>;
 }
 
-/// Visits every service of the table, in the order of the data flow.
-pub fn visit_all<V: TopicVisitor>(v: &mut V) -> Result<(), V::Error> {
-    v.visit::<SimAdc>()?;
-    v.visit::<SimGpio>()?;
-    v.visit::<TorsoSample>()?;
-    v.visit::<Switches>()?;
-    v.visit::<Intent>()?;
-    v.visit::<DriveCommand>()?;
-    v.visit::<SafetyStatus>()?;
-    v.visit::<SimBrake>()?;
-    v.visit::<CanToDrives>()?;
-    v.visit::<CanToMaster>()?;
-    v.visit::<WheelState>()?;
-    v.visit::<SimTruth>()?;
-    v.visit::<CalibrationPrompt>()?;
-    v.visit::<Heartbeat>()
+/// Something done once per topic the logger records and a monitor can tap.
+pub trait RecordedVisitor {
+    /// Why a visit failed.
+    type Error;
+    /// Visits the service of `T`.
+    fn visit<T: crate::json::Recorded>(&mut self) -> Result<(), Self::Error>;
+}
+
+/// Whether a service exists only with the sim (its stand-ins for the hardware and the truth).
+pub fn sim_only(service: &str) -> bool {
+    service.starts_with("qolo/sim/")
+}
+
+/// The one list of topics: a line each (`Type: "service", QoS`, and `recorded` for what the
+/// logger records and monitors tap, whose `json::Recorded` is beside its struct), in the order
+/// of the data flow. `(frame)` marks a sim CAN frame, whose header is its frame's. It makes
+/// each `impl Topic`, [`visit_all`] and [`visit_recorded`]: a topic added here is created by
+/// the owner, recorded, tapped by `qolo health`/`echo`/`hz` and listed in their help.
+macro_rules! topics {
+    ( $( $ty:ident $( ($frame:ident) )? : $name:literal, $qos:ident $(, $rec:ident)? ; )+ ) => {
+        $( topics!(@impl $ty $( ($frame) )?, $name, $qos); )+
+
+        /// Visits every service of the table, in the order of the data flow.
+        pub fn visit_all<V: TopicVisitor>(v: &mut V) -> Result<(), V::Error> {
+            $( v.visit::<$ty>()?; )+
+            Ok(())
+        }
+
+        /// Visits every topic the logger records, in the order of the data flow.
+        pub fn visit_recorded<V: RecordedVisitor>(v: &mut V) -> Result<(), V::Error> {
+            $( $( topics!(@recorded $rec); v.visit::<$ty>()?; )? )+
+            Ok(())
+        }
+    };
+    (@recorded recorded) => {};
+    (@impl $ty:ident, $name:literal, $qos:ident) => {
+        impl Topic for $ty {
+            const SERVICE: &'static str = $name;
+            const QOS: Qos = $qos;
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        }
+    };
+    (@impl $ty:ident (frame), $name:literal, $qos:ident) => {
+        impl Topic for $ty {
+            const SERVICE: &'static str = $name;
+            const QOS: Qos = $qos;
+            fn header(&self) -> &Header {
+                &self.0.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.0.header
+            }
+        }
+    };
+}
+
+topics! {
+    SimAdc: "qolo/sim/adc", CONTROL_QOS;
+    SimGpio: "qolo/sim/gpio", CONTROL_QOS;
+    TorsoSample: "qolo/sensors/torso", CONTROL_QOS, recorded;
+    Switches: "qolo/sensors/switches", CONTROL_QOS, recorded;
+    Intent: "qolo/intent/velocity", CONTROL_QOS, recorded;
+    DriveCommand: "qolo/safety/drive", COMMAND_QOS, recorded;
+    SafetyStatus: "qolo/safety/status", CONTROL_QOS, recorded;
+    SimBrake: "qolo/sim/brake", COMMAND_QOS;
+    CanToDrives(frame): "qolo/sim/can/to_drives", CAN_MASTER_QOS;
+    CanToMaster(frame): "qolo/sim/can/to_master", CAN_QOS;
+    WheelState: "qolo/motor/wheels", CONTROL_QOS, recorded;
+    SimTruth: "qolo/sim/truth", CONTROL_QOS, recorded;
+    CalibrationPrompt: "qolo/calibrate/prompt", CONTROL_QOS;
+    Heartbeat: "qolo/health/heartbeat", HEARTBEAT_QOS, recorded;
 }
 
 #[cfg(test)]
@@ -246,6 +261,5 @@ mod tests {
         ] {
             assert!(n.0.contains(&s), "{s} not visited");
         }
-        assert_eq!(n.0.len(), 14);
     }
 }
