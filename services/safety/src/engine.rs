@@ -44,16 +44,16 @@ pub struct Seen<'a> {
 }
 
 impl Seen<'_> {
-    /// Fresh switches for which `f` holds.
-    pub fn sw(&self, f: impl Fn(&Switches) -> bool) -> bool {
+    /// Fresh switches for which `f` holds (false if the switches are stale).
+    pub fn switches_say(&self, f: impl Fn(&Switches) -> bool) -> bool {
         self.switches.as_ref().is_some_and(f)
     }
-    /// Fresh intent for which `f` holds.
-    pub fn int(&self, f: impl Fn(&Intent) -> bool) -> bool {
+    /// Fresh intent for which `f` holds (false if the intent is stale).
+    pub fn intent_says(&self, f: impl Fn(&Intent) -> bool) -> bool {
         self.intent.as_ref().is_some_and(f)
     }
-    /// Fresh wheel feedback for which `f` holds.
-    pub fn wh(&self, f: impl Fn(&WheelState) -> bool) -> bool {
+    /// Fresh wheel feedback for which `f` holds (false if the feedback is stale).
+    pub fn wheels_say(&self, f: impl Fn(&WheelState) -> bool) -> bool {
         self.wheels.as_ref().is_some_and(f)
     }
 }
@@ -261,7 +261,7 @@ fn judge(s: &Seen, p: &Previous, next: &mut Previous, reset_rose: bool) -> Verdi
         RULES
             .iter()
             .zip(holds)
-            .filter(|(r, h)| *h && matches!(r.bit, Bit::F(_)) == fault)
+            .filter(|(r, h)| *h && matches!(r.bit, Bit::Fault(_)) == fault)
             .fold(0, |m, (r, _)| m | r.bit.mask())
     };
     let active = bits(true);
@@ -291,7 +291,7 @@ fn judge(s: &Seen, p: &Previous, next: &mut Previous, reset_rose: bool) -> Verdi
     let shown = RULES
         .iter()
         .zip(holds)
-        .filter(|(r, h)| *h && matches!(r.bit, Bit::I(_)))
+        .filter(|(r, h)| *h && matches!(r.bit, Bit::Inhibit(_)))
         .filter(|(r, _)| r.action != Action::Inhibit || strongest <= Action::Inhibit)
         .fold(0, |m, (r, _)| m | r.bit.mask());
     Verdict {
@@ -361,7 +361,7 @@ pub fn step(cfg: &SafetyConfig, state: &State, inputs: &Inputs, now_ns: u64) -> 
             .or(p.last_contact_ns),
         store: inputs.store,
     };
-    let reset_rose = seen.sw(|w| w.reset) && !p.reset;
+    let reset_rose = seen.switches_say(|sw| sw.reset) && !p.reset;
     let mut n = p;
     let v = judge(&seen, &p, &mut n, reset_rose);
     let permitted = v.strongest < Action::ControlledStop;
@@ -458,7 +458,7 @@ pub fn step(cfg: &SafetyConfig, state: &State, inputs: &Inputs, now_ns: u64) -> 
     if switches.is_some() {
         n.with_switches = v.active;
     }
-    n.reset = seen.sw(|w| w.reset);
+    n.reset = seen.switches_say(|sw| sw.reset);
     n.neutral_since_ns = neutral_since;
     n.last_contact_ns = seen.last_contact_ns;
     next.prev = n;

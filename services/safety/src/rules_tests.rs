@@ -242,20 +242,20 @@ fn the_quotes_are_in_design_md_and_every_item_there_is_listed() {
 fn the_table_is_the_wire_format_of_qolo_msg_bits() {
     let inh: Vec<_> = RULES
         .iter()
-        .filter(|r| matches!(r.bit, Bit::I(_)))
+        .filter(|r| matches!(r.bit, Bit::Inhibit(_)))
         .collect();
     let flt: Vec<_> = RULES
         .iter()
-        .filter(|r| matches!(r.bit, Bit::F(_)))
+        .filter(|r| matches!(r.bit, Bit::Fault(_)))
         .collect();
     assert_eq!(inh.len(), inhibit::NAMES.len());
     assert_eq!(flt.len(), fault::NAMES.len());
     // in bit order, each at its position with its name
     for (k, (r, n)) in inh.iter().zip(inhibit::NAMES).enumerate() {
-        assert_eq!((r.bit, r.name), (Bit::I(k as u32), n));
+        assert_eq!((r.bit, r.name), (Bit::Inhibit(k as u32), n));
     }
     for (k, (r, n)) in flt.iter().zip(fault::NAMES).enumerate() {
-        assert_eq!((r.bit, r.name), (Bit::F(k as u32), n));
+        assert_eq!((r.bit, r.name), (Bit::Fault(k as u32), n));
     }
     // and the named constants agree
     let by_name = |n: &str| row(n).map(|r| r.bit.mask()).unwrap_or(0);
@@ -290,7 +290,11 @@ fn the_table_is_the_wire_format_of_qolo_msg_bits() {
     }
     assert_eq!(mask(true, None), (1 << 13) - 1);
     assert_eq!(mask(false, None), (1 << 12) - 1);
-    assert_eq!(Bit::F(32).mask(), 0, "a position past the word is no bit");
+    assert_eq!(
+        Bit::Fault(32).mask(),
+        0,
+        "a position past the word is no bit"
+    );
 }
 
 #[test]
@@ -298,12 +302,12 @@ fn the_table_keeps_its_own_rules() {
     for r in &RULES {
         // faults latch; inhibits clear with their condition (or are reported until armed)
         match r.bit {
-            Bit::F(_) => assert!(
+            Bit::Fault(_) => assert!(
                 matches!(r.clear, Clear::ResetAtRest | Clear::ResetAtRestIfEngaged),
                 "{}",
                 r.name
             ),
-            Bit::I(_) => assert!(
+            Bit::Inhibit(_) => assert!(
                 matches!(r.clear, Clear::WithCondition | Clear::ReportUntilArmed),
                 "{}",
                 r.name
