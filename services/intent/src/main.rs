@@ -7,8 +7,11 @@ qolo_mesh::count_allocations!();
 use clap::{Parser, Subcommand};
 use qolo_config::{CalibrationConfig, IntentConfig, Profile, CHANNELS};
 use qolo_intent::Mapper;
-use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError};
-use qolo_msg::{node, Intent, NodeState, TorsoSample};
+use qolo_mesh::{
+    load_or_exit, now_ns, run_loop, CommonArgs, Cycle, HeartbeatTx, LoopStats, Mesh, MeshError,
+    NodeLoop, Pub, Sub,
+};
+use qolo_msg::{node, Intent, TorsoSample};
 use std::io::{BufRead, Write};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -126,40 +129,58 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     // Only our sensors' sealed samples are mapped; our intents are sealed for the supervisor.
     let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::INTENT, instance, &cfg.mesh)?;
-    let mut torso = mesh.sealed_subscriber::<TorsoSample>(4, true, &key)?;
-    let mut intent = mesh.sealed_publisher::<Intent>(&key)?;
+    let mut node = IntentNode {
+        torso: mesh.sealed_subscriber::<TorsoSample>(4, true, &key)?,
+        intent: mesh.sealed_publisher::<Intent>(&key)?,
+        mapper: Mapper::for_mesh(cfg),
+        late_ns: 2 * cfg.mesh.period_ns(),
+    };
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
-    let mut mapper = Mapper::for_mesh(cfg);
-    let mut stats = LoopStats::default();
-    let mut failure: Option<MeshError> = None;
     tracing::info!(profile = ?cfg.intent.profile, "intent running");
-    while mesh.running() {
+    Ok(run_loop(&mut node, &mut heartbeat, &|| mesh.running())?)
+}
+
+/// The mapper between the torso samples and the intents.
+struct IntentNode {
+    torso: Sub<TorsoSample>,
+    intent: Pub<Intent>,
+    mapper: Mapper,
+    /// A sample older than this when we take it counts as our own deadline miss [ns].
+    late_ns: u64,
+}
+
+impl NodeLoop for IntentNode {
+    type Error = MeshError;
+
+    fn wait(&mut self, _: &dyn Fn() -> bool) {
         // Woken by each torso sample; the timeout only keeps the heartbeat going without one.
-        torso.wait(Duration::from_millis(50));
-        let now = now_ns();
-        if let Some(rx) = torso.latest() {
-            let t = rx.msg;
-            // our own lateness, not our input's: how long the sample waited for us
-            if now.saturating_sub(t.header.stamp_ns) > 2 * cfg.mesh.period_ns() {
-                stats.deadline_misses += 1;
-            }
-            if rx.restarted {
-                tracing::warn!("sensors restarted");
-            }
-            let m = mapper.step(&t.pressure, t.valid_mask, t.header.stamp_ns);
-            let msg = m.intent(t.header.stamp_ns);
-            // A failed publish ends the loop through the exit below, never past it.
-            if let Err(e) = intent.publish(msg, now_ns()) {
-                failure = Some(e);
-                break;
-            }
-            stats
-                .latency
-                .record(now_ns().saturating_sub(t.header.stamp_ns));
-            stats.cycle(now_ns().saturating_sub(now));
-        }
-        heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
+        self.torso.wait(Duration::from_millis(50));
     }
-    tracing::info!("intent stopped");
-    failure.map_or(Ok(()), |e| Err(e.into()))
+
+    fn cycle(&mut self, now: u64, stats: &mut LoopStats) -> Result<Cycle, MeshError> {
+        let Some(rx) = self.torso.latest() else {
+            return Ok(Cycle::Idle);
+        };
+        let t = rx.msg;
+        // our own lateness, not our input's: how long the sample waited for us
+        if now.saturating_sub(t.header.stamp_ns) > self.late_ns {
+            stats.deadline_misses += 1;
+        }
+        if rx.restarted {
+            tracing::warn!("sensors restarted");
+        }
+        let m = self
+            .mapper
+            .step(&t.pressure, t.valid_mask, t.header.stamp_ns);
+        self.intent.publish(m.intent(t.header.stamp_ns), now_ns())?;
+        stats
+            .latency
+            .record(now_ns().saturating_sub(t.header.stamp_ns));
+        Ok(Cycle::Ran)
+    }
+
+    /// Nothing of ours moves anything: the supervisor sees our intents go stale and stops.
+    fn exit(&mut self, _: Option<&MeshError>) {
+        tracing::info!("intent stopped");
+    }
 }

@@ -6,7 +6,9 @@ qolo_mesh::count_allocations!();
 
 use clap::Parser;
 use qolo_config::Backend;
-use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Pacer, Pub, Sub};
+use qolo_mesh::{
+    now_ns, run_loop, CommonArgs, Cycle, HeartbeatTx, LoopStats, Mesh, NodeLoop, Pacer, Pub, Sub,
+};
 use qolo_motor::{BusError, CanBus, CanFrame, Driver, Received};
 use qolo_msg::{
     node, CanToDrives, CanToMaster, DriveCommand, Header, NodeState, SimCanFrame, WheelState,
@@ -90,7 +92,7 @@ fn run(
     // Only commands sealed by the supervisor move a wheel; without the key, none would.
     let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::MOTOR, instance, &cfg.mesh)?;
-    let (mut bus, interface): (Box<dyn CanBus>, &str) = match cfg.motor.backend {
+    let (bus, interface): (Box<dyn CanBus>, &str) = match cfg.motor.backend {
         Backend::Sim => (
             Box::new(SimBus {
                 tx: mesh.publisher::<CanToDrives>()?,
@@ -106,7 +108,7 @@ fn run(
     let candump_path = candump_path
         .map(std::path::Path::to_path_buf)
         .or_else(|| (!cfg.motor.candump.is_empty()).then(|| cfg.motor.candump.clone().into()));
-    let mut candump = match &candump_path {
+    let candump = match &candump_path {
         Some(p) => Some(Candump::new(
             std::fs::File::create(p)
                 .map_err(|e| format!("--candump {}: cannot create: {e}", p.display()))?,
@@ -114,37 +116,81 @@ fn run(
         )),
         None => None,
     };
-    let mut drive_rx = mesh.sealed_subscriber::<DriveCommand>(4, true, &key)?;
-    let mut wheels_tx = mesh.sealed_publisher::<WheelState>(&key)?;
-    let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
-    let mut driver = Driver::new(cfg.motor.clone());
-    let mut stats = LoopStats::default();
-    let mut cmd: Option<DriveCommand> = None;
     let period = cfg.mesh.period_ns();
-    let mut pacer = Pacer::new(period, now_ns());
-    let mut measured_origin = 0;
-    let mut bus_error: Option<BusError> = None;
-    let mut last_flush = now_ns();
-    let mut refused_logged = (0u32, 0u32);
-    let mut refused_logged_at = 0u64;
-    let mut failure = None;
-    // The heartbeat says "starting" until both drives have answered in their configured
-    // state: the sim starts a scenario's clock on it, `qolo health` shows it.
-    let mut drives_up = false;
+    let mut node = MotorNode {
+        bus,
+        candump,
+        drive_rx: mesh.sealed_subscriber::<DriveCommand>(4, true, &key)?,
+        wheels_tx: mesh.sealed_publisher::<WheelState>(&key)?,
+        driver: Driver::new(cfg.motor.clone()),
+        cmd: None,
+        period,
+        pacer: Pacer::new(period, now_ns()),
+        waiting: false,
+        refused: (0, 0),
+        measured_origin: 0,
+        bus_error: None,
+        last_flush: now_ns(),
+        refused_logged: (0, 0),
+        refused_logged_at: 0,
+        drives_up: false,
+        leave_limit_ns: (qolo_motor::motion::leave_limit_s(&cfg.motor) * 1e9) as u64,
+    };
+    let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     tracing::info!(profile = ?cfg.motor.profile, "motor running");
-    while mesh.running() {
+    Ok(run_loop(&mut node, &mut heartbeat, &|| mesh.running())?)
+}
+
+/// The wheel loop between the drive command and the bus.
+struct MotorNode {
+    bus: Box<dyn CanBus>,
+    candump: Option<Candump<std::fs::File>>,
+    drive_rx: Sub<DriveCommand>,
+    wheels_tx: Pub<WheelState>,
+    driver: Driver,
+    /// The newest command the supervisor sealed.
+    cmd: Option<DriveCommand>,
+    period: u64,
+    pacer: Pacer,
+    /// This cycle was started by a command (not a fill-in).
+    waiting: bool,
+    /// Commands refused so far: (forged, played back).
+    refused: (u32, u32),
+    /// The torso sample whose latency was last recorded.
+    measured_origin: u64,
+    /// The last bus error said (each is said once until another comes).
+    bus_error: Option<BusError>,
+    last_flush: u64,
+    refused_logged: (u32, u32),
+    refused_logged_at: u64,
+    /// Both drives have answered in their configured state: the heartbeat says "starting"
+    /// until then (the sim starts a scenario's clock on it, `qolo health` shows it).
+    drives_up: bool,
+    leave_limit_ns: u64,
+}
+
+impl NodeLoop for MotorNode {
+    type Error = qolo_mesh::MeshError;
+
+    fn wait(&mut self, running: &dyn Fn() -> bool) {
         let now = now_ns();
-        let fresh = driver.command_fresh(cmd.as_ref(), now);
+        let fresh = self.driver.command_fresh(self.cmd.as_ref(), now);
         // With a live supervisor, its command paces the loop; it sends one at least every
         // period and a half (its own fill-in), so ours waits a quarter period longer: a fill-in
         // timer of the same length would race the supervisor's and add a cycle, and one of
         // two periods would leave a gap the drives count. Without a supervisor, the loop runs
         // at the period on its own.
-        let mut deadline = pacer.idle_deadline_ns(if fresh { period * 7 / 4 } else { period });
+        let idle = if fresh {
+            self.period * 7 / 4
+        } else {
+            self.period
+        };
+        let mut deadline = self.pacer.idle_deadline_ns(idle);
         // and at the latest when the command in hand goes stale: the watchdog's ramp starts
         // then, not a fill-in later.
-        if let Some(at) = driver
-            .command_stale_at_ns(cmd.as_ref())
+        if let Some(at) = self
+            .driver
+            .command_stale_at_ns(self.cmd.as_ref())
             .filter(|at| *at > now)
         {
             deadline = deadline.min(at);
@@ -156,137 +202,151 @@ fn run(
         // changes the mode or the brakes: a stop goes out at once.
         let (mut waiting, mut urgent) = (false, false);
         loop {
-            let wake = pacer.wake_ns(deadline, waiting);
-            drive_rx.wait_until(wake);
-            if let Some(rx) = drive_rx.latest() {
+            let wake = self.pacer.wake_ns(deadline, waiting);
+            self.drive_rx.wait_until(wake);
+            if let Some(rx) = self.drive_rx.latest() {
                 if rx.restarted {
                     tracing::warn!("drive command publisher restarted");
                 }
-                urgent |= cmd.is_none_or(|c| {
+                urgent |= self.cmd.is_none_or(|c| {
                     c.mode != rx.msg.mode || c.brake_release != rx.msg.brake_release
                 });
-                cmd = Some(rx.msg);
+                self.cmd = Some(rx.msg);
                 waiting = true;
             }
-            if pacer.due(now_ns(), deadline, waiting, urgent) || !mesh.running() {
+            if self.pacer.due(now_ns(), deadline, waiting, urgent) || !running() {
                 break;
             }
         }
-        let (forged, replayed) = drive_rx.refused();
-        if (forged, replayed) != refused_logged
-            && now.saturating_sub(refused_logged_at) >= 1_000_000_000
-        {
-            tracing::warn!(
-                forged = forged.saturating_sub(refused_logged.0),
-                replayed = replayed.saturating_sub(refused_logged.1),
-                "refused drive commands not sealed by the supervisor (or played back): another \
-                 process publishes on {}; none of them moved a wheel",
-                <DriveCommand as qolo_msg::Topic>::SERVICE
-            );
-            refused_logged = (forged, replayed);
-            refused_logged_at = now;
-        }
-        // `now` after receiving: the command in hand is then never from the future.
-        let start = now_ns();
-        let wall = candump.as_ref().map(|_| wall_ns()).unwrap_or(0);
-        // A bounded drain: a flooded bus cannot starve the cycle.
-        for _ in 0..256 {
-            match bus.try_recv() {
-                Ok(Some(rx)) => {
-                    if let Some(d) = candump.as_mut() {
-                        d.record(wall, &rx);
-                    }
-                    driver.receive(&rx, start);
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    if bus_error.as_ref() != Some(&e) {
-                        tracing::warn!("receive: {e}");
-                        bus_error = Some(e);
-                    }
-                    break;
-                }
-            }
-        }
-        let (frames, mut state) = driver.step(cmd.as_ref(), start);
+        self.waiting = waiting;
+        self.refused = self.drive_rx.refused();
+        self.say_refused(now);
+    }
+
+    /// `start` after receiving: the command in hand is then never from the future.
+    fn cycle(&mut self, start: u64, stats: &mut LoopStats) -> Result<Cycle, Self::Error> {
+        let wall = self.candump.as_ref().map(|_| wall_ns()).unwrap_or(0);
+        self.receive(start, wall);
+        let (frames, mut state) = self.driver.step(self.cmd.as_ref(), start);
         // `frames` borrows the driver: its reports are read after the sends below.
-        state.refused_commands = forged.saturating_add(replayed);
+        state.refused_commands = self.refused.0.saturating_add(self.refused.1);
         let mut results = [const { Ok::<(), BusError>(()) }; 12];
         for (f, r) in frames.iter().zip(results.iter_mut()) {
-            *r = bus.send(f);
-            if let (Some(d), Ok(())) = (candump.as_mut(), &r) {
+            *r = self.bus.send(f);
+            if let (Some(d), Ok(())) = (self.candump.as_mut(), &r) {
                 d.sent(wall, f);
             }
         }
         let n = frames.len();
         for r in results.iter().take(n) {
             if let Err(e) = r {
-                if bus_error.as_ref() != Some(e) {
+                if self.bus_error.as_ref() != Some(e) {
                     tracing::warn!("send: {e}");
-                    bus_error = Some(e.clone());
+                    self.bus_error = Some(e.clone());
                 }
             }
-            driver.sent(r);
+            self.driver.sent(r);
         }
-        while let Some(report) = driver.take_report() {
+        while let Some(report) = self.driver.take_report() {
             tracing::error!("{report}");
         }
         let sent = now_ns();
-        drives_up = drives_up
+        self.drives_up = self.drives_up
             || state
                 .wheel
                 .iter()
                 .all(|w| !w.stale && w.drive_state != qolo_msg::DriveState::Unknown as u8);
         // A failed publish ends the loop, not the process: the wheels are still brought to
-        // rest and the drives disabled below.
-        if let Err(e) = wheels_tx.publish_quiet(state, sent) {
-            failure = Some(e);
-            break;
-        }
-        if let Some(c) =
-            cmd.filter(|c| c.header.origin_ns != 0 && c.header.origin_ns != measured_origin)
+        // rest and the drives disabled by the exit.
+        self.wheels_tx.publish_quiet(state, sent)?;
+        if let Some(c) = self
+            .cmd
+            .filter(|c| c.header.origin_ns != 0 && c.header.origin_ns != self.measured_origin)
         {
             // once per torso sample: a supervisor stopping on stale input repeats the old origin
             stats
                 .latency
                 .record(sent.saturating_sub(c.header.origin_ns));
-            measured_origin = c.header.origin_ns;
+            self.measured_origin = c.header.origin_ns;
         }
-        if start > pacer.last_ns() + 2 * period {
+        if start > self.pacer.last_ns() + 2 * self.period {
             stats.deadline_misses += 1;
         }
-        pacer.started(start, waiting);
-        stats.cycle(now_ns().saturating_sub(start));
-        if let Some(d) = candump.as_mut() {
-            if start.saturating_sub(last_flush) > 200_000_000 {
-                last_flush = start;
+        self.pacer.started(start, self.waiting);
+        if let Some(d) = self.candump.as_mut() {
+            if start.saturating_sub(self.last_flush) > 200_000_000 {
+                self.last_flush = start;
                 if let Some(e) = d.flush() {
                     tracing::error!("candump trace stopped: {e}");
                 }
             }
         }
-        let state = if drives_up {
+        Ok(Cycle::Ran)
+    }
+
+    fn state(&self) -> NodeState {
+        if self.drives_up {
             NodeState::Running
         } else {
             NodeState::Starting
-        };
-        heartbeat.maybe_send(now_ns(), state, &mut stats);
+        }
     }
-    let limit_ns = (qolo_motor::motion::leave_limit_s(&cfg.motor) * 1e9) as u64;
-    leave(
-        &mut driver,
-        bus.as_mut(),
-        candump.as_mut(),
-        period,
-        limit_ns,
-    );
-    if let Some(e) = candump.as_mut().and_then(|d| d.flush()) {
-        tracing::error!("candump trace incomplete: {e}");
+
+    /// However the loop ended: the wheels to rest, the drives disabled.
+    fn exit(&mut self, _: Option<&Self::Error>) {
+        leave(
+            &mut self.driver,
+            self.bus.as_mut(),
+            self.candump.as_mut(),
+            self.period,
+            self.leave_limit_ns,
+        );
+        if let Some(e) = self.candump.as_mut().and_then(|d| d.flush()) {
+            tracing::error!("candump trace incomplete: {e}");
+        }
+        tracing::info!("motor stopped");
     }
-    tracing::info!("motor stopped");
-    match failure {
-        Some(e) => Err(e.into()),
-        None => Ok(()),
+}
+
+impl MotorNode {
+    /// A bounded drain of the bus: a flooded bus cannot starve the cycle.
+    fn receive(&mut self, start: u64, wall: u64) {
+        for _ in 0..256 {
+            match self.bus.try_recv() {
+                Ok(Some(rx)) => {
+                    if let Some(d) = self.candump.as_mut() {
+                        d.record(wall, &rx);
+                    }
+                    self.driver.receive(&rx, start);
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    if self.bus_error.as_ref() != Some(&e) {
+                        tracing::warn!("receive: {e}");
+                        self.bus_error = Some(e);
+                    }
+                    break;
+                }
+            }
+        }
+    }
+
+    /// Says, at most once a second, how many commands were refused since last said.
+    fn say_refused(&mut self, now: u64) {
+        let (forged, replayed) = self.refused;
+        if (forged, replayed) != self.refused_logged
+            && now.saturating_sub(self.refused_logged_at) >= 1_000_000_000
+        {
+            tracing::warn!(
+                forged = forged.saturating_sub(self.refused_logged.0),
+                replayed = replayed.saturating_sub(self.refused_logged.1),
+                "refused drive commands not sealed by the supervisor (or played back): another \
+                 process publishes on {}; none of them moved a wheel",
+                <DriveCommand as qolo_msg::Topic>::SERVICE
+            );
+            self.refused_logged = (forged, replayed);
+            self.refused_logged_at = now;
+        }
     }
 }
 

@@ -7,10 +7,11 @@ qolo_mesh::count_allocations!();
 use clap::Parser;
 use linux_embedded_hal::gpio_cdev;
 use qolo_config::Backend;
-use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError, Pacer, Pub};
-use qolo_msg::{
-    node, DriveCommand, Header, Intent, NodeState, SafetyStatus, SimBrake, Switches, WheelState,
+use qolo_mesh::{
+    now_ns, run_loop, CommonArgs, Cycle, HeartbeatTx, LoopStats, Mesh, MeshError, NodeLoop, Pacer,
+    Pub, Sub,
 };
+use qolo_msg::{node, DriveCommand, Header, Intent, SafetyStatus, SimBrake, Switches, WheelState};
 use qolo_safety::brake::ReleaseLine;
 use qolo_safety::store::{Keeper, Plan, Record};
 use qolo_safety::{fault_names, inhibit_names, Inputs, Supervisor};
@@ -159,30 +160,30 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     // be told from a rogue's: say so and stop.
     let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SAFETY, instance, &cfg.mesh)?;
-    let mut brake = match cfg.safety.brake {
+    let brake = match cfg.safety.brake {
         Backend::Sim => BrakeLine::Sim(Box::new(mesh.sealed_publisher::<SimBrake>(&key)?)),
         Backend::Hardware => BrakeLine::Gpio(CdevRelease::open(&cfg.safety.brake_line)?),
     };
     // Our commands are sealed with the key: another publisher on the drive command (a rogue,
     // a leftover) moves nothing, and cannot keep us out while a slot is free.
-    let mut drive = mesh
+    let drive = mesh
         .sealed_publisher::<DriveCommand>(&key)
         .map_err(|e| format!("cannot command the wheels: {e}"))?;
     // The status admits one publisher: a second supervisor stops here.
-    let mut status = mesh.sealed_publisher::<SafetyStatus>(&key).map_err(|e| {
+    let status = mesh.sealed_publisher::<SafetyStatus>(&key).map_err(|e| {
         format!("cannot publish the safety status: {e} (is another supervisor running?)")
     })?;
     // Only our producers' sealed samples are inputs: a rogue's count as nothing (stale).
-    let mut intent_rx = mesh.sealed_subscriber::<Intent>(4, true, &key)?;
-    let mut switches_rx = mesh.sealed_subscriber::<Switches>(4, false, &key)?;
-    let mut wheels_rx = mesh.sealed_subscriber::<WheelState>(4, false, &key)?;
+    let intent_rx = mesh.sealed_subscriber::<Intent>(4, true, &key)?;
+    let switches_rx = mesh.sealed_subscriber::<Switches>(4, false, &key)?;
+    let wheels_rx = mesh.sealed_subscriber::<WheelState>(4, false, &key)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let mut sup = Supervisor::new(cfg.safety.clone());
     // Our memory across restarts: what a previous run of this supervisor latched, and whether
     // it ended engaged (then whatever was in flight is unknown: a fault it never saw among it).
     let store = LatchStore::new(instance);
     let mut inputs = Inputs::default();
-    let mut keeper = match store.read() {
+    let keeper = match store.read() {
         Ok(None) => Keeper::new(None),
         Ok(Some(rec)) => {
             sup.restore_latched(rec.latched);
@@ -213,21 +214,62 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
             Keeper::new(None)
         }
     };
-    let mut stats = LoopStats::default();
     let period = cfg.mesh.period_ns();
-    let stale = (cfg.safety.stale_ms * 1e6) as u64;
-    let mut pacer = Pacer::new(period, now_ns());
-    let mut last_why = (u32::MAX, u32::MAX, u32::MAX);
-    let mut failure: Option<LoopError> = None;
-    let mut last_at_rest = true;
+    let mut node = SafetyNode {
+        brake,
+        drive,
+        status,
+        intent_rx,
+        switches_rx,
+        wheels_rx,
+        sup,
+        store,
+        keeper,
+        inputs,
+        period,
+        stale_ns: (cfg.safety.stale_ms * 1e6) as u64,
+        pacer: Pacer::new(period, now_ns()),
+        waiting: false,
+        last_why: (u32::MAX, u32::MAX, u32::MAX),
+        last_at_rest: true,
+    };
     tracing::info!("safety running, brakes engaged");
-    while mesh.running() {
+    Ok(run_loop(&mut node, &mut heartbeat, &|| mesh.running())?)
+}
+
+/// The supervisor between its inputs and the wheels' command and brakes.
+struct SafetyNode {
+    brake: BrakeLine,
+    drive: Pub<DriveCommand>,
+    status: Pub<SafetyStatus>,
+    intent_rx: Sub<Intent>,
+    switches_rx: Sub<Switches>,
+    wheels_rx: Sub<WheelState>,
+    sup: Supervisor,
+    store: LatchStore,
+    keeper: Keeper,
+    inputs: Inputs,
+    period: u64,
+    stale_ns: u64,
+    pacer: Pacer,
+    /// This cycle was woken by an intent (not a fill-in).
+    waiting: bool,
+    /// The inhibit, active and latched words last logged.
+    last_why: (u32, u32, u32),
+    /// The last cycle commanded no motion.
+    last_at_rest: bool,
+}
+
+impl NodeLoop for SafetyNode {
+    type Error = LoopError;
+
+    fn wait(&mut self, running: &dyn Fn() -> bool) {
         // Next cycle: on the next intent (but not within half a period of a fill-in: a late
         // intent takes the next slot, see `Pacer`), a period and a half after the last cycle
         // (a fill-in), or the moment the newest intent goes stale, whichever comes first.
-        let mut deadline = pacer.idle_deadline_ns(period * 3 / 2);
-        if let Some(i) = inputs.intent {
-            let stale_at = i.header.stamp_ns + stale + 1_000;
+        let mut deadline = self.pacer.idle_deadline_ns(self.period * 3 / 2);
+        if let Some(i) = self.inputs.intent {
+            let stale_at = i.header.stamp_ns + self.stale_ns + 1_000;
             if stale_at > now_ns() {
                 deadline = deadline.min(stale_at);
             }
@@ -236,137 +278,142 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         // is judged at once, never held for pacing.
         let (mut waiting, mut urgent) = (false, false);
         loop {
-            let wake = pacer.wake_ns(deadline, waiting);
-            intent_rx.wait_until(wake);
+            let wake = self.pacer.wake_ns(deadline, waiting);
+            self.intent_rx.wait_until(wake);
             // The core judges seq and epoch itself: a restarted publisher is its business.
-            let intent = intent_rx.latest().map(|rx| rx.msg);
+            let intent = self.intent_rx.latest().map(|rx| rx.msg);
             waiting |= intent.is_some();
-            urgent |= inputs.take(
+            urgent |= self.inputs.take(
                 intent,
-                switches_rx.latest().map(|rx| rx.msg),
-                wheels_rx.latest().map(|rx| rx.msg),
+                self.switches_rx.latest().map(|rx| rx.msg),
+                self.wheels_rx.latest().map(|rx| rx.msg),
             );
-            if pacer.due(now_ns(), deadline, waiting, urgent) || !mesh.running() {
+            if self.pacer.due(now_ns(), deadline, waiting, urgent) || !running() {
                 break;
             }
         }
-        // `now` after receiving: every sample in hand is then at most as new as `now`.
-        let start = now_ns();
-        let mut out = sup.step(&inputs, start);
+        self.waiting = waiting;
+    }
+
+    /// `start` after receiving: every sample in hand is then at most as new as it.
+    fn cycle(&mut self, start: u64, stats: &mut LoopStats) -> Result<Cycle, LoopError> {
+        let inputs = &self.inputs;
+        let mut out = self.sup.step(inputs, start);
         // what the cycle saw of the store, for the status (a replay's input)
         let mut latch_store = inputs.store.bits();
         // Engaging is recorded before it is acted on: a restart must find it.
-        let plan = keeper.plan(out.record(), start);
+        let plan = self.keeper.plan(out.record(), start);
         if let Plan::Before(rec) = plan {
-            if !keep(&store, &mut keeper, rec, start) {
+            if !keep(&self.store, &mut self.keeper, rec, start) {
                 out = out.withheld();
-                keeper.withheld();
+                self.keeper.withheld();
                 latch_store |= qolo_msg::LATCH_STORE_WITHHELD;
             }
         }
-        let cmd = out.drive_command();
         let stamp = now_ns();
-        // No error leaves the loop but through the safe exit below: each is kept, the loop
-        // ends, and the exit engages the brakes and disables the drives before it is returned.
-        if let Err(e) = drive.publish(cmd, stamp) {
-            failure = Some(LoopError::Drive(e));
-            break;
-        }
-        if let Err(e) = brake.set(out.brake_release, stamp) {
-            // Never assume the brakes are released: stop the drives and go (the keep-alive
-            // stops with us, and the brakes engage on the board's own timer).
-            failure = Some(LoopError::Brake(e));
-            break;
-        }
-        if let Err(e) = status.publish_quiet(
-            SafetyStatus {
-                header: Header::default(),
-                state: out.state as u8,
-                posture: out.posture as u8,
-                inhibit: out.inhibit,
-                active_faults: out.active_faults,
-                latched_faults: out.latched_faults,
-                cycle_ns: start,
-                input_seq: [
-                    inputs.switches.map_or(0, |m| m.header.seq),
-                    inputs.intent.map_or(0, |m| m.header.seq),
-                    inputs.wheels.map_or(0, |m| m.header.seq),
-                ],
-                input_epoch: [
-                    inputs.switches.map_or(0, |m| m.header.epoch),
-                    inputs.intent.map_or(0, |m| m.header.epoch),
-                    inputs.wheels.map_or(0, |m| m.header.epoch),
-                ],
-                latch_store,
-                ..SafetyStatus::default()
-            },
-            stamp,
-        ) {
-            failure = Some(LoopError::Status(e));
-            break;
-        }
+        // No error leaves the loop but through the safe exit: it engages the brakes and
+        // disables the drives before the error is returned.
+        self.drive
+            .publish(out.drive_command(), stamp)
+            .map_err(LoopError::Drive)?;
+        // Never assume the brakes are released: stop the drives and go (the keep-alive stops
+        // with us, and the brakes engage on the board's own timer).
+        self.brake
+            .set(out.brake_release, stamp)
+            .map_err(LoopError::Brake)?;
+        let inputs = &self.inputs;
+        let seq_and_epoch = |h: Option<&Header>| h.map_or((0, 0), |h| (h.seq, h.epoch));
+        let seen = [
+            seq_and_epoch(inputs.switches.as_ref().map(|m| &m.header)),
+            seq_and_epoch(inputs.intent.as_ref().map(|m| &m.header)),
+            seq_and_epoch(inputs.wheels.as_ref().map(|m| &m.header)),
+        ];
+        let status = SafetyStatus {
+            header: Header::default(),
+            state: out.state as u8,
+            posture: out.posture as u8,
+            inhibit: out.inhibit,
+            active_faults: out.active_faults,
+            latched_faults: out.latched_faults,
+            cycle_ns: start,
+            input_seq: seen.map(|s| s.0),
+            input_epoch: seen.map(|s| s.1),
+            latch_store,
+            ..SafetyStatus::default()
+        };
+        self.status
+            .publish_quiet(status, stamp)
+            .map_err(LoopError::Status)?;
         // Anything else after the output went out: a stop never waits for a file.
         if let Plan::After(rec) = plan {
-            keep(&store, &mut keeper, rec, start);
+            keep(&self.store, &mut self.keeper, rec, start);
         }
-        keeper.update_view(&mut inputs.store);
-        let why_now = (out.inhibit, out.active_faults, out.latched_faults);
-        if why_now != last_why {
-            let why: Vec<_> = inhibit_names(out.inhibit).collect();
-            let active: Vec<_> = fault_names(out.active_faults).collect();
-            let latched: Vec<_> = fault_names(out.latched_faults).collect();
-            let age_ms = |stamp: Option<u64>| {
-                stamp
-                    .map(|s| format!("{:.1}", start.saturating_sub(s) as f64 * 1e-6))
-                    .unwrap_or_else(|| "-".into())
-            };
-            let line = format!(
-                "inhibit [{}], faults active [{}] latched [{}] (input ages ms: switches {}, intent {}, wheels {})",
-                why.join(", "),
-                active.join(", "),
-                latched.join(", "),
-                age_ms(inputs.switches.map(|s| s.header.stamp_ns)),
-                age_ms(inputs.intent.map(|s| s.header.stamp_ns)),
-                age_ms(inputs.wheels.map(|s| s.header.stamp_ns)),
-            );
-            if out.active_faults & !last_why.1 != 0 {
-                tracing::warn!(state = ?out.state, "{line}");
-            } else {
-                tracing::info!(state = ?out.state, "{line}");
-            }
-            last_why = why_now;
-        }
+        self.keeper.update_view(&mut self.inputs.store);
+        self.say_why(&out, start);
         if out.origin_ns != 0 {
             stats.latency.record(stamp.saturating_sub(out.origin_ns));
         }
-        if start > pacer.last_ns() + 2 * period {
+        if start > self.pacer.last_ns() + 2 * self.period {
             stats.deadline_misses += 1;
         }
-        last_at_rest = out.v_mps == 0.0 && out.omega_radps == 0.0;
-        pacer.started(start, waiting);
-        stats.cycle(now_ns().saturating_sub(start));
-        heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
+        self.last_at_rest = out.v_mps == 0.0 && out.omega_radps == 0.0;
+        self.pacer.started(start, self.waiting);
+        Ok(Cycle::Ran)
     }
-    // Last word before exit, however the loop ended: no motion, brakes engaged. The stop goes
-    // first when the brake line is what failed (the brakes then engage on the board's timer).
-    if matches!(failure, Some(LoopError::Brake(_))) {
-        let _ = drive.publish(DriveCommand::default(), now_ns());
+
+    /// Last word before exit, however the loop ended: no motion, brakes engaged. The stop
+    /// goes first when the brake line is what failed (the brakes then engage on the board's
+    /// timer).
+    fn exit(&mut self, failure: Option<&LoopError>) {
+        if matches!(failure, Some(LoopError::Brake(_))) {
+            let _ = self.drive.publish(DriveCommand::default(), now_ns());
+        }
+        let _ = self.brake.set(false, now_ns());
+        let _ = self.drive.publish(DriveCommand::default(), now_ns());
+        // Asked to stop at rest: nothing was in flight, the next supervisor need not hold it.
+        // A stop cut short (moving) stays recorded as engaged.
+        if failure.is_none() && self.last_at_rest {
+            let rec = Record {
+                latched: self.sup.latched_faults(),
+                engaged: false,
+            };
+            keep(&self.store, &mut self.keeper, rec, now_ns());
+        }
+        tracing::info!("safety stopped, brakes engaged");
     }
-    let _ = brake.set(false, now_ns());
-    let _ = drive.publish(DriveCommand::default(), now_ns());
-    // Asked to stop at rest: nothing was in flight, the next supervisor need not hold it. A
-    // stop cut short (moving) stays recorded as engaged.
-    if failure.is_none() && last_at_rest {
-        let rec = Record {
-            latched: sup.latched_faults(),
-            engaged: false,
+}
+
+impl SafetyNode {
+    /// Logs what withholds motion each time it changes, with the inputs' ages.
+    fn say_why(&mut self, out: &qolo_safety::Output, start: u64) {
+        let why_now = (out.inhibit, out.active_faults, out.latched_faults);
+        if why_now == self.last_why {
+            return;
+        }
+        let why: Vec<_> = inhibit_names(out.inhibit).collect();
+        let active: Vec<_> = fault_names(out.active_faults).collect();
+        let latched: Vec<_> = fault_names(out.latched_faults).collect();
+        let age_ms = |stamp: Option<u64>| {
+            stamp
+                .map(|s| format!("{:.1}", start.saturating_sub(s) as f64 * 1e-6))
+                .unwrap_or_else(|| "-".into())
         };
-        keep(&store, &mut keeper, rec, now_ns());
-    }
-    tracing::info!("safety stopped, brakes engaged");
-    match failure {
-        Some(e) => Err(e.into()),
-        None => Ok(()),
+        let inputs = &self.inputs;
+        let line = format!(
+            "inhibit [{}], faults active [{}] latched [{}] (input ages ms: switches {}, intent {}, wheels {})",
+            why.join(", "),
+            active.join(", "),
+            latched.join(", "),
+            age_ms(inputs.switches.map(|s| s.header.stamp_ns)),
+            age_ms(inputs.intent.map(|s| s.header.stamp_ns)),
+            age_ms(inputs.wheels.map(|s| s.header.stamp_ns)),
+        );
+        if out.active_faults & !self.last_why.1 != 0 {
+            tracing::warn!(state = ?out.state, "{line}");
+        } else {
+            tracing::info!(state = ?out.state, "{line}");
+        }
+        self.last_why = why_now;
     }
 }
 

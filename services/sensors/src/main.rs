@@ -5,8 +5,11 @@
 qolo_mesh::count_allocations!();
 
 use clap::Parser;
-use qolo_config::Backend;
-use qolo_mesh::{now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError, Tick};
+use qolo_config::{Backend, SensorsConfig};
+use qolo_mesh::{
+    now_ns, run_loop, CommonArgs, Cycle, HeartbeatTx, LoopStats, Mesh, MeshError, NodeLoop, Pub,
+    Sub, Tick,
+};
 use qolo_msg::{node, AdcStatus, NodeState, SimAdc, SimGpio, Switches, TorsoSample};
 use qolo_sensors::backend::{
     CdevLines, EmulatedAdc, HardwareAdc, HardwareSweepFailed, SwitchLines, TorsoAdc,
@@ -38,30 +41,61 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
     // Our samples are sealed, so that the supervisor can tell them from a rogue's.
     let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SENSORS, instance, &cfg.mesh)?;
-    let mut adc = mesh.subscriber::<SimAdc>(4, true)?;
-    let mut gpio = mesh.subscriber::<SimGpio>(4, false)?;
-    let mut torso_tx = mesh.sealed_publisher::<TorsoSample>(&key)?;
-    let mut switches_tx = mesh.sealed_publisher::<Switches>(&key)?;
-    let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
-    let mut acq = Acquisition::new(cfg.sensors.clone(), cfg.calibration.clone());
-    let mut stats = LoopStats::default();
-    let mut lines: Option<Lines> = None;
     let timeout = Duration::from_nanos((cfg.sensors.adc_timeout_ms * 1e6) as u64);
-    // The sim's voltages reach the codes through the real driver and an emulated chip.
-    let mut emulated = EmulatedAdc::new(&cfg.sensors.adc, timeout.as_micros() as u32)?;
-    let mut adc_silent = false;
-    let mut sweep_errors = Throttle::new(ONCE_PER_S);
-    let mut last_conversion_ns = now_ns();
-    // A failed publish ends the loop through the exit below (see `run_hardware`).
-    let mut failure: Option<MeshError> = None;
+    let mut node = SimSensors {
+        adc: mesh.subscriber::<SimAdc>(4, true)?,
+        gpio: mesh.subscriber::<SimGpio>(4, false)?,
+        torso_tx: mesh.sealed_publisher::<TorsoSample>(&key)?,
+        switches_tx: mesh.sealed_publisher::<Switches>(&key)?,
+        acq: Acquisition::new(cfg.sensors.clone(), cfg.calibration.clone()),
+        lines: None,
+        // The sim's voltages reach the codes through the real driver and an emulated chip.
+        emulated: EmulatedAdc::new(&cfg.sensors.adc, timeout.as_micros() as u32)?,
+        timeout,
+        adc_silent: false,
+        sweep_errors: Throttle::new(ONCE_PER_S),
+        last_conversion_ns: now_ns(),
+    };
+    let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     tracing::info!("sensors running (sim backend)");
-    while mesh.running() {
+    Ok(run_loop(&mut node, &mut heartbeat, &|| mesh.running())?)
+}
+
+/// The sim backend: paced by the plant's ADC samples, as the board's data-ready paces us.
+struct SimSensors {
+    adc: Sub<SimAdc>,
+    gpio: Sub<SimGpio>,
+    torso_tx: Pub<TorsoSample>,
+    switches_tx: Pub<Switches>,
+    acq: Acquisition,
+    lines: Option<Lines>,
+    emulated: EmulatedAdc,
+    timeout: Duration,
+    adc_silent: bool,
+    sweep_errors: Throttle,
+    last_conversion_ns: u64,
+}
+
+/// A sample with every channel invalid: what a silent or failing ADC gives.
+fn adc_timeout() -> TorsoSample {
+    TorsoSample {
+        adc_status: AdcStatus::Timeout as u8,
+        ..TorsoSample::default()
+    }
+}
+
+impl NodeLoop for SimSensors {
+    type Error = MeshError;
+
+    fn wait(&mut self, _: &dyn Fn() -> bool) {
         // The ADC's data-ready paces us: here, the plant's sample event.
-        adc.wait(timeout);
-        let now = now_ns();
-        if let Some(g) = gpio.latest() {
+        self.adc.wait(self.timeout);
+    }
+
+    fn cycle(&mut self, now: u64, _: &mut LoopStats) -> Result<Cycle, MeshError> {
+        if let Some(g) = self.gpio.latest() {
             let g = g.msg;
-            lines = Some(Lines {
+            self.lines = Some(Lines {
                 lever_locked: g.lever_locked,
                 standing: g.standing,
                 sitting: g.sitting,
@@ -72,71 +106,58 @@ fn run(cfg: &qolo_config::Config, instance: &str) -> Result<(), Box<dyn std::err
         }
         // A wake without a new sample (its event came with an earlier one) is not a timeout:
         // only the age of the last conversion is.
-        let sample = adc.latest();
-        if sample.is_none() && now.saturating_sub(last_conversion_ns) < timeout.as_nanos() as u64 {
-            heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
-            continue;
+        let sample = self.adc.latest();
+        let timeout_ns = self.timeout.as_nanos() as u64;
+        if sample.is_none() && now.saturating_sub(self.last_conversion_ns) < timeout_ns {
+            return Ok(Cycle::Idle);
         }
-        match sample {
-            Some(rx) => {
-                last_conversion_ns = now;
-                if adc_silent {
-                    tracing::info!("ADC delivering again");
-                    adc_silent = false;
-                }
-                emulated.set_inputs_mv(&rx.msg.channel_mv);
-                let torso = match emulated.sweep() {
-                    Ok(codes) => {
-                        let n = sweep_errors.clear();
-                        if n > 0 {
-                            tracing::info!("emulated ADC sweeps again ({n} more failed unsaid)");
-                        }
-                        acq.torso(&codes)
-                    }
-                    Err(e) => {
-                        if let Some(n) = sweep_errors.hit(now) {
-                            tracing::warn!("{e}{}", repeats(n));
-                        }
-                        TorsoSample {
-                            adc_status: AdcStatus::Timeout as u8,
-                            ..TorsoSample::default()
-                        }
-                    }
-                };
-                if let Err(e) = torso_tx.publish(torso, now) {
-                    failure = Some(e);
-                    break;
-                }
-                if let Some(l) = lines {
-                    let sw = acq.switches(&l, now);
-                    if let Err(e) = switches_tx.publish_quiet(sw, now) {
-                        failure = Some(e);
-                        break;
-                    }
-                }
-                stats.cycle(now_ns().saturating_sub(now));
+        let Some(rx) = sample else {
+            // Data-ready timed out: say so with every channel invalid; publish no switches
+            // from lines we can no longer vouch for.
+            if !self.adc_silent {
+                tracing::warn!("ADC silent for {:?}", self.timeout);
+                self.adc_silent = true;
             }
-            None => {
-                // Data-ready timed out: say so with every channel invalid; publish no switches
-                // from lines we can no longer vouch for.
-                if !adc_silent {
-                    tracing::warn!("ADC silent for {timeout:?}");
-                    adc_silent = true;
-                }
-                let torso = TorsoSample {
-                    adc_status: AdcStatus::Timeout as u8,
-                    ..TorsoSample::default()
-                };
-                if let Err(e) = torso_tx.publish(torso, now) {
-                    failure = Some(e);
-                    break;
-                }
-            }
+            self.torso_tx.publish(adc_timeout(), now)?;
+            return Ok(Cycle::Idle);
+        };
+        self.last_conversion_ns = now;
+        if self.adc_silent {
+            tracing::info!("ADC delivering again");
+            self.adc_silent = false;
         }
-        heartbeat.maybe_send(now_ns(), NodeState::running_if(!adc_silent), &mut stats);
+        self.emulated.set_inputs_mv(&rx.msg.channel_mv);
+        let torso = match self.emulated.sweep() {
+            Ok(codes) => {
+                let n = self.sweep_errors.clear();
+                if n > 0 {
+                    tracing::info!("emulated ADC sweeps again ({n} more failed unsaid)");
+                }
+                self.acq.torso(&codes)
+            }
+            Err(e) => {
+                if let Some(n) = self.sweep_errors.hit(now) {
+                    tracing::warn!("{e}{}", repeats(n));
+                }
+                adc_timeout()
+            }
+        };
+        self.torso_tx.publish(torso, now)?;
+        if let Some(l) = self.lines {
+            let sw = self.acq.switches(&l, now);
+            self.switches_tx.publish_quiet(sw, now)?;
+        }
+        Ok(Cycle::Ran)
     }
-    tracing::info!("sensors stopped");
-    failure.map_or(Ok(()), |e| Err(e.into()))
+
+    fn state(&self) -> NodeState {
+        NodeState::running_if(!self.adc_silent)
+    }
+
+    /// The consumers see our samples go stale, which stops the device within 10 ms.
+    fn exit(&mut self, _: Option<&MeshError>) {
+        tracing::info!("sensors stopped");
+    }
 }
 
 /// Why the real board gave no sweep this cycle.
@@ -166,116 +187,144 @@ fn run_hardware(
 ) -> Result<(), Box<dyn std::error::Error>> {
     let s = &cfg.sensors;
     let timeout_us = (s.adc_timeout_ms * 1e3) as u32;
-    // None while the chips are down: no sweep waits out its timeout on a dead board.
-    let mut adc = Some(HardwareAdc::open(&s.adc, timeout_us)?);
-    if let Some(a) = &adc {
-        a.warnings().iter().for_each(|w| tracing::warn!("{w}"));
-        tracing::info!(
-            "sleep overshoot {} us (worst {} us): shorter waits spin on the clock",
-            a.granularity().typical_ns / 1000,
-            a.granularity().worst_ns / 1000
-        );
-    }
-    let mut lines = CdevLines::open(&s.gpio)?;
+    let adc = HardwareAdc::open(&s.adc, timeout_us)?;
+    adc.warnings().iter().for_each(|w| tracing::warn!("{w}"));
+    tracing::info!(
+        "sleep overshoot {} us (worst {} us): shorter waits spin on the clock",
+        adc.granularity().typical_ns / 1000,
+        adc.granularity().worst_ns / 1000
+    );
+    let lines = CdevLines::open(&s.gpio)?;
     let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SENSORS, instance, &cfg.mesh)?;
-    let mut torso_tx = mesh.sealed_publisher::<TorsoSample>(&key)?;
-    let mut switches_tx = mesh.sealed_publisher::<Switches>(&key)?;
+    let mut node = Board {
+        adc: Some(adc),
+        lines,
+        torso_tx: mesh.sealed_publisher::<TorsoSample>(&key)?,
+        switches_tx: mesh.sealed_publisher::<Switches>(&key)?,
+        acq: Acquisition::new(s.clone(), cfg.calibration.clone()),
+        cfg: s.clone(),
+        timeout_us,
+        tick: Tick::new(cfg.mesh.period_ns()),
+        failing_since: None,
+        sweep_errors: Throttle::new(ONCE_PER_S),
+        restart_errors: Throttle::new(ONCE_PER_S),
+        line_errors: Throttle::new(ONCE_PER_S),
+    };
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
-    let mut acq = Acquisition::new(s.clone(), cfg.calibration.clone());
-    let mut stats = LoopStats::default();
-    let mut tick = Tick::new(cfg.mesh.period_ns());
-    // Since when the chips fail (or were last restarted).
-    let mut failing_since: Option<u64> = None;
-    let (mut sweep_errors, mut restart_errors, mut line_errors) = (
-        Throttle::new(ONCE_PER_S),
-        Throttle::new(ONCE_PER_S),
-        Throttle::new(ONCE_PER_S),
-    );
-    let mut failure: Option<MeshError> = None;
     tracing::info!("sensors running (ADS1256 x{} over spidev)", s.adc.chips());
-    while mesh.running() {
-        tick.wait();
-        let now = now_ns();
-        let swept = match adc.as_mut() {
+    Ok(run_loop(&mut node, &mut heartbeat, &|| mesh.running())?)
+}
+
+/// The real board and lines.
+struct Board {
+    /// None while the chips are down: no sweep waits out its timeout on a dead board.
+    adc: Option<HardwareAdc>,
+    lines: CdevLines,
+    torso_tx: Pub<TorsoSample>,
+    switches_tx: Pub<Switches>,
+    acq: Acquisition,
+    cfg: SensorsConfig,
+    timeout_us: u32,
+    tick: Tick,
+    /// Since when the chips fail (or were last restarted).
+    failing_since: Option<u64>,
+    sweep_errors: Throttle,
+    restart_errors: Throttle,
+    line_errors: Throttle,
+}
+
+impl Board {
+    /// This cycle's torso sample: a sweep, or every channel invalid (and a restart of the
+    /// chips once a second while they fail).
+    fn torso(&mut self, now: u64) -> TorsoSample {
+        let swept = match self.adc.as_mut() {
             Some(a) => a.sweep().map_err(SweepFault::Failed),
             None => Err(SweepFault::NotStarted),
         };
-        let torso = match swept {
+        match swept {
             Ok(codes) => {
-                if failing_since.take().is_some() {
-                    let n = sweep_errors.clear();
-                    restart_errors.clear();
+                if self.failing_since.take().is_some() {
+                    let n = self.sweep_errors.clear();
+                    self.restart_errors.clear();
                     tracing::info!("ADC delivering again ({n} more failed sweeps unsaid)");
                 }
-                acq.torso(&codes)
+                self.acq.torso(&codes)
             }
             Err(e) => {
-                if let Some(n) = sweep_errors.hit(now) {
+                if let Some(n) = self.sweep_errors.hit(now) {
                     tracing::error!("{e}{}", repeats(n));
                 }
-                let since = *failing_since.get_or_insert(now);
+                let since = *self.failing_since.get_or_insert(now);
                 if now.saturating_sub(since) >= ONCE_PER_S {
                     // The old chips hold their GPIO lines: release them before asking again.
-                    adc = None;
-                    match HardwareAdc::open(&s.adc, timeout_us) {
-                        Ok(fresh) => adc = Some(fresh),
+                    self.adc = None;
+                    match HardwareAdc::open(&self.cfg.adc, self.timeout_us) {
+                        Ok(fresh) => self.adc = Some(fresh),
                         Err(e) => {
-                            if let Some(n) = restart_errors.hit(now) {
+                            if let Some(n) = self.restart_errors.hit(now) {
                                 tracing::warn!("ADC restart failed: {e}{}", repeats(n));
                             }
                         }
                     }
-                    failing_since = Some(now_ns());
+                    self.failing_since = Some(now_ns());
                 }
-                TorsoSample {
-                    adc_status: AdcStatus::Timeout as u8,
-                    ..TorsoSample::default()
-                }
+                adc_timeout()
             }
-        };
-        // A failed publish ends the loop, never the function from inside it: the exit below
-        // always runs (the DRDY report; then the chips and lines are let go of, and the
-        // consumers see our samples go stale, which stops the device within 10 ms).
-        if let Err(e) = torso_tx.publish(torso, now) {
-            failure = Some(e);
-            break;
         }
-        let l = match lines.levels() {
+    }
+}
+
+impl NodeLoop for Board {
+    type Error = MeshError;
+
+    fn wait(&mut self, _: &dyn Fn() -> bool) {
+        self.tick.wait();
+    }
+
+    fn cycle(&mut self, now: u64, stats: &mut LoopStats) -> Result<Cycle, MeshError> {
+        let torso = self.torso(now);
+        // A failed publish ends the loop: the exit always runs (the DRDY report; then the
+        // chips and lines are let go of, and the consumers see our samples go stale, which
+        // stops the device within 10 ms).
+        self.torso_tx.publish(torso, now)?;
+        let l = match self.lines.levels() {
             Ok(levels) => {
-                let n = line_errors.clear();
+                let n = self.line_errors.clear();
                 if n > 0 {
                     tracing::info!("switch lines readable again ({n} more failed reads unsaid)");
                 }
-                Lines::from_levels(levels, &s.gpio.active_low)
+                Lines::from_levels(levels, &self.cfg.gpio.active_low)
             }
             Err(e) => {
-                if let Some(n) = line_errors.hit(now) {
+                if let Some(n) = self.line_errors.hit(now) {
                     tracing::warn!("{e}: switches read as unsafe{}", repeats(n));
                 }
                 Lines::unsafe_state()
             }
         };
-        if let Err(e) = switches_tx.publish_quiet(acq.switches(&l, now), now) {
-            failure = Some(e);
-            break;
+        self.switches_tx
+            .publish_quiet(self.acq.switches(&l, now), now)?;
+        stats.deadline_misses = self.tick.misses();
+        Ok(Cycle::Ran)
+    }
+
+    fn state(&self) -> NodeState {
+        NodeState::running_if(self.failing_since.is_none())
+    }
+
+    fn exit(&mut self, _: Option<&MeshError>) {
+        if let Some(a) = &self.adc {
+            let e = a.edge_stats();
+            tracing::info!(
+                "DRDY: {} edges ({} stale), {} waits by level, edge to wake-up {} us (worst {} us)",
+                e.edges,
+                e.stale,
+                e.by_level,
+                e.last_latency_ns / 1000,
+                e.max_latency_ns / 1000
+            );
         }
-        stats.deadline_misses = tick.misses();
-        stats.cycle(now_ns().saturating_sub(now));
-        let healthy = failing_since.is_none();
-        heartbeat.maybe_send(now_ns(), NodeState::running_if(healthy), &mut stats);
+        tracing::info!("sensors stopped");
     }
-    if let Some(a) = &adc {
-        let e = a.edge_stats();
-        tracing::info!(
-            "DRDY: {} edges ({} stale), {} waits by level, edge to wake-up {} us (worst {} us)",
-            e.edges,
-            e.stale,
-            e.by_level,
-            e.last_latency_ns / 1000,
-            e.max_latency_ns / 1000
-        );
-    }
-    tracing::info!("sensors stopped");
-    failure.map_or(Ok(()), |e| Err(e.into()))
 }

@@ -19,6 +19,7 @@ pub mod freshness;
 pub mod instance;
 pub mod launch;
 pub mod mesh;
+pub mod node;
 pub mod notify;
 pub mod pace;
 pub mod realtime;
@@ -47,6 +48,7 @@ pub use mesh::{
     remove_instance_leftovers, restrict_instance_files, validate_instance, Mesh, MeshError, Pub,
     ServiceOwner, Sub, SLOTS_KEPT_FOR_CONTROL,
 };
+pub use node::{run_loop, Cycle, NodeLoop};
 pub use notify::ServiceManager;
 pub use pace::Pacer;
 pub use stats::{HeartbeatTx, LatencyHistogram, LoopStats};
