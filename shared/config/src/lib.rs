@@ -886,8 +886,22 @@ impl Config {
         errors
     }
 
-    /// The rules no single key's range can say.
+    /// The rules no single key's range can say, section by section; the order of the calls is
+    /// the order of the errors.
     fn rules(&self, c: &mut Check) {
+        self.mesh_rules(c);
+        self.sensors_rules(c);
+        self.intent_rules(c);
+        self.intent_within_supervisor(c);
+        self.safety_rules(c);
+        self.one_use_per_line(c);
+        self.motor_rules(c);
+        self.sim_rules(c);
+        self.logger_rules(c);
+    }
+
+    /// `[mesh]`: no heartbeat faster than the loop that sends it.
+    fn mesh_rules(&self, c: &mut Check) {
         let m = &self.mesh;
         c.at_most(
             "mesh.heartbeat_hz",
@@ -895,7 +909,11 @@ impl Config {
             "mesh.rate_hz",
             m.rate_hz,
         );
+    }
 
+    /// `[sensors]`: the ADC wiring the driver can open, and times and levels that agree.
+    fn sensors_rules(&self, c: &mut Check) {
+        let m = &self.mesh;
         let s = &self.sensors;
         let a = &s.adc;
         let chips = a.chips();
@@ -949,7 +967,11 @@ impl Config {
             "sensors.rail_above_mv",
             s.rail_above_mv,
         );
+    }
 
+    /// `[intent]`: a mapping that increases, with thresholds, bounds and speeds in order.
+    fn intent_rules(&self, c: &mut Check) {
+        let m = &self.mesh;
         let n = &self.intent;
         if n.positions
             .iter()
@@ -997,10 +1019,13 @@ impl Config {
                 format!("must be below half of mesh.rate_hz = {}", m.rate_hz),
             );
         }
+    }
 
+    /// The mapper asks for no more than the supervisor allows: a lean past the supervisor's
+    /// limit would only be clipped there, so the top of the mapping would be dead travel.
+    fn intent_within_supervisor(&self, c: &mut Check) {
+        let n = &self.intent;
         let f = &self.safety;
-        // The mapper asks for no more than the supervisor allows: a lean past the supervisor's
-        // limit would only be clipped there, so the top of the mapping would be dead travel.
         for (key, v, limit_key, limit) in [
             (
                 "intent.v_max_mps",
@@ -1031,6 +1056,12 @@ impl Config {
                 );
             }
         }
+    }
+
+    /// `[safety]`: stops and limits in order, and a brake line the loop can keep released.
+    fn safety_rules(&self, c: &mut Check) {
+        let m = &self.mesh;
+        let f = &self.safety;
         c.at_most(
             "safety.a_stop_mps2",
             f.a_stop_mps2,
@@ -1068,9 +1099,14 @@ impl Config {
                 "must name a GPIO character device".into(),
             );
         }
-        // Every line of a chip has one user: a line claimed twice stops the second process at
-        // start (EBUSY), and wired twice it would let one signal drive another (an ADC's
-        // data-ready pulses retriggering the brake timer, say).
+    }
+
+    /// Every line of a chip has one user: a line claimed twice stops the second process at
+    /// start (EBUSY), and wired twice it would let one signal drive another (an ADC's
+    /// data-ready pulses retriggering the brake timer, say).
+    fn one_use_per_line(&self, c: &mut Check) {
+        let a = &self.sensors.adc;
+        let b = &self.safety.brake_line;
         let g = &self.sensors.gpio;
         let mut lines: Vec<(&str, &str, u32)> = Vec::new();
         for l in &a.cs_lines {
@@ -1101,7 +1137,13 @@ impl Config {
                 break;
             }
         }
+    }
 
+    /// `[motor]`: a bus the drives can be named on, and a motor that neither clips what the
+    /// supervisor allows nor slows its stops.
+    fn motor_rules(&self, c: &mut Check) {
+        let m = &self.mesh;
+        let f = &self.safety;
         let o = &self.motor;
         if o.interface.is_empty() || o.interface.len() > 15 {
             c.fail(
@@ -1150,8 +1192,39 @@ impl Config {
             f.v_back_mps,
             "or the motor would clip a speed the supervisor allows",
         );
-        // A drive must hear at least two of our heartbeats within its consumer time, and we
-        // at least two of its own within ours: one lost frame is no stop.
+        self.motor_heartbeats(c);
+        c.at_least(
+            "motor.a_max_mps2",
+            o.a_max_mps2,
+            "safety.a_stop_mps2",
+            f.a_stop_mps2,
+            "or the motor would slow down a controlled stop",
+        );
+        c.at_least(
+            "motor.alpha_max_radps2",
+            o.alpha_max_radps2,
+            "safety.alpha_stop_radps2",
+            f.alpha_stop_radps2,
+            "or the motor would slow down a controlled stop's turn",
+        );
+        c.two_periods(
+            "motor.watchdog_ms",
+            o.watchdog_ms,
+            m,
+            "or every drive command is late",
+        );
+        c.two_periods(
+            "motor.feedback_stale_ms",
+            o.feedback_stale_ms,
+            m,
+            "or all wheel feedback is stale",
+        );
+    }
+
+    /// A drive must hear at least two of our heartbeats within its consumer time, and we
+    /// at least two of its own within ours: one lost frame is no stop.
+    fn motor_heartbeats(&self, c: &mut Check) {
+        let o = &self.motor;
         for (key, period, limit_key, limit) in [
             (
                 "motor.heartbeat_ms",
@@ -1183,33 +1256,11 @@ impl Config {
                 );
             }
         }
-        c.at_least(
-            "motor.a_max_mps2",
-            o.a_max_mps2,
-            "safety.a_stop_mps2",
-            f.a_stop_mps2,
-            "or the motor would slow down a controlled stop",
-        );
-        c.at_least(
-            "motor.alpha_max_radps2",
-            o.alpha_max_radps2,
-            "safety.alpha_stop_radps2",
-            f.alpha_stop_radps2,
-            "or the motor would slow down a controlled stop's turn",
-        );
-        c.two_periods(
-            "motor.watchdog_ms",
-            o.watchdog_ms,
-            m,
-            "or every drive command is late",
-        );
-        c.two_periods(
-            "motor.feedback_stale_ms",
-            o.feedback_stale_ms,
-            m,
-            "or all wheel feedback is stale",
-        );
+    }
 
+    /// `[sim]`: a simulated band within the rails, and brakes held between refreshes.
+    fn sim_rules(&self, c: &mut Check) {
+        let m = &self.mesh;
         let p = &self.sim;
         for (i, o) in p.band_offset_mv.iter().enumerate() {
             c.less(
@@ -1231,7 +1282,10 @@ impl Config {
             m,
             "or the brakes engage between two refreshes",
         );
+    }
 
+    /// `[logger]`: somewhere to write.
+    fn logger_rules(&self, c: &mut Check) {
         if self.logger.dir.is_empty() {
             c.fail("logger.dir", "must not be empty".into());
         }
