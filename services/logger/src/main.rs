@@ -10,7 +10,10 @@ use clap::Parser;
 use mcap::records::MessageHeader;
 use mcap::write::NoSeek;
 use mcap::{WriteOptions, Writer};
-use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, Sub, Tick};
+use qolo_mesh::{
+    load_or_exit, now_ns, run_loop, CommonArgs, Cycle, HeartbeatTx, LoopStats, Mesh, NodeLoop, Sub,
+    Tick,
+};
 use qolo_msg::json::{self, Recorded};
 use qolo_msg::*;
 use schemars::JsonSchema;
@@ -501,14 +504,11 @@ fn prune(base: &Path, keep_mb: u64, current: &Path) {
 fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
     let mesh = Mesh::join(node::LOGGER, &cli.common.instance, &cfg.mesh)?;
     let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
-    let mut stats = LoopStats::default();
-    let mut tick = Tick::new(20_000_000);
+    let tick = Tick::new(20_000_000);
     if !cfg.logger.enabled {
         tracing::info!("logger.enabled = false: not recording");
-        while mesh.running() {
-            tick.wait();
-            heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
-        }
+        let mut idle = NotRecording(tick);
+        let Ok(()) = run_loop(&mut idle, &mut heartbeat, &|| mesh.running());
         return Ok(());
     }
     let base = cli.out.clone().unwrap_or_else(|| {
@@ -518,93 +518,89 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
             std::process::id()
         ))
     });
-    let dir = dir_of(&base).to_path_buf();
-    let mut channels = channels(&mesh)?;
     // Message times are the senders' own stamps (CLOCK_MONOTONIC), put on the wall clock by
     // one offset taken now and kept in every segment: a viewer dates the run right, and a
     // later step of the wall clock bends nothing.
     let offset_ns = wall_offset_ns();
-    let metadata = run_metadata(cfg, cli, offset_ns);
-    let (rotate_bytes, rotate_ns) = (
-        cfg.logger.rotate_mb.saturating_mul(1_000_000),
-        (cfg.logger.rotate_s * 1e9) as u64,
-    );
-    // Recording never stops the logger: without a file (no directory, a full disk, a write
-    // error) it keeps draining its subscriptions, counts what it could not record, says so
-    // once, and tries again every second. The control path never waits for any of it.
-    let mut seg: Option<Segment> = None;
-    let mut next_index = first_free_index(&base);
-    let mut paused: Option<(u64, String)> = None;
-    let mut next_try = 0;
-    let mut next_disk_check = 0;
-    let mut buf = Vec::with_capacity(4096);
-    let mut recorded: u64 = 0;
-    while mesh.running() {
-        tick.wait();
-        let now = now_ns();
-        if now >= next_disk_check {
-            next_disk_check = now + 1_000_000_000;
-            if let Some(why) = seg.as_ref().and_then(|s| segment_lost(s, &dir)) {
-                pause(&mut seg, &mut paused, why);
-            }
-            if let Some(mb) = qolo_mesh::free_mb(&dir).filter(|mb| *mb < cfg.logger.min_free_mb) {
-                if seg.is_some() {
-                    pause(
-                        &mut seg,
-                        &mut paused,
-                        format!(
-                            "{mb} MB free in {}, under logger.min_free_mb = {}",
-                            dir.display(),
-                            cfg.logger.min_free_mb
-                        ),
-                    );
-                }
-            }
+    let mut node = Logger {
+        tick,
+        channels: channels(&mesh)?,
+        dir: dir_of(&base).to_path_buf(),
+        next_index: first_free_index(&base),
+        base,
+        metadata: run_metadata(cfg, cli, offset_ns),
+        offset_ns,
+        cfg: cfg.logger.clone(),
+        seg: None,
+        paused: None,
+        next_try: 0,
+        next_disk_check: 0,
+        buf: Vec::with_capacity(4096),
+        recorded: 0,
+        close_error: None,
+    };
+    let Ok(()) = run_loop(&mut node, &mut heartbeat, &|| mesh.running());
+    node.close_error.map_or(Ok(()), |e| Err(e.into()))
+}
+
+/// `logger.enabled = false`: a heartbeat and nothing else.
+struct NotRecording(Tick);
+
+impl NodeLoop for NotRecording {
+    type Error = std::convert::Infallible;
+    fn wait(&mut self, _: &dyn Fn() -> bool) {
+        self.0.wait();
+    }
+    fn cycle(&mut self, _: u64, _: &mut LoopStats) -> Result<Cycle, Self::Error> {
+        Ok(Cycle::Ran)
+    }
+    fn exit(&mut self, _: Option<&Self::Error>) {}
+}
+
+/// The recorder. Recording never stops it: without a file (no directory, a full disk, a
+/// write error) it keeps draining its subscriptions, counts what it could not record, says so
+/// once, and tries again every second. The control path never waits for any of it.
+struct Logger {
+    tick: Tick,
+    channels: Vec<Box<dyn Record>>,
+    base: PathBuf,
+    dir: PathBuf,
+    next_index: u32,
+    metadata: BTreeMap<String, String>,
+    /// Wall clock minus CLOCK_MONOTONIC at start [ns].
+    offset_ns: i64,
+    cfg: qolo_config::LoggerConfig,
+    seg: Option<Segment>,
+    /// Since when, and why, nothing is recorded.
+    paused: Option<(u64, String)>,
+    next_try: u64,
+    next_disk_check: u64,
+    buf: Vec<u8>,
+    recorded: u64,
+    /// The last segment could not be closed at the exit.
+    close_error: Option<String>,
+}
+
+impl NodeLoop for Logger {
+    type Error = std::convert::Infallible;
+
+    fn wait(&mut self, _: &dyn Fn() -> bool) {
+        self.tick.wait();
+    }
+
+    fn cycle(&mut self, now: u64, stats: &mut LoopStats) -> Result<Cycle, Self::Error> {
+        if now >= self.next_disk_check {
+            self.next_disk_check = now + 1_000_000_000;
+            self.check_disk();
         }
-        // open (or reopen) a segment
-        if seg.is_none() && now >= next_try {
-            next_try = now + 1_000_000_000;
-            // resume with some room above the limit, not to pause again a second later
-            let resume_mb = cfg.logger.min_free_mb + (cfg.logger.min_free_mb / 10).max(50);
-            let room = qolo_mesh::free_mb(&dir).is_none_or(|mb| mb >= resume_mb);
-            let opened = std::fs::create_dir_all(&dir)
-                .map_err(|e| format!("log dir {}: {e}", dir.display()))
-                .and_then(|()| {
-                    if room {
-                        open_segment(&base, &mut next_index, &metadata, &mut channels)
-                    } else {
-                        Err(format!(
-                            "under {resume_mb} MB free (logger.min_free_mb = {} and a margin)",
-                            cfg.logger.min_free_mb
-                        ))
-                    }
-                });
-            let opened = opened.and_then(|mut s| {
-                let stamp = now_ns().saturating_add_signed(offset_ns);
-                for c in channels.iter_mut() {
-                    c.write_unrecorded(&mut s, &mut buf, stamp)?;
-                }
-                Ok(s)
-            });
-            match opened {
-                Ok(s) => {
-                    match paused.take() {
-                        Some((since, _)) => tracing::warn!(
-                            "recording resumed in {} after {:.1} s; what was not recorded meanwhile is in the file on /qolo/logger/loss",
-                            s.path.display(),
-                            now.saturating_sub(since) as f64 / 1e9
-                        ),
-                        None => tracing::info!("recording to {}", s.path.display()),
-                    }
-                    seg = Some(s);
-                }
-                Err(e) => pause(&mut seg, &mut paused, e),
-            }
+        if self.seg.is_none() && now >= self.next_try {
+            self.next_try = now + 1_000_000_000;
+            self.open(now);
         }
-        for c in channels.iter_mut() {
-            match c.record(seg.as_mut(), &mut buf, offset_ns) {
+        for c in self.channels.iter_mut() {
+            match c.record(self.seg.as_mut(), &mut self.buf, self.offset_ns) {
                 Ok(d) => {
-                    recorded += d.samples as u64;
+                    self.recorded += d.samples as u64;
                     if d.lost > 0 {
                         if stats.lost_samples == 0 {
                             tracing::warn!(
@@ -615,37 +611,114 @@ fn run(cfg: &qolo_config::Config, cli: &Cli) -> Result<(), Box<dyn std::error::E
                         stats.lost_samples += d.lost;
                     }
                 }
-                Err(e) => pause(&mut seg, &mut paused, e),
+                Err(e) => pause(&mut self.seg, &mut self.paused, e),
             }
         }
-        // rotation by size and age, then retention
-        if let Some(s) = seg.as_ref() {
-            let now = now_ns();
-            if s.bytes >= rotate_bytes || now.saturating_sub(s.opened_ns) >= rotate_ns {
-                if let Some(s) = seg.take() {
-                    match close_segment(s) {
-                        Ok(done) => {
-                            tracing::info!(
-                                "closed {} (logger.rotate_mb / rotate_s)",
-                                done.display()
-                            );
-                            prune(&base, cfg.logger.keep_mb, &done);
-                        }
-                        Err(e) => pause(&mut seg, &mut paused, e),
-                    }
+        self.rotate();
+        stats.deadline_misses = self.tick.misses();
+        Ok(Cycle::Ran)
+    }
+
+    fn state(&self) -> NodeState {
+        NodeState::running_if(self.seg.is_some())
+    }
+
+    fn exit(&mut self, _: Option<&Self::Error>) {
+        if let Some(s) = self.seg.take() {
+            match close_segment(s) {
+                Ok(done) => {
+                    tracing::info!(recorded = self.recorded, file = %done.display(), "logger stopped")
                 }
-                next_try = 0; // the next segment at once
+                Err(e) => self.close_error = Some(e),
             }
         }
-        stats.deadline_misses = tick.misses();
-        stats.cycle(now_ns().saturating_sub(now));
-        heartbeat.maybe_send(now_ns(), NodeState::running_if(seg.is_some()), &mut stats);
     }
-    if let Some(s) = seg {
-        let done = close_segment(s)?;
-        tracing::info!(recorded, file = %done.display(), "logger stopped");
+}
+
+impl Logger {
+    /// Pauses when the segment's file is gone or the disk is short of room.
+    fn check_disk(&mut self) {
+        if let Some(why) = self.seg.as_ref().and_then(|s| segment_lost(s, &self.dir)) {
+            pause(&mut self.seg, &mut self.paused, why);
+        }
+        let min_free_mb = self.cfg.min_free_mb;
+        if let Some(mb) = qolo_mesh::free_mb(&self.dir).filter(|mb| *mb < min_free_mb) {
+            if self.seg.is_some() {
+                let why = format!(
+                    "{mb} MB free in {}, under logger.min_free_mb = {min_free_mb}",
+                    self.dir.display(),
+                );
+                pause(&mut self.seg, &mut self.paused, why);
+            }
+        }
     }
-    Ok(())
+
+    /// Opens (or reopens) a segment, starting with what was not recorded meanwhile.
+    fn open(&mut self, now: u64) {
+        // resume with some room above the limit, not to pause again a second later
+        let min_free_mb = self.cfg.min_free_mb;
+        let resume_mb = min_free_mb + (min_free_mb / 10).max(50);
+        let room = qolo_mesh::free_mb(&self.dir).is_none_or(|mb| mb >= resume_mb);
+        let opened = std::fs::create_dir_all(&self.dir)
+            .map_err(|e| format!("log dir {}: {e}", self.dir.display()))
+            .and_then(|()| {
+                if room {
+                    open_segment(
+                        &self.base,
+                        &mut self.next_index,
+                        &self.metadata,
+                        &mut self.channels,
+                    )
+                } else {
+                    Err(format!(
+                        "under {resume_mb} MB free (logger.min_free_mb = {min_free_mb} and a margin)",
+                    ))
+                }
+            });
+        let opened = opened.and_then(|mut s| {
+            let stamp = now_ns().saturating_add_signed(self.offset_ns);
+            for c in self.channels.iter_mut() {
+                c.write_unrecorded(&mut s, &mut self.buf, stamp)?;
+            }
+            Ok(s)
+        });
+        match opened {
+            Ok(s) => {
+                match self.paused.take() {
+                    Some((since, _)) => tracing::warn!(
+                        "recording resumed in {} after {:.1} s; what was not recorded meanwhile is in the file on /qolo/logger/loss",
+                        s.path.display(),
+                        now.saturating_sub(since) as f64 / 1e9
+                    ),
+                    None => tracing::info!("recording to {}", s.path.display()),
+                }
+                self.seg = Some(s);
+            }
+            Err(e) => pause(&mut self.seg, &mut self.paused, e),
+        }
+    }
+
+    /// Rotation by size and age, then retention.
+    fn rotate(&mut self) {
+        let Some(s) = self.seg.as_ref() else {
+            return;
+        };
+        let rotate_bytes = self.cfg.rotate_mb.saturating_mul(1_000_000);
+        let rotate_ns = (self.cfg.rotate_s * 1e9) as u64;
+        if s.bytes < rotate_bytes && now_ns().saturating_sub(s.opened_ns) < rotate_ns {
+            return;
+        }
+        if let Some(s) = self.seg.take() {
+            match close_segment(s) {
+                Ok(done) => {
+                    tracing::info!("closed {} (logger.rotate_mb / rotate_s)", done.display());
+                    prune(&self.base, self.cfg.keep_mb, &done);
+                }
+                Err(e) => pause(&mut self.seg, &mut self.paused, e),
+            }
+        }
+        self.next_try = 0; // the next segment at once
+    }
 }
 
 /// Wall clock minus CLOCK_MONOTONIC now [ns].
