@@ -4,10 +4,13 @@
 //! is running (the motor: its drives configured and answering).
 
 use clap::Parser;
-use qolo_mesh::{load_or_exit, now_ns, CommonArgs, HeartbeatTx, LoopStats, Mesh, MeshError, Tick};
+use qolo_mesh::{
+    load_or_exit, now_ns, run_loop, CommonArgs, Cycle, HeartbeatTx, LoopStats, Mesh, MeshError,
+    NodeLoop, Pub, Sub, Tick,
+};
 use qolo_msg::{
-    node, CanToDrives, CanToMaster, Header, Heartbeat, NodeState, Posture, SimAdc, SimBrake,
-    SimCanFrame, SimGpio, SimTruth,
+    node, CalibrationPrompt, CanToDrives, CanToMaster, Header, Heartbeat, NodeState, Posture,
+    SimAdc, SimBrake, SimCanFrame, SimGpio, SimTruth,
 };
 use qolo_sim::inject::Injector;
 use qolo_sim::plant::Plant;
@@ -89,20 +92,10 @@ fn run(
     cli: &Cli,
     scenario: Option<Scenario>,
 ) -> Result<(), Box<dyn std::error::Error>> {
-    let mut truth_csv = cli.truth.as_ref().map(open_truth).transpose()?;
+    let truth_csv = cli.truth.as_ref().map(open_truth).transpose()?;
     // The brake line releases only for the supervisor's sealed samples.
     let key = qolo_mesh::load_command_key()?;
     let mesh = Mesh::join(node::SIM, &cli.common.instance, &cfg.mesh)?;
-    let mut adc_tx = mesh.publisher::<SimAdc>()?;
-    let mut gpio_tx = mesh.publisher::<SimGpio>()?;
-    let mut truth_tx = mesh.publisher::<SimTruth>()?;
-    let mut can_tx = mesh.publisher::<CanToMaster>()?;
-    let mut can_rx = mesh.subscriber::<CanToDrives>(256, false)?;
-    let mut brake_rx = mesh.sealed_subscriber::<SimBrake>(4, false, &key)?;
-    let mut heartbeats = mesh.subscriber::<Heartbeat>(64, false)?;
-    let mut prompt_rx = mesh.subscriber::<qolo_msg::CalibrationPrompt>(4, false)?;
-    let mut prompt: Option<qolo_msg::CalibrationPrompt> = None;
-    let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     let steps = scenario
         .as_ref()
         .map(|s| s.steps.clone())
@@ -111,50 +104,88 @@ fn run(
     if scenario.as_ref().is_some_and(|s| s.start_standing) {
         plant.start_standing();
     }
-    let mut injector = Injector::new(
-        scenario
-            .as_ref()
-            .map(|s| s.faults.as_slice())
-            .unwrap_or(&[]),
-    );
-    let mut stats = LoopStats::default();
-    let mut tick = Tick::new(cfg.mesh.period_ns());
-    let dt_s = cfg.mesh.period_ns() as f64 * 1e-9;
-    let brake_hold_ns = (cfg.sim.brake_hold_ms * 1e6) as u64;
-    let mut brake_line: Option<SimBrake> = None;
-    let mut brake_refused_logged = (0u32, 0u32);
-    let mut brake_refused_at = 0u64;
-    let mut seen: BTreeSet<String> = BTreeSet::new();
-    let mut start_ns: Option<u64> = if cli.no_wait { Some(now_ns()) } else { None };
-    let mut frames_in: Vec<CanFrame> = Vec::with_capacity(64);
-    let mut frames_out: Vec<CanFrame> = Vec::with_capacity(64);
-    let mut next_flush = 0u64;
+    let faults = scenario.as_ref().map(|s| s.faults.as_slice());
+    let mut node = SimNode {
+        adc_tx: mesh.publisher::<SimAdc>()?,
+        gpio_tx: mesh.publisher::<SimGpio>()?,
+        truth_tx: mesh.publisher::<SimTruth>()?,
+        can_tx: mesh.publisher::<CanToMaster>()?,
+        can_rx: mesh.subscriber::<CanToDrives>(256, false)?,
+        brake_rx: mesh.sealed_subscriber::<SimBrake>(4, false, &key)?,
+        heartbeats: mesh.subscriber::<Heartbeat>(64, false)?,
+        prompt_rx: mesh.subscriber::<CalibrationPrompt>(4, false)?,
+        prompt: None,
+        plant,
+        injector: Injector::new(faults.unwrap_or(&[])),
+        tick: Tick::new(cfg.mesh.period_ns()),
+        deadline_ns: 0,
+        dt_s: cfg.mesh.period_ns() as f64 * 1e-9,
+        brake_hold_ns: (cfg.sim.brake_hold_ms * 1e6) as u64,
+        brake_line: None,
+        brake_refused_logged: (0, 0),
+        brake_refused_at: 0,
+        seen: BTreeSet::new(),
+        start_ns: cli.no_wait.then(now_ns),
+        frames_in: Vec::with_capacity(64),
+        frames_out: Vec::with_capacity(64),
+        truth_csv,
+        next_flush: 0,
+    };
+    let mut heartbeat = HeartbeatTx::new(&mesh, cfg.mesh.heartbeat_hz)?;
     tracing::info!(
         scenario = scenario.as_ref().map(|s| s.name.as_str()).unwrap_or("none"),
         "sim running"
     );
-    // A failed publish ends the loop through the exit below (the truth trace flushed), never
-    // past it.
-    let mut failure: Option<MeshError> = None;
-    'cycle: while mesh.running() {
-        let deadline = tick.wait();
-        let now = now_ns();
-        if start_ns.is_none() {
-            // a process still starting (the motor configuring its drives) is not up yet
-            heartbeats.drain(|hb| {
-                if hb.node_state() != Some(NodeState::Starting) {
-                    seen.insert(hb.node_name().to_string());
-                }
-            });
-            if node::CONTROL.iter().all(|n| seen.contains(*n)) {
-                tracing::info!("control processes up: scenario clock starts");
-                start_ns = Some(deadline);
-            }
-        } else {
-            heartbeats.drain(|_| {});
-        }
-        frames_in.clear();
-        can_rx.drain(|m| {
+    Ok(run_loop(&mut node, &mut heartbeat, &|| mesh.running())?)
+}
+
+/// `qolo calibrate`'s prompt that stopped arriving this long ago (the command died) counts as
+/// none [ns].
+const PROMPT_STALE_NS: u64 = 1_000_000_000;
+
+/// The plant on the mesh: the hardware's side of every boundary, at the control rate.
+struct SimNode {
+    adc_tx: Pub<SimAdc>,
+    gpio_tx: Pub<SimGpio>,
+    truth_tx: Pub<SimTruth>,
+    can_tx: Pub<CanToMaster>,
+    can_rx: Sub<CanToDrives>,
+    brake_rx: Sub<SimBrake>,
+    heartbeats: Sub<Heartbeat>,
+    prompt_rx: Sub<CalibrationPrompt>,
+    prompt: Option<CalibrationPrompt>,
+    plant: Plant,
+    injector: Injector,
+    tick: Tick,
+    /// The tick's deadline this cycle woke for [ns].
+    deadline_ns: u64,
+    dt_s: f64,
+    brake_hold_ns: u64,
+    brake_line: Option<SimBrake>,
+    brake_refused_logged: (u32, u32),
+    brake_refused_at: u64,
+    /// Control processes heard up (not starting).
+    seen: BTreeSet<String>,
+    /// The scenario clock's zero: once every control process is up.
+    start_ns: Option<u64>,
+    frames_in: Vec<CanFrame>,
+    frames_out: Vec<CanFrame>,
+    truth_csv: Option<BufWriter<File>>,
+    next_flush: u64,
+}
+
+impl NodeLoop for SimNode {
+    type Error = MeshError;
+
+    fn wait(&mut self, _: &dyn Fn() -> bool) {
+        self.deadline_ns = self.tick.wait();
+    }
+
+    fn cycle(&mut self, now: u64, stats: &mut LoopStats) -> Result<Cycle, MeshError> {
+        self.scenario_clock();
+        self.frames_in.clear();
+        let frames_in = &mut self.frames_in;
+        self.can_rx.drain(|m| {
             frames_in.push(CanFrame {
                 id: m.0.id,
                 extended: m.0.extended,
@@ -162,47 +193,36 @@ fn run(
                 data: m.0.data,
             })
         });
-        frames_out.clear();
-        for f in &frames_in {
-            plant.can_in(f, now, &mut frames_out);
+        self.frames_out.clear();
+        for f in &self.frames_in {
+            self.plant.can_in(f, now, &mut self.frames_out);
         }
-        if let Some(b) = brake_rx.latest() {
-            brake_line = Some(b.msg);
-        }
-        let refused = brake_rx.refused();
-        if refused != brake_refused_logged && now.saturating_sub(brake_refused_at) >= 1_000_000_000
-        {
-            tracing::warn!(
-                forged = refused.0,
-                replayed = refused.1,
-                "brake line: refused releases not sealed by the supervisor; the brakes stay engaged"
-            );
-            brake_refused_logged = refused;
-            brake_refused_at = now;
-        }
-        // The brake is released only while the line was set within the hold time.
-        let release = brake_line
-            .is_some_and(|b| b.release && now.saturating_sub(b.header.stamp_ns) <= brake_hold_ns);
-        let t_s = start_ns.map(|s| deadline.saturating_sub(s) as f64 * 1e-9);
+        let release = self.brake_released(now);
+        let t_s = self
+            .start_ns
+            .map(|s| self.deadline_ns.saturating_sub(s) as f64 * 1e-9);
         if let Some(t) = t_s {
-            let w = plant.truth().wheel_mps;
-            for line in injector.tick(t, ((w[0] + w[1]) / 2.0).abs(), &mut plant) {
+            let w = self.plant.truth().wheel_mps;
+            for line in self
+                .injector
+                .tick(t, ((w[0] + w[1]) / 2.0).abs(), &mut self.plant)
+            {
                 tracing::warn!("{line}");
             }
         }
-        // `qolo calibrate`'s prompt: the user takes the posture it asks for. One that stopped
-        // arriving (the command died) counts as none.
-        const PROMPT_STALE_NS: u64 = 1_000_000_000;
-        if let Some(p) = prompt_rx.latest() {
-            prompt = Some(p.msg);
+        // `qolo calibrate`'s prompt: the user takes the posture it asks for.
+        if let Some(p) = self.prompt_rx.latest() {
+            self.prompt = Some(p.msg);
         }
-        plant.set_prompt(
-            prompt
+        self.plant.set_prompt(
+            self.prompt
                 .filter(|p| now.saturating_sub(p.header.stamp_ns) <= PROMPT_STALE_NS)
                 .map(|p| qolo_msg::CalibrationPosture::from_u8(p.posture)),
         );
-        let io = plant.step(dt_s, now, t_s, release, &mut frames_out);
-        for f in &frames_out {
+        let io = self
+            .plant
+            .step(self.dt_s, now, t_s, release, &mut self.frames_out);
+        for f in &self.frames_out {
             let msg = CanToMaster(SimCanFrame {
                 header: Header::default(),
                 id: f.id,
@@ -210,41 +230,88 @@ fn run(
                 len: f.len,
                 data: f.data,
             });
-            if let Err(e) = can_tx.publish_quiet(msg, now) {
-                failure = Some(e);
-                break 'cycle;
-            }
+            self.can_tx.publish_quiet(msg, now)?;
         }
         let stamp = now_ns();
-        if let Err(e) = gpio_tx.publish_quiet(
-            SimGpio {
-                header: Header::default(),
-                lever_locked: io.lever_locked,
-                standing: io.standing,
-                sitting: io.sitting,
-                reset: io.reset,
-                emergency: io.emergency,
-                brake_engaged: io.brake_engaged,
-            },
-            stamp,
-        ) {
-            failure = Some(e);
-            break;
-        }
+        let gpio = SimGpio {
+            header: Header::default(),
+            lever_locked: io.lever_locked,
+            standing: io.standing,
+            sitting: io.sitting,
+            reset: io.reset,
+            emergency: io.emergency,
+            brake_engaged: io.brake_engaged,
+        };
+        self.gpio_tx.publish_quiet(gpio, stamp)?;
         // Published last: this is the ADC's data-ready that wakes the sensors.
-        if let Err(e) = adc_tx.publish(
-            SimAdc {
-                header: Header::default(),
-                channel_mv: io.channel_mv,
-            },
-            stamp,
-        ) {
-            failure = Some(e);
-            break;
+        let adc = SimAdc {
+            header: Header::default(),
+            channel_mv: io.channel_mv,
+        };
+        self.adc_tx.publish(adc, stamp)?;
+        let truth = self.truth(t_s);
+        self.truth_tx.publish_quiet(truth, stamp)?;
+        self.trace(&truth, now);
+        stats.deadline_misses = self.tick.misses();
+        Ok(Cycle::Ran)
+    }
+
+    /// The truth trace flushed: whatever the plant did is on disk.
+    fn exit(&mut self, _: Option<&MeshError>) {
+        if let Some(mut w) = self.truth_csv.take() {
+            let _ = w.flush();
         }
-        let tr = plant.truth();
-        let posture = tr.posture.unwrap_or(Posture::Unknown);
-        let msg = SimTruth {
+        tracing::info!("sim stopped");
+    }
+}
+
+impl SimNode {
+    /// Starts the scenario clock once every control process is up (a process still starting,
+    /// the motor configuring its drives, is not up yet).
+    fn scenario_clock(&mut self) {
+        if self.start_ns.is_some() {
+            self.heartbeats.drain(|_| {});
+            return;
+        }
+        let seen = &mut self.seen;
+        self.heartbeats.drain(|hb| {
+            if hb.node_state() != Some(NodeState::Starting) {
+                seen.insert(hb.node_name().to_string());
+            }
+        });
+        if node::CONTROL.iter().all(|n| self.seen.contains(*n)) {
+            tracing::info!("control processes up: scenario clock starts");
+            self.start_ns = Some(self.deadline_ns);
+        }
+    }
+
+    /// The brake is released only while the supervisor's sealed line was set within the hold
+    /// time; a refused release is said once a second.
+    fn brake_released(&mut self, now: u64) -> bool {
+        if let Some(b) = self.brake_rx.latest() {
+            self.brake_line = Some(b.msg);
+        }
+        let refused = self.brake_rx.refused();
+        if refused != self.brake_refused_logged
+            && now.saturating_sub(self.brake_refused_at) >= 1_000_000_000
+        {
+            tracing::warn!(
+                forged = refused.0,
+                replayed = refused.1,
+                "brake line: refused releases not sealed by the supervisor; the brakes stay engaged"
+            );
+            self.brake_refused_logged = refused;
+            self.brake_refused_at = now;
+        }
+        let hold = self.brake_hold_ns;
+        self.brake_line
+            .is_some_and(|b| b.release && now.saturating_sub(b.header.stamp_ns) <= hold)
+    }
+
+    /// What the plant really did this cycle.
+    fn truth(&self, t_s: Option<f64>) -> SimTruth {
+        let tr = self.plant.truth();
+        SimTruth {
             header: Header::default(),
             t_s: t_s.unwrap_or(0.0),
             v_left_mps: tr.wheel_mps[0],
@@ -253,61 +320,54 @@ fn run(
             y_m: tr.y_m,
             theta_rad: tr.theta_rad,
             odometer_m: tr.odometer_m,
-            posture: posture as u8,
+            posture: tr.posture.unwrap_or(Posture::Unknown) as u8,
             lever_locked: tr.lever_locked,
             brake_engaged: tr.brake_engaged,
             user_present: tr.user_present,
-            script_done: t_s.is_some() && plant.script().done(),
-            injected: injector.injected(),
+            script_done: t_s.is_some() && self.plant.script().done(),
+            injected: self.injector.injected(),
             knee_rad: tr.knee_rad,
             hip_rad: tr.hip_rad,
             trunk_pitch_rad: tr.trunk_pitch_rad,
             band_force_n: tr.band_force_n,
             accel_mps2: tr.accel_mps2,
+        }
+    }
+
+    /// A row of the `--truth` trace; a trace that cannot be written is said once and dropped.
+    fn trace(&mut self, msg: &SimTruth, now: u64) {
+        let Some(w) = self.truth_csv.as_mut() else {
+            return;
         };
-        if let Err(e) = truth_tx.publish_quiet(msg, stamp) {
-            failure = Some(e);
-            break;
+        let row = writeln!(
+            w,
+            "{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5},{},{:.2},{:.2},{:.2},{:.3},{:.3}",
+            msg.t_s,
+            msg.v_left_mps,
+            msg.v_right_mps,
+            msg.x_m,
+            msg.y_m,
+            msg.theta_rad,
+            Posture::from_u8(msg.posture).name(),
+            u8::from(msg.lever_locked),
+            u8::from(msg.brake_engaged),
+            msg.odometer_m,
+            self.plant.script().index(),
+            msg.knee_rad.to_degrees(),
+            msg.hip_rad.to_degrees(),
+            msg.trunk_pitch_rad.to_degrees(),
+            msg.band_force_n,
+            msg.accel_mps2,
+        );
+        let flushed = if now >= self.next_flush {
+            self.next_flush = now + 100_000_000;
+            w.flush()
+        } else {
+            Ok(())
+        };
+        if let Err(e) = row.and(flushed) {
+            tracing::error!("truth trace: {e}; no longer written");
+            self.truth_csv = None;
         }
-        if let Some(w) = truth_csv.as_mut() {
-            let row = writeln!(
-                w,
-                "{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{},{:.5},{},{:.2},{:.2},{:.2},{:.3},{:.3}",
-                msg.t_s,
-                msg.v_left_mps,
-                msg.v_right_mps,
-                msg.x_m,
-                msg.y_m,
-                msg.theta_rad,
-                posture.name(),
-                u8::from(msg.lever_locked),
-                u8::from(msg.brake_engaged),
-                msg.odometer_m,
-                plant.script().index(),
-                msg.knee_rad.to_degrees(),
-                msg.hip_rad.to_degrees(),
-                msg.trunk_pitch_rad.to_degrees(),
-                msg.band_force_n,
-                msg.accel_mps2,
-            );
-            let flushed = if now >= next_flush {
-                next_flush = now + 100_000_000;
-                w.flush()
-            } else {
-                Ok(())
-            };
-            if let Err(e) = row.and(flushed) {
-                tracing::error!("truth trace: {e}; no longer written");
-                truth_csv = None;
-            }
-        }
-        stats.deadline_misses = tick.misses();
-        stats.cycle(now_ns().saturating_sub(now));
-        heartbeat.maybe_send(now_ns(), NodeState::Running, &mut stats);
     }
-    if let Some(mut w) = truth_csv {
-        let _ = w.flush();
-    }
-    tracing::info!("sim stopped");
-    failure.map_or(Ok(()), |e| Err(e.into()))
 }
