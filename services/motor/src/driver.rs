@@ -2,10 +2,10 @@
 //! Frames received and `now` in, frames to send and wheel state out.
 
 use crate::gate::{Gate, Heard, Refused};
-use crate::master::cia402::{Cia402Master, AT_REST_MPS};
-use crate::master::{yamaha_jw::JwMaster, Master};
+use crate::master::cia402::AT_REST_MPS;
+use crate::master::{self, Master};
 use crate::motion::{self, Motion, Setpoint};
-use qolo_config::{CanProfile, MotorConfig};
+use qolo_config::MotorConfig;
 use qolo_msg::{BusState, DriveCommand, WheelState};
 use qolo_wheelbus::errframe::{self, BusLevel};
 use qolo_wheelbus::{BusError, CanFrame, FrameBuf, Received};
@@ -56,15 +56,12 @@ pub struct Driver {
 impl Driver {
     /// A driver with both drives unknown and the wheels commanded at zero.
     pub fn new(cfg: MotorConfig) -> Driver {
-        let master: Box<dyn Master> = match cfg.profile {
-            CanProfile::Cia402 => Box::new(Cia402Master::new(&cfg)),
-            CanProfile::YamahaJw => Box::new(JwMaster::new(&cfg)),
-        };
+        let profile = master::profile(cfg.profile);
         Driver {
-            gate: Gate::new(&cfg),
+            gate: profile.gate(&cfg),
+            master: profile.master(&cfg),
             cfg,
             motion: Motion::default(),
-            master,
             rx_rejected: 0,
             tx_errors: 0,
             tx_refused: 0,
@@ -245,6 +242,7 @@ mod tests {
     //! and the JW profile (whose drives only echo). Against a simulated CiA 402 drive:
     //! `tests/with_sim_drive.rs`.
     use super::*;
+    use qolo_config::CanProfile;
     use qolo_msg::{DriveMode, DriveState, Header};
     use qolo_wheelbus::cia402::{self, cw, Message};
     use qolo_wheelbus::yamaha_jw::{self, Side};

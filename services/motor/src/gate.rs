@@ -1,14 +1,14 @@
-//! The gate between the driver and the bus, in the style of opendbc's safety model: per
-//! profile, a table of the frames the master may receive and send. A received frame is heard
-//! only if the table names it as a drive's; a frame carrying one of our own ids is somebody
-//! speaking as us. A frame to send leaves only if the table names it, with its values clamped
-//! (target speed within `motor.v_max_mps`, controlword among the commands we use), whatever
-//! the master above it computed.
+//! The gate between the driver and the bus, in the style of opendbc's safety model: a table
+//! of the frames the master may receive and one of those it may send, and a clamp of the values
+//! a frame to send carries. A received frame is heard only if the table names it as a drive's;
+//! a frame carrying one of our own ids is somebody speaking as us. A frame to send leaves only
+//! if the table names it, with its values clamped by the profile's clamp (target speed within
+//! `motor.v_max_mps`, controlword among the commands we use), whatever the master above it
+//! computed. The gate knows no profile: each profile's tables and clamp are in its module under
+//! [`crate::master`], beside its master.
 
-use crate::kinematics::to_drive_units;
-use qolo_config::{CanProfile, MotorConfig};
-use qolo_wheelbus::cia402::{self, cw};
-use qolo_wheelbus::{yamaha_jw, CanFrame};
+use qolo_config::MotorConfig;
+use qolo_wheelbus::CanFrame;
 
 /// What a received frame is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,17 +32,27 @@ pub enum Refused {
 
 /// One row of a table: an id, standard or extended, and the length it must have (`None`: any).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Row {
+pub struct Row {
     id: u32,
     extended: bool,
     len: Option<u8>,
 }
 
 impl Row {
-    fn std(id: u32, len: Option<u8>) -> Row {
+    /// A standard (11-bit) id.
+    pub fn std(id: u32, len: Option<u8>) -> Row {
         Row {
             id,
             extended: false,
+            len,
+        }
+    }
+
+    /// An extended (29-bit) id.
+    pub fn ext(id: u32, len: Option<u8>) -> Row {
+        Row {
+            id,
+            extended: true,
             len,
         }
     }
@@ -56,107 +66,51 @@ impl Row {
     }
 }
 
-/// The tables of one profile.
-#[derive(Debug, Clone)]
-pub struct Gate {
-    profile: CanProfile,
-    /// Frames the drives send us.
-    rx: [Option<Row>; 8],
-    /// Frames we send.
-    tx: [Option<Row>; 8],
-    nodes: [u8; 2],
+/// A table of at most eight rows (`None`: no row).
+pub type Table = [Option<Row>; 8];
+
+/// What a profile's clamp is given of the configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Node ids of the left and right drive (for the profiles that address drives by node).
+    pub nodes: [u8; 2],
     /// The largest target velocity magnitude [drive units or JW raw].
-    max_target: i32,
+    pub max_target: i32,
 }
 
-/// The controlwords the CiA 402 master uses (CiA 402 command table).
-const CONTROLWORDS: [u16; 6] = [
-    cw::DISABLE_VOLTAGE,
-    cw::QUICK_STOP,
-    cw::SHUTDOWN,
-    cw::SWITCH_ON,
-    cw::ENABLE_OPERATION,
-    cw::FAULT_RESET,
-];
+/// A profile's clamp of a frame its transmit table names: the frame as it may leave, or why not.
+pub type Clamp = fn(&Limits, &CanFrame) -> Result<CanFrame, Refused>;
+
+/// The tables and the clamp of one profile.
+#[derive(Debug, Clone)]
+pub struct Gate {
+    /// Frames the drives send us.
+    rx: Table,
+    /// Frames we send.
+    tx: Table,
+    limits: Limits,
+    clamp: Clamp,
+}
 
 impl Gate {
-    /// The tables for the configured profile, nodes and speed limit.
+    /// The gate of the configured profile, nodes and speed limit (see [`crate::master::profile`]).
     pub fn new(cfg: &MotorConfig) -> Gate {
-        let nodes = [cfg.node_left, cfg.node_right];
-        let n = |base: u32, i: usize| base + u32::from(nodes.get(i).copied().unwrap_or(0));
-        let (rx, tx, max_target) = match cfg.profile {
-            CanProfile::Cia402 => (
-                [
-                    // TPDO1 of any length: the master tells a mapping it did not ask for
-                    Some(Row::std(n(cia402::TPDO1_BASE, 0), None)),
-                    Some(Row::std(n(cia402::TPDO1_BASE, 1), None)),
-                    Some(Row::std(n(cia402::EMCY_BASE, 0), Some(8))),
-                    Some(Row::std(n(cia402::EMCY_BASE, 1), Some(8))),
-                    Some(Row::std(n(cia402::SDO_TX_BASE, 0), Some(8))),
-                    Some(Row::std(n(cia402::SDO_TX_BASE, 1), Some(8))),
-                    Some(Row::std(n(cia402::HEARTBEAT_BASE, 0), Some(1))),
-                    Some(Row::std(n(cia402::HEARTBEAT_BASE, 1), Some(1))),
-                ],
-                [
-                    Some(Row::std(cia402::NMT_ID, Some(2))),
-                    Some(Row::std(cia402::SYNC_ID, Some(0))),
-                    Some(Row::std(n(cia402::RPDO1_BASE, 0), Some(6))),
-                    Some(Row::std(n(cia402::RPDO1_BASE, 1), Some(6))),
-                    Some(Row::std(n(cia402::SDO_RX_BASE, 0), Some(8))),
-                    Some(Row::std(n(cia402::SDO_RX_BASE, 1), Some(8))),
-                    Some(Row::std(
-                        cia402::HEARTBEAT_BASE + u32::from(cfg.master_node),
-                        Some(1),
-                    )),
-                    None,
-                ],
-                to_drive_units(cfg.v_max_mps, cfg).saturating_abs(),
-            ),
-            CanProfile::YamahaJw => {
-                let ext = |id| {
-                    Some(Row {
-                        id,
-                        extended: true,
-                        len: Some(4),
-                    })
-                };
-                (
-                    [
-                        ext(yamaha_jw::FEEDBACK_LEFT_ID),
-                        ext(yamaha_jw::FEEDBACK_RIGHT_ID),
-                        None,
-                        None,
-                        None,
-                        None,
-                        None,
-                        None,
-                    ],
-                    [
-                        ext(yamaha_jw::COMMAND_ID),
-                        None,
-                        None,
-                        None,
-                        None,
-                        None,
-                        None,
-                        None,
-                    ],
-                    i32::from(yamaha_jw::to_raw(cfg.v_max_mps, cfg.wheel_radius_m)).abs(),
-                )
-            }
-        };
+        crate::master::profile(cfg.profile).gate(cfg)
+    }
+
+    /// A gate of the given tables and clamp: a profile's (see [`crate::master::Profile::gate`]).
+    pub fn with_tables(rx: Table, tx: Table, limits: Limits, clamp: Clamp) -> Gate {
         Gate {
-            profile: cfg.profile,
             rx,
             tx,
-            nodes,
-            max_target,
+            limits,
+            clamp,
         }
     }
 
     /// The largest target magnitude a frame may carry [drive units, or JW raw].
     pub fn max_target(&self) -> i32 {
-        self.max_target
+        self.limits.max_target
     }
 
     /// What a received frame is.
@@ -175,47 +129,16 @@ impl Gate {
         if !self.tx.iter().flatten().any(|r| r.matches(f)) {
             return Err(Refused::NotInTable);
         }
-        let mut out = *f;
-        match self.profile {
-            CanProfile::Cia402 => {
-                let rpdo1 = self
-                    .nodes
-                    .iter()
-                    .any(|&n| f.id == cia402::RPDO1_BASE + u32::from(n));
-                if f.id == cia402::NMT_ID {
-                    // commands to our drives only, never to all nodes of the bus
-                    let [_, node, ..] = f.data;
-                    if !self.nodes.contains(&node) {
-                        return Err(Refused::NotInTable);
-                    }
-                }
-                if rpdo1 {
-                    let [c0, c1, v0, v1, v2, v3, ..] = f.data;
-                    let control = u16::from_le_bytes([c0, c1]);
-                    if !CONTROLWORDS.contains(&control) {
-                        return Err(Refused::Controlword(control));
-                    }
-                    let target = i32::from_le_bytes([v0, v1, v2, v3])
-                        .clamp(-self.max_target, self.max_target);
-                    let [t0, t1, t2, t3] = target.to_le_bytes();
-                    out.data = [c0, c1, t0, t1, t2, t3, 0, 0];
-                }
-            }
-            CanProfile::YamahaJw => {
-                let [a0, a1, b0, b1, ..] = f.data;
-                let lim = self.max_target.clamp(0, i32::from(i16::MAX)) as i16;
-                let a = i16::from_be_bytes([a0, a1]).clamp(-lim, lim).to_be_bytes();
-                let b = i16::from_be_bytes([b0, b1]).clamp(-lim, lim).to_be_bytes();
-                out.data = [a[0], a[1], b[0], b[1], 0, 0, 0, 0];
-            }
-        }
-        Ok(out)
+        (self.clamp)(&self.limits, f)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use qolo_config::CanProfile;
+    use qolo_wheelbus::cia402::{self, cw};
+    use qolo_wheelbus::yamaha_jw;
 
     fn frame(id: u32, data: &[u8]) -> CanFrame {
         CanFrame::new(id, data).unwrap_or_default()

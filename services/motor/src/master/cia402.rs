@@ -7,7 +7,8 @@
 //! off, mode, heartbeats, ramps and speed limit; then the mapping and mode read back. A drive
 //! that refuses a step stays refused, not started, until it boots again: no reset loop.
 
-use super::Master;
+use super::{Master, Profile};
+use crate::gate::{Gate, Limits, Refused, Row, Table};
 use crate::kinematics::{from_drive_units, to_drive_units};
 use crate::motion::Setpoint;
 use qolo_config::MotorConfig;
@@ -585,6 +586,89 @@ impl Link {
             _ => {}
         }
     }
+}
+
+/// The CiA 402 profile: [`Cia402Master`] and the gate for it.
+#[derive(Debug, Clone, Copy)]
+pub struct Cia402Profile;
+
+/// The controlwords the CiA 402 master uses (CiA 402 command table).
+const CONTROLWORDS: [u16; 6] = [
+    cw::DISABLE_VOLTAGE,
+    cw::QUICK_STOP,
+    cw::SHUTDOWN,
+    cw::SWITCH_ON,
+    cw::ENABLE_OPERATION,
+    cw::FAULT_RESET,
+];
+
+impl Profile for Cia402Profile {
+    fn master(&self, cfg: &MotorConfig) -> Box<dyn Master> {
+        Box::new(Cia402Master::new(cfg))
+    }
+
+    fn gate(&self, cfg: &MotorConfig) -> Gate {
+        let nodes = [cfg.node_left, cfg.node_right];
+        let n = |base: u32, i: usize| base + u32::from(nodes.get(i).copied().unwrap_or(0));
+        let rx: Table = [
+            // TPDO1 of any length: the master tells a mapping it did not ask for
+            Some(Row::std(n(cia402::TPDO1_BASE, 0), None)),
+            Some(Row::std(n(cia402::TPDO1_BASE, 1), None)),
+            Some(Row::std(n(cia402::EMCY_BASE, 0), Some(8))),
+            Some(Row::std(n(cia402::EMCY_BASE, 1), Some(8))),
+            Some(Row::std(n(cia402::SDO_TX_BASE, 0), Some(8))),
+            Some(Row::std(n(cia402::SDO_TX_BASE, 1), Some(8))),
+            Some(Row::std(n(cia402::HEARTBEAT_BASE, 0), Some(1))),
+            Some(Row::std(n(cia402::HEARTBEAT_BASE, 1), Some(1))),
+        ];
+        let tx: Table = [
+            Some(Row::std(cia402::NMT_ID, Some(2))),
+            Some(Row::std(cia402::SYNC_ID, Some(0))),
+            Some(Row::std(n(cia402::RPDO1_BASE, 0), Some(6))),
+            Some(Row::std(n(cia402::RPDO1_BASE, 1), Some(6))),
+            Some(Row::std(n(cia402::SDO_RX_BASE, 0), Some(8))),
+            Some(Row::std(n(cia402::SDO_RX_BASE, 1), Some(8))),
+            Some(Row::std(
+                cia402::HEARTBEAT_BASE + u32::from(cfg.master_node),
+                Some(1),
+            )),
+            None,
+        ];
+        let limits = Limits {
+            nodes,
+            max_target: to_drive_units(cfg.v_max_mps, cfg).saturating_abs(),
+        };
+        Gate::with_tables(rx, tx, limits, clamp)
+    }
+}
+
+/// The gate's clamp of a frame in the table: NMT commands to our drives only, an RPDO1 with
+/// one of our controlwords and its target within the limit.
+fn clamp(limits: &Limits, f: &CanFrame) -> Result<CanFrame, Refused> {
+    let mut out = *f;
+    let rpdo1 = limits
+        .nodes
+        .iter()
+        .any(|&n| f.id == cia402::RPDO1_BASE + u32::from(n));
+    if f.id == cia402::NMT_ID {
+        // commands to our drives only, never to all nodes of the bus
+        let [_, node, ..] = f.data;
+        if !limits.nodes.contains(&node) {
+            return Err(Refused::NotInTable);
+        }
+    }
+    if rpdo1 {
+        let [c0, c1, v0, v1, v2, v3, ..] = f.data;
+        let control = u16::from_le_bytes([c0, c1]);
+        if !CONTROLWORDS.contains(&control) {
+            return Err(Refused::Controlword(control));
+        }
+        let target =
+            i32::from_le_bytes([v0, v1, v2, v3]).clamp(-limits.max_target, limits.max_target);
+        let [t0, t1, t2, t3] = target.to_le_bytes();
+        out.data = [c0, c1, t0, t1, t2, t3, 0, 0];
+    }
+    Ok(out)
 }
 
 /// The CiA 402 master of both wheels.

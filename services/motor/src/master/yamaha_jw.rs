@@ -1,7 +1,8 @@
 //! The master of the original Qolo wheel bus (Yamaha JW drives): one command frame for both
 //! wheels each cycle, one feedback frame per wheel echoing the command it received.
 
-use super::Master;
+use super::{Master, Profile};
+use crate::gate::{Gate, Limits, Refused, Row, Table};
 use crate::motion::Setpoint;
 use qolo_config::MotorConfig;
 use qolo_msg::{DriveState, Wheel};
@@ -19,6 +20,56 @@ struct JwLink {
     last_feedback_ns: Option<u64>,
     echo_mismatches: u8,
     heard: bool,
+}
+
+/// The JW profile: [`JwMaster`] and the gate for it.
+#[derive(Debug, Clone, Copy)]
+pub struct JwProfile;
+
+impl Profile for JwProfile {
+    fn master(&self, cfg: &MotorConfig) -> Box<dyn Master> {
+        Box::new(JwMaster::new(cfg))
+    }
+
+    fn gate(&self, cfg: &MotorConfig) -> Gate {
+        let ext = |id| Some(Row::ext(id, Some(4)));
+        let rx: Table = [
+            ext(yamaha_jw::FEEDBACK_LEFT_ID),
+            ext(yamaha_jw::FEEDBACK_RIGHT_ID),
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+        ];
+        let tx: Table = [
+            ext(yamaha_jw::COMMAND_ID),
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+        ];
+        let limits = Limits {
+            nodes: [cfg.node_left, cfg.node_right],
+            max_target: i32::from(yamaha_jw::to_raw(cfg.v_max_mps, cfg.wheel_radius_m)).abs(),
+        };
+        Gate::with_tables(rx, tx, limits, clamp)
+    }
+}
+
+/// The gate's clamp of a command frame: both wheels' targets within the limit.
+fn clamp(limits: &Limits, f: &CanFrame) -> Result<CanFrame, Refused> {
+    let mut out = *f;
+    let [a0, a1, b0, b1, ..] = f.data;
+    let lim = limits.max_target.clamp(0, i32::from(i16::MAX)) as i16;
+    let a = i16::from_be_bytes([a0, a1]).clamp(-lim, lim).to_be_bytes();
+    let b = i16::from_be_bytes([b0, b1]).clamp(-lim, lim).to_be_bytes();
+    out.data = [a[0], a[1], b[0], b[1], 0, 0, 0, 0];
+    Ok(out)
 }
 
 /// The JW master of both wheels.
