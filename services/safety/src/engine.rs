@@ -365,28 +365,8 @@ pub fn step(cfg: &SafetyConfig, state: &State, inputs: &Inputs, now_ns: u64) -> 
     let mut n = p;
     let v = judge(&seen, &p, &mut n, reset_rose);
     let permitted = v.strongest < Action::ControlledStop;
-    let moving = p.moving();
 
-    let (st, neutral_since) = match p.state {
-        // A stop, once begun, runs to standstill: permissions regained mid-stop do not resume
-        // motion (re-arming needs neutral intent held again).
-        SafetyState::Stopping if moving => (SafetyState::Stopping, p.neutral_since_ns),
-        SafetyState::Armed if !permitted && moving => (SafetyState::Stopping, p.neutral_since_ns),
-        SafetyState::Armed if permitted => (SafetyState::Armed, p.neutral_since_ns),
-        SafetyState::Armed | SafetyState::Stopping => (SafetyState::Inhibited, None),
-        SafetyState::Inhibited | SafetyState::Arming if !permitted => {
-            (SafetyState::Inhibited, None)
-        }
-        SafetyState::Inhibited | SafetyState::Arming => {
-            let since = track(p.neutral_since_ns, neutral, now_ns);
-            let hold_ns = (cfg.neutral_hold_s * 1e9) as u64;
-            if held(since, now_ns, hold_ns) && v.strongest == Action::Allow {
-                (SafetyState::Armed, since)
-            } else {
-                (SafetyState::Arming, since)
-            }
-        }
-    };
+    let (st, neutral_since) = transition(cfg, &p, permitted, neutral, v.strongest, now_ns);
     let reported = mask(false, Some(Clear::ReportUntilArmed)) & v.inhibit;
     n.reported = if st == SafetyState::Armed {
         0
@@ -404,49 +384,8 @@ pub fn step(cfg: &SafetyConfig, state: &State, inputs: &Inputs, now_ns: u64) -> 
         Action::Allow
     };
 
-    let c = cfg;
-    let (v_mps, omega_radps, mode) = match st {
-        SafetyState::Armed => {
-            // Neutral intent means stop: the band must not leave a creeping residue.
-            let (tv, tw) = next
-                .intent
-                .last
-                .filter(|_| !neutral)
-                .map(|i| {
-                    (
-                        i.v_mps.clamp(-c.v_back_mps, c.v_max_mps),
-                        i.omega_radps.clamp(-c.omega_max_radps, c.omega_max_radps),
-                    )
-                })
-                .unwrap_or((0.0, 0.0));
-            (
-                approach(p.v_mps, tv, c.a_max_mps2 * dt_s),
-                approach(p.omega_radps, tw, c.alpha_max_radps2 * dt_s),
-                DriveMode::Drive,
-            )
-        }
-        SafetyState::Stopping => {
-            // Every stopping cycle slows down, even one that comes without elapsed time.
-            let dt = dt_s.max(1e-4);
-            let quick = n.stop == Action::QuickStop;
-            let (a, alpha) = if quick {
-                let k = c.quick_stop_mps2 / c.a_stop_mps2;
-                (c.quick_stop_mps2, c.alpha_stop_radps2 * k)
-            } else {
-                (c.a_stop_mps2, c.alpha_stop_radps2)
-            };
-            (
-                approach(p.v_mps, 0.0, a * dt),
-                approach(p.omega_radps, 0.0, alpha * dt),
-                if quick {
-                    DriveMode::QuickStop
-                } else {
-                    DriveMode::ControlledStop
-                },
-            )
-        }
-        SafetyState::Inhibited | SafetyState::Arming => (0.0, 0.0, DriveMode::Disabled),
-    };
+    let target = next.intent.last.filter(|_| !neutral);
+    let (v_mps, omega_radps, mode) = command(cfg, st, &p, n.stop, target.as_ref(), dt_s);
     let brake_release = matches!(st, SafetyState::Armed | SafetyState::Stopping);
 
     n.state = st;
@@ -476,4 +415,88 @@ pub fn step(cfg: &SafetyConfig, state: &State, inputs: &Inputs, now_ns: u64) -> 
         origin_ns: next.intent.last.map(|i| i.header.origin_ns).unwrap_or(0),
     };
     (next, out)
+}
+
+/// The supervisor's next state, and since when the intent has been neutral (for arming).
+fn transition(
+    cfg: &SafetyConfig,
+    p: &Previous,
+    permitted: bool,
+    neutral: bool,
+    strongest: Action,
+    now_ns: u64,
+) -> (SafetyState, Option<u64>) {
+    let moving = p.moving();
+    match p.state {
+        // A stop, once begun, runs to standstill: permissions regained mid-stop do not resume
+        // motion (re-arming needs neutral intent held again).
+        SafetyState::Stopping if moving => (SafetyState::Stopping, p.neutral_since_ns),
+        SafetyState::Armed if !permitted && moving => (SafetyState::Stopping, p.neutral_since_ns),
+        SafetyState::Armed if permitted => (SafetyState::Armed, p.neutral_since_ns),
+        SafetyState::Armed | SafetyState::Stopping => (SafetyState::Inhibited, None),
+        SafetyState::Inhibited | SafetyState::Arming if !permitted => {
+            (SafetyState::Inhibited, None)
+        }
+        SafetyState::Inhibited | SafetyState::Arming => {
+            let since = track(p.neutral_since_ns, neutral, now_ns);
+            let hold_ns = (cfg.neutral_hold_s * 1e9) as u64;
+            if held(since, now_ns, hold_ns) && strongest == Action::Allow {
+                (SafetyState::Armed, since)
+            } else {
+                (SafetyState::Arming, since)
+            }
+        }
+    }
+}
+
+/// What state `st` commands: armed, the intent (`target`, none when neutral) within the
+/// limits and the acceleration; stopping, a ramp to zero at the stop's deceleration; else
+/// nothing.
+fn command(
+    c: &SafetyConfig,
+    st: SafetyState,
+    p: &Previous,
+    stop: Action,
+    target: Option<&Intent>,
+    dt_s: f64,
+) -> (f64, f64, DriveMode) {
+    match st {
+        SafetyState::Armed => {
+            // Neutral intent means stop: the band must not leave a creeping residue.
+            let (tv, tw) = target
+                .map(|i| {
+                    (
+                        i.v_mps.clamp(-c.v_back_mps, c.v_max_mps),
+                        i.omega_radps.clamp(-c.omega_max_radps, c.omega_max_radps),
+                    )
+                })
+                .unwrap_or((0.0, 0.0));
+            (
+                approach(p.v_mps, tv, c.a_max_mps2 * dt_s),
+                approach(p.omega_radps, tw, c.alpha_max_radps2 * dt_s),
+                DriveMode::Drive,
+            )
+        }
+        SafetyState::Stopping => {
+            // Every stopping cycle slows down, even one that comes without elapsed time.
+            let dt = dt_s.max(1e-4);
+            let quick = stop == Action::QuickStop;
+            let (a, alpha) = if quick {
+                let k = c.quick_stop_mps2 / c.a_stop_mps2;
+                (c.quick_stop_mps2, c.alpha_stop_radps2 * k)
+            } else {
+                (c.a_stop_mps2, c.alpha_stop_radps2)
+            };
+            (
+                approach(p.v_mps, 0.0, a * dt),
+                approach(p.omega_radps, 0.0, alpha * dt),
+                if quick {
+                    DriveMode::QuickStop
+                } else {
+                    DriveMode::ControlledStop
+                },
+            )
+        }
+        SafetyState::Inhibited | SafetyState::Arming => (0.0, 0.0, DriveMode::Disabled),
+    }
 }
