@@ -316,6 +316,16 @@ impl Plant {
             },
         };
         self.steps += 1;
+        let (standing, sitting) = self.user_moves(dt_s, &wish);
+        // Brakes: engaged unless released this instant (the supervisor refreshes the line).
+        let brake_engaged = !brake_release;
+        self.base_moves(dt_s, now_ns, brake_engaged, standing, sitting, out);
+        self.band_reads(dt_s, &wish, brake_engaged, standing, sitting)
+    }
+
+    /// The user's transition runs while the script wants one (transition.rs); the
+    /// exoskeleton moves. Returns the end-switches (standing, sitting).
+    fn user_moves(&mut self, dt_s: f64, wish: &crate::user::Wish) -> (bool, bool) {
         // The user's transition runs while the script wants one (transition.rs): lean, unlock
         // the lever, ride the springs, lock at the end-switch. Otherwise the lever is where
         // the script left it and the trunk rests.
@@ -351,11 +361,20 @@ impl Plant {
         self.lever_locked = input.lever_locked && !self.broken.lever_open;
         input.lever_locked = self.lever_locked || self.broken.jammed;
         self.exo.step(dt_s, &input);
-        let standing = self.exo.standing_switch();
-        let sitting = self.exo.sitting_switch();
+        (self.exo.standing_switch(), self.exo.sitting_switch())
+    }
 
-        // Brakes: engaged unless released this instant (the supervisor refreshes the line).
-        let brake_engaged = !brake_release;
+    /// The drives turn the wheels under the brakes and the load; the base moves, and the truth
+    /// says where it is and what the user's posture is.
+    fn base_moves(
+        &mut self,
+        dt_s: f64,
+        now_ns: u64,
+        brake_engaged: bool,
+        standing: bool,
+        sitting: bool,
+        out: &mut Vec<CanFrame>,
+    ) {
         // The base carries the device and its user; the slope lies along the start heading,
         // so the base feels it by the cosine of its heading.
         let total_kg = self.cfg.sim.device_mass_kg + self.user_mass_kg();
@@ -401,7 +420,18 @@ impl Plant {
         } else {
             Posture::SittingDown
         });
+    }
 
+    /// What the sensors see: the torso band under the user's load, the switches and lines
+    /// (with the faults injected into them).
+    fn band_reads(
+        &mut self,
+        dt_s: f64,
+        wish: &crate::user::Wish,
+        brake_engaged: bool,
+        standing: bool,
+        sitting: bool,
+    ) -> Io {
         // Torso band (band.rs): the strap's preload while the user is on the device, the
         // script's gesture while standing, a calibration prompt's posture in any posture, the
         // forward lean of rising, the lift-off of sitting down, the base's acceleration felt
