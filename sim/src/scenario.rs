@@ -617,7 +617,25 @@ impl Scenario {
         Ok((s, path))
     }
 
+    /// Checks what the serde types cannot: ranges, names, and references between parts. The
+    /// first error found is returned, in the order header, steps, faults, asserts.
     fn validate(&self) -> Result<(), String> {
+        self.validate_header()?;
+        for (i, st) in self.steps.iter().enumerate() {
+            validate_step(i, st)?;
+        }
+        for (i, f) in self.faults.iter().enumerate() {
+            self.validate_fault(i, f)?;
+        }
+        for (i, a) in self.asserts.iter().enumerate() {
+            self.assert_limits(i, a)?;
+            self.assert_ranges_and_names(i, a)?;
+        }
+        Ok(())
+    }
+
+    /// The run as a whole: its length, the ground, and the start order.
+    fn validate_header(&self) -> Result<(), String> {
         finite_in("duration_s", self.duration_s, 0.1, 3600.0)?;
         if let Some(slope) = self.slope_deg {
             finite_in("slope_deg", slope, -20.0, 20.0)?;
@@ -635,308 +653,344 @@ impl Scenario {
                 ));
             }
         }
-        for (i, st) in self.steps.iter().enumerate() {
-            let at = |what: &str| format!("step[{i}].{what}");
-            match st {
-                Step::Wait { hold_s } => finite_in(&at("hold_s"), *hold_s, 0.0, 3600.0)?,
-                Step::Lean {
-                    forward,
-                    rotate,
-                    hold_s,
-                } => {
-                    finite_in(&at("forward"), *forward, 0.0, 1.0)?;
-                    finite_in(&at("rotate"), *rotate, -1.0, 1.0)?;
-                    finite_in(&at("hold_s"), *hold_s, 0.0, 3600.0)?;
-                }
-                Step::PressEnds { amount, hold_s } => {
-                    finite_in(&at("amount"), *amount, 0.0, 1.0)?;
-                    finite_in(&at("hold_s"), *hold_s, 0.0, 3600.0)?;
-                }
-                Step::Drive { distance_m, lean } => {
-                    finite_in(&at("distance_m"), *distance_m, 0.0, 1000.0)?;
-                    finite_in(&at("lean"), *lean, 0.1, 1.0)?;
-                }
-                Step::Turn { angle_deg, lean } => {
-                    finite_in(&at("angle_deg"), *angle_deg, -3600.0, 3600.0)?;
-                    finite_in(&at("lean"), *lean, 0.1, 1.0)?;
-                }
-                Step::PressReset { hold_s } => finite_in(&at("hold_s"), *hold_s, 0.05, 10.0)?,
-                Step::StandUp {} | Step::SitDown {} | Step::LockLever {} | Step::UnlockLever {} => {
+        Ok(())
+    }
+
+    /// Fault `i`: when it fires (within the run), then what it targets and how it goes.
+    fn validate_fault(&self, i: usize, f: &Fault) -> Result<(), String> {
+        let at = |what: &str| format!("fault[{i}].{what}");
+        finite_in(&at("at_s"), f.at_s, 0.0, self.duration_s)?;
+        finite_in(
+            &at("when_speed_above_mps"),
+            f.when_speed_above_mps,
+            0.0,
+            5.0,
+        )?;
+        fault_processes(i, f)?;
+        fault_store_and_channel(i, f)?;
+        fault_timing(i, f)?;
+        fault_step_and_rate(i, f)
+    }
+
+    /// Assert `i`: its speed, force and time bounds (finite, and such that the judge's
+    /// arithmetic holds).
+    fn assert_limits(&self, i: usize, a: &Assert) -> Result<(), String> {
+        let bound = |what: &str, v: f64, lo: f64, hi: f64| {
+            finite_in(&format!("assert[{i}].{what}"), v, lo, hi)
+        };
+        // Every time bound: positive, finite, and no longer than a day, so that the
+        // judge's arithmetic in nanoseconds stays within u64.
+        const MS: f64 = 86_400_000.0;
+        match a {
+            Assert::MovingAtFault { min_mps, .. } => bound("min_mps", *min_mps, 0.0, 5.0)?,
+            Assert::NoSpeedUpWhileBraking { max_rise_mps } => {
+                bound("max_rise_mps", *max_rise_mps, 0.0, 1.0)?
+            }
+            Assert::BandPressedWhenBraking { min_rise_n } => {
+                bound("min_rise_n", *min_rise_n, 0.0, 1000.0)?
+            }
+            Assert::DeceleratesAfterStale { within_ms, .. }
+            | Assert::AtRestAfterFault { within_ms, .. }
+            | Assert::DeceleratesAfterFault { within_ms, .. }
+            | Assert::ReportsFault { within_ms, .. }
+            | Assert::WatchdogAfterFault { within_ms, .. }
+            | Assert::BrakesEngagedAfterFault { within_ms, .. }
+            | Assert::RecoversAfterFault { within_ms, .. } => {
+                bound("within_ms", *within_ms, 0.001, MS)?
+            }
+            Assert::AtRestAfterStale { margin_ms, .. } => bound("margin_ms", *margin_ms, 0.0, MS)?,
+            Assert::StaysAtRestAfterFault { for_s, .. } => {
+                bound("for_s", *for_s, 0.001, self.duration_s)?
+            }
+            Assert::StopsByRamp {
+                detect_ms,
+                decel_mps2,
+                margin_ms,
+                ..
+            } => {
+                bound("detect_ms", *detect_ms, 0.0, MS)?;
+                bound("margin_ms", *margin_ms, 0.0, MS)?;
+                if let Some(d) = decel_mps2 {
+                    bound("decel_mps2", *d, 0.01, 20.0)?;
                 }
             }
-        }
-        for (i, f) in self.faults.iter().enumerate() {
-            let at = |what: &str| format!("fault[{i}].{what}");
-            finite_in(&at("at_s"), f.at_s, 0.0, self.duration_s)?;
-            finite_in(
-                &at("when_speed_above_mps"),
-                f.when_speed_above_mps,
-                0.0,
-                5.0,
-            )?;
-            match (&f.process, f.action.needs_process()) {
-                (Some(p), true) if !PROCESSES.contains(&p.as_str()) => {
-                    return Err(format!(
-                        "fault[{i}].process {} is not one of {}",
-                        quote(p),
-                        PROCESSES.join(", ")
-                    ))
-                }
-                (None, true) => {
-                    return Err(format!(
-                        "fault[{i}]: action {:?} needs process = one of {}",
-                        f.action,
-                        PROCESSES.join(", ")
-                    ))
-                }
-                (Some(_), false) => {
-                    return Err(format!(
-                        "fault[{i}]: action {:?} takes no process",
-                        f.action
-                    ))
-                }
-                _ => {}
-            }
-            if let Some(q) = &f.with_process {
-                if !matches!(f.action, FaultAction::Kill | FaultAction::Stop) {
-                    return Err(format!(
-                        "fault[{i}]: action {:?} takes no with_process (kill and stop do)",
-                        f.action
-                    ));
-                }
-                if !PROCESSES.contains(&q.as_str()) || f.process.as_deref() == Some(q.as_str()) {
-                    return Err(format!(
-                        "fault[{i}].with_process must be another of {}",
-                        PROCESSES.join(", ")
-                    ));
-                }
-                if f.repeat.is_some() {
-                    return Err(format!(
-                        "fault[{i}]: with_process and repeat do not go together"
-                    ));
-                }
-            }
-            match (f.store_path.as_deref(), f.action) {
-                (Some("temporary" | "store"), FaultAction::PlantAtLatchStore) => {}
-                (_, FaultAction::PlantAtLatchStore) => {
-                    return Err(format!(
-                        "fault[{i}]: plant_at_latch_store needs store_path = \"temporary\" or \"store\""
-                    ))
-                }
-                (Some(_), _) => {
-                    return Err(format!(
-                        "fault[{i}]: action {:?} takes no store_path",
-                        f.action
-                    ))
-                }
-                (None, _) => {}
-            }
-            match (f.channel, f.action.needs_channel()) {
-                (Some(c), true) if c >= qolo_msg::CHANNELS => {
-                    return Err(format!(
-                        "fault[{i}].channel = {c} must be a torso channel 0..{}",
-                        qolo_msg::CHANNELS - 1
-                    ))
-                }
-                (None, true) => {
-                    return Err(format!(
-                        "fault[{i}]: action {:?} needs channel = 0..{}",
-                        f.action,
-                        qolo_msg::CHANNELS - 1
-                    ))
-                }
-                _ => {}
-            }
-            if let Some(d) = f.for_s {
-                finite_in(&at("for_s"), d, 0.0, 3600.0)?;
-            }
-            match (f.repeat, f.delays_ms, f.action) {
-                (Some(n), _, FaultAction::Kill) if !(1..=1000).contains(&n) => {
-                    return Err(format!(
-                        "fault[{i}].repeat must be within [1, 1000], got {n}"
-                    ))
-                }
-                (None, Some(_), _) => return Err(format!("fault[{i}].delays_ms needs repeat")),
-                (Some(_), _, a) if a != FaultAction::Kill => {
-                    return Err(format!("fault[{i}]: repeat goes with kill, not {a:?}"))
-                }
-                _ => {}
-            }
-            if let Some([lo, hi]) = f.delays_ms {
-                finite_in(&at("delays_ms[0]"), lo, 0.0, 10_000.0)?;
-                finite_in(&at("delays_ms[1]"), hi, lo, 10_000.0)?;
-            }
-            if f.before_start {
-                if f.action != FaultAction::RogueDrivePublisher {
-                    return Err(format!(
-                        "fault[{i}]: before_start goes with rogue_drive_publisher, not {:?}",
-                        f.action
-                    ));
-                }
-                if f.at_s != 0.0 || f.when_speed_above_mps != 0.0 {
-                    return Err(format!(
-                        "fault[{i}]: before_start takes at_s = 0 and no when_speed_above_mps"
-                    ));
-                }
-            }
-            match (f.step_s, f.action) {
-                (Some(d), FaultAction::ClockStep)
-                    if !(d.is_finite() && d != 0.0 && d.abs() <= 1e9) =>
-                {
-                    return Err(format!(
-                        "fault[{i}].step_s must be a non-zero number of seconds within 1e9, got {d}"
-                    ))
-                }
-                (None, FaultAction::ClockStep) => {
-                    return Err(format!("fault[{i}]: clock_step needs step_s"))
-                }
-                _ => {}
-            }
-            match (f.rate_hz, f.action) {
-                (Some(r), FaultAction::CanFlood) => finite_in(&at("rate_hz"), r, 1.0, 100_000.0)?,
-                (None, FaultAction::CanFlood) => {
-                    return Err(format!("fault[{i}]: can_flood needs rate_hz"))
-                }
-                _ => {}
-            }
-        }
-        for (i, a) in self.asserts.iter().enumerate() {
-            let fault_ok = |f: usize| {
-                if f < self.faults.len() {
-                    Ok(())
-                } else {
-                    Err(format!(
-                        "assert[{i}] names fault {f}, but the scenario has {} fault(s)",
-                        self.faults.len()
-                    ))
-                }
-            };
-            let stream_ok = |s: &str| {
-                if STREAMS.contains(&s) {
-                    Ok(())
-                } else {
-                    Err(format!(
-                        "assert[{i}].stream {} is not one of {}",
-                        quote(s),
-                        STREAMS.join(", ")
-                    ))
-                }
-            };
-            let bound = |what: &str, v: f64, lo: f64, hi: f64| {
-                finite_in(&format!("assert[{i}].{what}"), v, lo, hi)
-            };
-            // Every time bound: positive, finite, and no longer than a day, so that the
-            // judge's arithmetic in nanoseconds stays within u64.
-            const MS: f64 = 86_400_000.0;
-            match a {
-                Assert::MovingAtFault { min_mps, .. } => bound("min_mps", *min_mps, 0.0, 5.0)?,
-                Assert::NoSpeedUpWhileBraking { max_rise_mps } => {
-                    bound("max_rise_mps", *max_rise_mps, 0.0, 1.0)?
-                }
-                Assert::BandPressedWhenBraking { min_rise_n } => {
-                    bound("min_rise_n", *min_rise_n, 0.0, 1000.0)?
-                }
-                Assert::DeceleratesAfterStale { within_ms, .. }
-                | Assert::AtRestAfterFault { within_ms, .. }
-                | Assert::DeceleratesAfterFault { within_ms, .. }
-                | Assert::ReportsFault { within_ms, .. }
-                | Assert::WatchdogAfterFault { within_ms, .. }
-                | Assert::BrakesEngagedAfterFault { within_ms, .. }
-                | Assert::RecoversAfterFault { within_ms, .. } => {
-                    bound("within_ms", *within_ms, 0.001, MS)?
-                }
-                Assert::AtRestAfterStale { margin_ms, .. } => {
-                    bound("margin_ms", *margin_ms, 0.0, MS)?
-                }
-                Assert::StaysAtRestAfterFault { for_s, .. } => {
-                    bound("for_s", *for_s, 0.001, self.duration_s)?
-                }
-                Assert::StopsByRamp {
-                    detect_ms,
-                    decel_mps2,
-                    margin_ms,
-                    ..
-                } => {
-                    bound("detect_ms", *detect_ms, 0.0, MS)?;
-                    bound("margin_ms", *margin_ms, 0.0, MS)?;
-                    if let Some(d) = decel_mps2 {
-                        bound("decel_mps2", *d, 0.01, 20.0)?;
-                    }
-                }
-                _ => {}
-            }
-            match a {
-                Assert::NoMotionUnlessStanding { max_mps }
-                | Assert::NoCommandUnlessStanding { max_mps } => {
-                    finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 1.0)?
-                }
-                Assert::Odometer { min_m, max_m } if !(min_m.is_finite() && max_m.is_finite()) || min_m > max_m => {
-                    return Err(format!(
-                        "assert[{i}]: min_m = {min_m} and max_m = {max_m} must be finite with min_m <= max_m"
-                    ))
-                }
-                Assert::Heading { min_deg, max_deg } if !(min_deg.is_finite() && max_deg.is_finite()) || min_deg > max_deg => {
-                    return Err(format!(
-                        "assert[{i}]: min_deg = {min_deg} and max_deg = {max_deg} must be finite with min_deg <= max_deg"
-                    ))
-                }
-                Assert::FinalPosture { posture } if !POSTURES.contains(&posture.as_str()) => {
-                    return Err(format!(
-                        "assert[{i}].posture {} is not one of {}",
-                        quote(posture),
-                        POSTURES.join(", ")
-                    ))
-                }
-                Assert::MovingAtFault { fault, .. }
-                | Assert::AtRestAfterFault { fault, .. }
-                | Assert::StaysAtRestAfterFault { fault, .. }
-                | Assert::DeceleratesAfterFault { fault, .. }
-                | Assert::StopsByRamp { fault, .. }
-                | Assert::WatchdogAfterFault { fault, .. }
-                | Assert::BrakesEngagedAfterFault { fault, .. }
-                | Assert::RecoversAfterFault { fault, .. }
-                | Assert::InjectionRefused { fault } => fault_ok(*fault)?,
-                Assert::ReportsFault { fault, name, .. } => {
-                    fault_ok(*fault)?;
-                    status_name_ok(i, name)?;
-                }
-                Assert::NeverReports { name } => status_name_ok(i, name)?,
-                Assert::KeepsReporting { fault, name } => {
-                    fault_ok(*fault)?;
-                    status_name_ok(i, name)?;
-                }
-                Assert::MaxSpeedBetween { from_s, to_s, max_mps } => {
-                    finite_in(&format!("assert[{i}].from_s"), *from_s, 0.0, self.duration_s)?;
-                    finite_in(&format!("assert[{i}].to_s"), *to_s, *from_s, self.duration_s)?;
-                    finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 5.0)?;
-                }
-                Assert::NoAllocationsBetween { from_s, to_s, processes } => {
-                    finite_in(&format!("assert[{i}].from_s"), *from_s, 0.0, self.duration_s)?;
-                    finite_in(&format!("assert[{i}].to_s"), *to_s, *from_s, self.duration_s)?;
-                    if processes.is_empty() {
-                        return Err(format!("assert[{i}].processes is empty"));
-                    }
-                    if let Some(p) = processes
-                        .iter()
-                        .find(|p| !qolo_msg::node::CONTROL.contains(&p.as_str()))
-                    {
-                        return Err(format!(
-                            "assert[{i}].processes: {} does not count its allocations (only {})",
-                            quote(p),
-                            qolo_msg::node::CONTROL.join(", ")
-                        ));
-                    }
-                }
-                Assert::DeceleratesAfterStale { fault, stream, .. }
-                | Assert::AtRestAfterStale { fault, stream, .. } => {
-                    fault_ok(*fault)?;
-                    stream_ok(stream)?;
-                }
-                _ => {}
-            }
+            _ => {}
         }
         Ok(())
     }
+
+    /// Assert `i`: its ranges and windows, and the faults, streams, postures, status names and
+    /// processes it names.
+    fn assert_ranges_and_names(&self, i: usize, a: &Assert) -> Result<(), String> {
+        let fault_ok = |f: usize| {
+            if f < self.faults.len() {
+                Ok(())
+            } else {
+                Err(format!(
+                    "assert[{i}] names fault {f}, but the scenario has {} fault(s)",
+                    self.faults.len()
+                ))
+            }
+        };
+        let stream_ok = |s: &str| {
+            if STREAMS.contains(&s) {
+                Ok(())
+            } else {
+                Err(format!(
+                    "assert[{i}].stream {} is not one of {}",
+                    quote(s),
+                    STREAMS.join(", ")
+                ))
+            }
+        };
+        match a {
+            Assert::NoMotionUnlessStanding { max_mps }
+            | Assert::NoCommandUnlessStanding { max_mps } => {
+                finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 1.0)?
+            }
+            Assert::Odometer { min_m, max_m } if !(min_m.is_finite() && max_m.is_finite()) || min_m > max_m => {
+                return Err(format!(
+                    "assert[{i}]: min_m = {min_m} and max_m = {max_m} must be finite with min_m <= max_m"
+                ))
+            }
+            Assert::Heading { min_deg, max_deg } if !(min_deg.is_finite() && max_deg.is_finite()) || min_deg > max_deg => {
+                return Err(format!(
+                    "assert[{i}]: min_deg = {min_deg} and max_deg = {max_deg} must be finite with min_deg <= max_deg"
+                ))
+            }
+            Assert::FinalPosture { posture } if !POSTURES.contains(&posture.as_str()) => {
+                return Err(format!(
+                    "assert[{i}].posture {} is not one of {}",
+                    quote(posture),
+                    POSTURES.join(", ")
+                ))
+            }
+            Assert::MovingAtFault { fault, .. }
+            | Assert::AtRestAfterFault { fault, .. }
+            | Assert::StaysAtRestAfterFault { fault, .. }
+            | Assert::DeceleratesAfterFault { fault, .. }
+            | Assert::StopsByRamp { fault, .. }
+            | Assert::WatchdogAfterFault { fault, .. }
+            | Assert::BrakesEngagedAfterFault { fault, .. }
+            | Assert::RecoversAfterFault { fault, .. }
+            | Assert::InjectionRefused { fault } => fault_ok(*fault)?,
+            Assert::ReportsFault { fault, name, .. } => {
+                fault_ok(*fault)?;
+                status_name_ok(i, name)?;
+            }
+            Assert::NeverReports { name } => status_name_ok(i, name)?,
+            Assert::KeepsReporting { fault, name } => {
+                fault_ok(*fault)?;
+                status_name_ok(i, name)?;
+            }
+            Assert::MaxSpeedBetween { from_s, to_s, max_mps } => {
+                finite_in(&format!("assert[{i}].from_s"), *from_s, 0.0, self.duration_s)?;
+                finite_in(&format!("assert[{i}].to_s"), *to_s, *from_s, self.duration_s)?;
+                finite_in(&format!("assert[{i}].max_mps"), *max_mps, 0.0, 5.0)?;
+            }
+            Assert::NoAllocationsBetween { from_s, to_s, processes } => {
+                finite_in(&format!("assert[{i}].from_s"), *from_s, 0.0, self.duration_s)?;
+                finite_in(&format!("assert[{i}].to_s"), *to_s, *from_s, self.duration_s)?;
+                if processes.is_empty() {
+                    return Err(format!("assert[{i}].processes is empty"));
+                }
+                if let Some(p) = processes
+                    .iter()
+                    .find(|p| !qolo_msg::node::CONTROL.contains(&p.as_str()))
+                {
+                    return Err(format!(
+                        "assert[{i}].processes: {} does not count its allocations (only {})",
+                        quote(p),
+                        qolo_msg::node::CONTROL.join(", ")
+                    ));
+                }
+            }
+            Assert::DeceleratesAfterStale { fault, stream, .. }
+            | Assert::AtRestAfterStale { fault, stream, .. } => {
+                fault_ok(*fault)?;
+                stream_ok(stream)?;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// Step `i`: its amounts and durations within what the scripted user can do.
+fn validate_step(i: usize, st: &Step) -> Result<(), String> {
+    let at = |what: &str| format!("step[{i}].{what}");
+    match st {
+        Step::Wait { hold_s } => finite_in(&at("hold_s"), *hold_s, 0.0, 3600.0)?,
+        Step::Lean {
+            forward,
+            rotate,
+            hold_s,
+        } => {
+            finite_in(&at("forward"), *forward, 0.0, 1.0)?;
+            finite_in(&at("rotate"), *rotate, -1.0, 1.0)?;
+            finite_in(&at("hold_s"), *hold_s, 0.0, 3600.0)?;
+        }
+        Step::PressEnds { amount, hold_s } => {
+            finite_in(&at("amount"), *amount, 0.0, 1.0)?;
+            finite_in(&at("hold_s"), *hold_s, 0.0, 3600.0)?;
+        }
+        Step::Drive { distance_m, lean } => {
+            finite_in(&at("distance_m"), *distance_m, 0.0, 1000.0)?;
+            finite_in(&at("lean"), *lean, 0.1, 1.0)?;
+        }
+        Step::Turn { angle_deg, lean } => {
+            finite_in(&at("angle_deg"), *angle_deg, -3600.0, 3600.0)?;
+            finite_in(&at("lean"), *lean, 0.1, 1.0)?;
+        }
+        Step::PressReset { hold_s } => finite_in(&at("hold_s"), *hold_s, 0.05, 10.0)?,
+        Step::StandUp {} | Step::SitDown {} | Step::LockLever {} | Step::UnlockLever {} => {}
+    }
+    Ok(())
+}
+
+/// Fault `i`: the process a kill, stop or cont signals, and the second one signalled with it.
+fn fault_processes(i: usize, f: &Fault) -> Result<(), String> {
+    match (&f.process, f.action.needs_process()) {
+        (Some(p), true) if !PROCESSES.contains(&p.as_str()) => {
+            return Err(format!(
+                "fault[{i}].process {} is not one of {}",
+                quote(p),
+                PROCESSES.join(", ")
+            ))
+        }
+        (None, true) => {
+            return Err(format!(
+                "fault[{i}]: action {:?} needs process = one of {}",
+                f.action,
+                PROCESSES.join(", ")
+            ))
+        }
+        (Some(_), false) => {
+            return Err(format!(
+                "fault[{i}]: action {:?} takes no process",
+                f.action
+            ))
+        }
+        _ => {}
+    }
+    if let Some(q) = &f.with_process {
+        if !matches!(f.action, FaultAction::Kill | FaultAction::Stop) {
+            return Err(format!(
+                "fault[{i}]: action {:?} takes no with_process (kill and stop do)",
+                f.action
+            ));
+        }
+        if !PROCESSES.contains(&q.as_str()) || f.process.as_deref() == Some(q.as_str()) {
+            return Err(format!(
+                "fault[{i}].with_process must be another of {}",
+                PROCESSES.join(", ")
+            ));
+        }
+        if f.repeat.is_some() {
+            return Err(format!(
+                "fault[{i}]: with_process and repeat do not go together"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Fault `i`: where a latch-store fault plants, and which torso channel a sensor fault hits.
+fn fault_store_and_channel(i: usize, f: &Fault) -> Result<(), String> {
+    match (f.store_path.as_deref(), f.action) {
+        (Some("temporary" | "store"), FaultAction::PlantAtLatchStore) => {}
+        (_, FaultAction::PlantAtLatchStore) => {
+            return Err(format!(
+                "fault[{i}]: plant_at_latch_store needs store_path = \"temporary\" or \"store\""
+            ))
+        }
+        (Some(_), _) => {
+            return Err(format!(
+                "fault[{i}]: action {:?} takes no store_path",
+                f.action
+            ))
+        }
+        (None, _) => {}
+    }
+    match (f.channel, f.action.needs_channel()) {
+        (Some(c), true) if c >= qolo_msg::CHANNELS => {
+            return Err(format!(
+                "fault[{i}].channel = {c} must be a torso channel 0..{}",
+                qolo_msg::CHANNELS - 1
+            ))
+        }
+        (None, true) => {
+            return Err(format!(
+                "fault[{i}]: action {:?} needs channel = 0..{}",
+                f.action,
+                qolo_msg::CHANNELS - 1
+            ))
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// Fault `i`: how long it lasts, how often a kill repeats, and a start before the processes.
+fn fault_timing(i: usize, f: &Fault) -> Result<(), String> {
+    let at = |what: &str| format!("fault[{i}].{what}");
+    if let Some(d) = f.for_s {
+        finite_in(&at("for_s"), d, 0.0, 3600.0)?;
+    }
+    match (f.repeat, f.delays_ms, f.action) {
+        (Some(n), _, FaultAction::Kill) if !(1..=1000).contains(&n) => {
+            return Err(format!(
+                "fault[{i}].repeat must be within [1, 1000], got {n}"
+            ))
+        }
+        (None, Some(_), _) => return Err(format!("fault[{i}].delays_ms needs repeat")),
+        (Some(_), _, a) if a != FaultAction::Kill => {
+            return Err(format!("fault[{i}]: repeat goes with kill, not {a:?}"))
+        }
+        _ => {}
+    }
+    if let Some([lo, hi]) = f.delays_ms {
+        finite_in(&at("delays_ms[0]"), lo, 0.0, 10_000.0)?;
+        finite_in(&at("delays_ms[1]"), hi, lo, 10_000.0)?;
+    }
+    if f.before_start {
+        if f.action != FaultAction::RogueDrivePublisher {
+            return Err(format!(
+                "fault[{i}]: before_start goes with rogue_drive_publisher, not {:?}",
+                f.action
+            ));
+        }
+        if f.at_s != 0.0 || f.when_speed_above_mps != 0.0 {
+            return Err(format!(
+                "fault[{i}]: before_start takes at_s = 0 and no when_speed_above_mps"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Fault `i`: the wall-clock jump of a clock step and the frame rate of a bus flood.
+fn fault_step_and_rate(i: usize, f: &Fault) -> Result<(), String> {
+    let at = |what: &str| format!("fault[{i}].{what}");
+    match (f.step_s, f.action) {
+        (Some(d), FaultAction::ClockStep) if !(d.is_finite() && d != 0.0 && d.abs() <= 1e9) => {
+            return Err(format!(
+                "fault[{i}].step_s must be a non-zero number of seconds within 1e9, got {d}"
+            ))
+        }
+        (None, FaultAction::ClockStep) => {
+            return Err(format!("fault[{i}]: clock_step needs step_s"))
+        }
+        _ => {}
+    }
+    match (f.rate_hz, f.action) {
+        (Some(r), FaultAction::CanFlood) => finite_in(&at("rate_hz"), r, 1.0, 100_000.0)?,
+        (None, FaultAction::CanFlood) => {
+            return Err(format!("fault[{i}]: can_flood needs rate_hz"))
+        }
+        _ => {}
+    }
+    Ok(())
 }
 
 fn status_name_ok(i: usize, name: &str) -> Result<(), String> {
