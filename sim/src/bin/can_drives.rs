@@ -175,27 +175,7 @@ fn run(cli: &Cli) -> Result<(), String> {
     let mut log = |line: String| {
         let _ = writeln!(out, "{line}");
     };
-    let mut drives: Vec<Wheel> = match cli.profile {
-        CanProfile::Cia402 => cli
-            .nodes
-            .iter()
-            .map(|&node| {
-                let mut d = Drive::new(node, WheelModel::QOLO).with_master_node(motor.master_node);
-                d.set_tau_s(sim.drive_tau_s);
-                d.set_brake_decel_mps2(sim.brake_decel_mps2);
-                d.commission_rpdo_deadline_ms(rpdo_deadline_ms(cli.timeout_ms));
-                if let Some((index, sub)) = cli.abort {
-                    if cli.abort_node.is_none_or(|n| n == node) {
-                        d.refuse_download(index, sub);
-                    }
-                }
-                Wheel::Cia402(Box::new(d))
-            })
-            .collect(),
-        CanProfile::YamahaJw => (0..2)
-            .map(|i| Wheel::Jw(WheelDrive::new(&motor, i)))
-            .collect(),
-    };
+    let mut drives = make_drives(cli, &motor, &sim);
     // CiA 402 targets are logged per node from the drive's own 0x60FF, whatever the PDO
     // mapping that brought them
     let mut last_target: Vec<Option<i64>> = vec![None; drives.len()];
@@ -211,9 +191,7 @@ fn run(cli: &Cli) -> Result<(), String> {
     let mut last_master_ns: Option<u64> = None;
     let mut answers: Vec<CanFrame> = Vec::with_capacity(64);
     let mut faulted = false;
-    let mut engaged = vec![false; drives.len()];
-    let mut timed_out = vec![false; drives.len()];
-    let mut stopped_after_timeout = vec![false; drives.len()];
+    let mut watch = Watch::new(drives.len());
     let mut last_jw_command = None;
     let mut send_errors = 0u64;
     loop {
@@ -295,47 +273,107 @@ fn run(cli: &Cli) -> Result<(), String> {
         last_ns = now_ns;
         for (i, d) in drives.iter_mut().enumerate() {
             d.step(dt_s.min(0.01), now_ns, &sim, &motor, &mut answers);
-            if d.engaged() != engaged[i] {
-                engaged[i] = d.engaged();
-                log(format!(
-                    r#"{{"t_s":{t_s:.4},"event":"engaged","wheel":{i},"engaged":{},"speed_mps":{:.4}}}"#,
-                    engaged[i],
-                    d.speed_mps()
-                ));
-            }
-            if d.timed_out() && !timed_out[i] {
-                let silent_ms = last_master_ns
-                    .map(|t| (now_ns - t) as f64 * 1e-6)
-                    .unwrap_or(-1.0);
-                let heartbeat_ms = d.heartbeat_age_ms(now_ns).unwrap_or(-1.0);
-                log(format!(
-                    r#"{{"t_s":{t_s:.4},"event":"timed_out","wheel":{i},"master_silent_ms":{silent_ms:.2},"heartbeat_age_ms":{heartbeat_ms:.2},"speed_mps":{:.4}}}"#,
-                    d.speed_mps()
-                ));
-                stopped_after_timeout[i] = false;
-            }
-            timed_out[i] = d.timed_out();
-            if timed_out[i] && !stopped_after_timeout[i] && d.speed_mps() == 0.0 {
-                stopped_after_timeout[i] = true;
-                let silent_ms = last_master_ns
-                    .map(|t| (now_ns - t) as f64 * 1e-6)
-                    .unwrap_or(-1.0);
-                log(format!(
-                    r#"{{"t_s":{t_s:.4},"event":"standstill","wheel":{i},"master_silent_ms":{silent_ms:.2}}}"#
-                ));
-            }
+            watch.after_step(i, d, now_ns, t_s, last_master_ns, &mut log);
         }
         for f in &answers {
             if bus.send(f).is_err() {
                 send_errors += 1;
             }
         }
-        deadline += period;
-        let now = Instant::now();
-        if deadline > now {
-            std::thread::sleep(deadline - now);
-        } else {
-            deadline = now;
+        pace(&mut deadline, period);
+    }
+}
+
+/// The simulated drives of the profile on the configured nodes.
+fn make_drives(cli: &Cli, motor: &MotorConfig, sim: &SimConfig) -> Vec<Wheel> {
+    match cli.profile {
+        CanProfile::Cia402 => cli
+            .nodes
+            .iter()
+            .map(|&node| {
+                let mut d = Drive::new(node, WheelModel::QOLO).with_master_node(motor.master_node);
+                d.set_tau_s(sim.drive_tau_s);
+                d.set_brake_decel_mps2(sim.brake_decel_mps2);
+                d.commission_rpdo_deadline_ms(rpdo_deadline_ms(cli.timeout_ms));
+                if let Some((index, sub)) = cli.abort {
+                    if cli.abort_node.is_none_or(|n| n == node) {
+                        d.refuse_download(index, sub);
+                    }
+                }
+                Wheel::Cia402(Box::new(d))
+            })
+            .collect(),
+        CanProfile::YamahaJw => (0..2)
+            .map(|i| Wheel::Jw(WheelDrive::new(motor, i)))
+            .collect(),
+    }
+}
+
+/// Sleeps to the next period's deadline; a late loop starts its periods again from now.
+fn pace(deadline: &mut Instant, period: Duration) {
+    *deadline += period;
+    let now = Instant::now();
+    if *deadline > now {
+        std::thread::sleep(*deadline - now);
+    } else {
+        *deadline = now;
+    }
+}
+
+/// What each drive did last cycle, to log its changes once.
+struct Watch {
+    engaged: Vec<bool>,
+    timed_out: Vec<bool>,
+    stopped_after_timeout: Vec<bool>,
+}
+
+impl Watch {
+    fn new(n: usize) -> Watch {
+        Watch {
+            engaged: vec![false; n],
+            timed_out: vec![false; n],
+            stopped_after_timeout: vec![false; n],
+        }
+    }
+
+    /// Logs what changed of drive `i`: engaged or not, its bus timeout, its standstill after it.
+    fn after_step(
+        &mut self,
+        i: usize,
+        d: &Wheel,
+        now_ns: u64,
+        t_s: f64,
+        last_master_ns: Option<u64>,
+        log: &mut impl FnMut(String),
+    ) {
+        if d.engaged() != self.engaged[i] {
+            self.engaged[i] = d.engaged();
+            log(format!(
+                r#"{{"t_s":{t_s:.4},"event":"engaged","wheel":{i},"engaged":{},"speed_mps":{:.4}}}"#,
+                self.engaged[i],
+                d.speed_mps()
+            ));
+        }
+        if d.timed_out() && !self.timed_out[i] {
+            let silent_ms = last_master_ns
+                .map(|t| (now_ns - t) as f64 * 1e-6)
+                .unwrap_or(-1.0);
+            let heartbeat_ms = d.heartbeat_age_ms(now_ns).unwrap_or(-1.0);
+            log(format!(
+                r#"{{"t_s":{t_s:.4},"event":"timed_out","wheel":{i},"master_silent_ms":{silent_ms:.2},"heartbeat_age_ms":{heartbeat_ms:.2},"speed_mps":{:.4}}}"#,
+                d.speed_mps()
+            ));
+            self.stopped_after_timeout[i] = false;
+        }
+        self.timed_out[i] = d.timed_out();
+        if self.timed_out[i] && !self.stopped_after_timeout[i] && d.speed_mps() == 0.0 {
+            self.stopped_after_timeout[i] = true;
+            let silent_ms = last_master_ns
+                .map(|t| (now_ns - t) as f64 * 1e-6)
+                .unwrap_or(-1.0);
+            log(format!(
+                r#"{{"t_s":{t_s:.4},"event":"standstill","wheel":{i},"master_silent_ms":{silent_ms:.2}}}"#
+            ));
         }
     }
 }

@@ -204,14 +204,28 @@ fn run(cli: &Cli) -> Result<(), String> {
             ));
             last_bus = ws.bus_state;
         }
-        deadline += period;
-        let now = Instant::now();
-        if deadline > now {
-            std::thread::sleep(deadline - now);
-        } else {
-            deadline = now;
-        }
+        pace(&mut deadline, period);
     }
+    leave(
+        &mut driver,
+        &mut bus,
+        start,
+        &mut deadline,
+        period,
+        &mut log,
+    )
+}
+
+/// Leaving as the service does: the wheels ramped down and the drives disabled, confirmed
+/// within 4 s.
+fn leave(
+    driver: &mut Driver,
+    bus: &mut SocketCanBus,
+    start: Instant,
+    deadline: &mut Instant,
+    period: Duration,
+    log: &mut impl FnMut(String),
+) -> Result<(), String> {
     let t_s = start.elapsed().as_secs_f64();
     log(format!(r#"{{"t_s":{t_s:.4},"event":"leaving"}}"#));
     let leave_start = Instant::now();
@@ -236,12 +250,17 @@ fn run(cli: &Cli) -> Result<(), String> {
             ));
             return Err("the drives did not confirm they are disabled within 4 s".into());
         }
-        deadline += period;
-        let now = Instant::now();
-        if deadline > now {
-            std::thread::sleep(deadline - now);
-        } else {
-            deadline = now;
-        }
+        pace(deadline, period);
+    }
+}
+
+/// Sleeps to the next period's deadline; a late loop starts its periods again from now.
+fn pace(deadline: &mut Instant, period: Duration) {
+    *deadline += period;
+    let now = Instant::now();
+    if *deadline > now {
+        std::thread::sleep(*deadline - now);
+    } else {
+        *deadline = now;
     }
 }
