@@ -505,36 +505,7 @@ struct Run {
 /// The chain for `settings` with `cfg`, warm-up then measurement.
 fn run(settings: &Settings, cfg: &Config) -> Result<Run, String> {
     let period_ns = (1e9 / settings.rate_hz).round() as u64;
-    let key = qolo_mesh::generate_command_key()?;
-    let all = settings.seal_all.then_some(&key);
-    let gate = |on: bool| Check(on.then(|| Gate::new(key.clone())));
-
-    // sensors (sim backend): the emulated board read through the real driver
-    let timeout_us = (cfg.sensors.adc_timeout_ms * 1e3) as u32;
-    let mut adc = EmulatedAdc::new(&cfg.sensors.adc, timeout_us)?;
-    let mut acq = Acquisition::new(cfg.sensors.clone(), cfg.calibration.clone());
-    let mut torso_tx = Stamper::new(1, all);
-    let mut switches_tx = Stamper::new(2, all);
-    // intent
-    let mut torso_rx = gate(settings.seal_all);
-    let mut mapper = Mapper::for_mesh(cfg);
-    let mut intent_tx = Stamper::new(3, all);
-    // safety
-    let mut intent_rx = gate(settings.seal_all);
-    let mut switches_rx = gate(settings.seal_all);
-    let mut wheels_rx = gate(settings.seal_all);
-    let mut sup = Supervisor::new(cfg.safety.clone());
-    let mut inputs = Inputs::default();
-    let mut drive_tx = Stamper::new(4, Some(&key));
-    // motor
-    let mut drive_rx = gate(true);
-    let mut driver = Driver::new(cfg.motor.clone());
-    let mut wheels_tx = Stamper::new(5, all);
-    let mut cmd: Option<DriveCommand> = None;
-    let mut wheels: Option<WheelState> = None;
-    // the bus both ways, and the plant
-    let mut bus_tx: Vec<CanFrame> = Vec::with_capacity(64);
-    let mut bus_rx: Vec<CanFrame> = Vec::with_capacity(256);
+    let mut chain = Chain::new(settings, cfg)?;
     let mut plant = Plant::new(cfg);
 
     let expected = (settings.duration_s * settings.rate_hz).ceil() as usize + 64;
@@ -566,151 +537,40 @@ fn run(settings: &Settings, cfg: &Config) -> Result<Run, String> {
         }
         let since_s = deadline.saturating_sub(t0) as f64 * 1e-9;
 
-        // The user, on what the supervisor did last cycle: relaxed for the first second and
-        // until armed, then leaning; after a stop with a latched fault, relaxed, pressing
-        // reset now and then.
-        let state = last_out.map_or(SafetyState::Inhibited, |o| o.state);
-        let lean = since_s >= 1.0 && state == SafetyState::Armed;
-        if lean && v.lean_at_s.is_none() {
-            v.lean_at_s = Some(since_s);
-        }
-        let latched = last_out.is_some_and(|o| o.latched_faults != 0);
-        let reset = latched
-            && state == SafetyState::Inhibited
-            && (deadline / 100_000_000).is_multiple_of(2);
-        let band = plant.band_mv(
-            if lean { &LEAN } else { &RELAXED },
-            &cfg.calibration,
-            &cfg.sensors,
+        let (band, lines) = user(
+            &mut plant,
+            cfg,
+            last_out.as_ref(),
+            since_s,
+            deadline,
+            &mut v,
         );
-        let lines = Lines {
-            lever_locked: true,
-            standing: true,
-            sitting: false,
-            reset,
-            emergency: false,
-            // the brake follows the supervisor's release line
-            brake_engaged: !last_out.is_some_and(|o| o.brake_release),
-        };
-        let allocations_before = qolo_mesh::alloc::allocations();
-
-        // sensors: stamped when woken, before the sweep (as the sensors process does)
-        let origin = now_ns();
-        adc.set_inputs_mv(&band);
-        let mut torso = match adc.sweep() {
-            Ok(codes) => acq.torso(&codes),
-            Err(_) => TorsoSample {
-                adc_status: AdcStatus::Timeout as u8,
-                ..TorsoSample::default()
-            },
-        };
-        torso_tx.publish(&mut torso, origin);
-        let mut switches = acq.switches(&lines, origin);
-        switches_tx.publish(&mut switches, origin);
-
-        // intent
-        let mut intent_stamp = 0;
-        if torso_rx.admit(&torso) {
-            let m = mapper.step(&torso.pressure, torso.valid_mask, torso.header.stamp_ns);
-            let mut intent = m.intent(torso.header.stamp_ns);
-            intent_stamp = now_ns();
-            intent_tx.publish(&mut intent, intent_stamp);
-            if intent_rx.admit(&intent) {
-                inputs.intent = Some(intent);
-            }
-        }
-
-        // safety: the switches of this cycle, the wheel feedback of the last
-        if switches_rx.admit(&switches) {
-            inputs.switches = Some(switches);
-        }
-        if let Some(w) = wheels.take() {
-            if wheels_rx.admit(&w) {
-                inputs.wheels = Some(w);
-            }
-        }
-        let out = sup.step(&inputs, now_ns());
-        let mut drive = out.drive_command();
-        let drive_stamp = now_ns();
-        drive_tx.publish(&mut drive, drive_stamp);
-
-        // motor: only a command with the supervisor's seal moves a wheel
-        if drive_rx.admit(&drive) {
-            cmd = Some(drive);
-        }
-        let start = now_ns();
-        for f in &bus_rx {
-            driver.receive(&Received::Frame(*f), start);
-        }
-        bus_rx.clear();
-        let (frames, mut state) = driver.step(cmd.as_ref(), start);
-        bus_tx.clear();
-        bus_tx.extend_from_slice(frames);
-        for _ in 0..bus_tx.len() {
-            driver.sent(&Ok(()));
-        }
-        state.refused_commands = drive_rx.refused();
-        let sent = now_ns();
-        let allocations = qolo_mesh::alloc::allocations().saturating_sub(allocations_before);
-        wheels_tx.publish(&mut state, sent);
-        wheels = Some(state);
-        while let Some(r) = driver.take_report() {
-            if v.motor_reports.len() < 8 {
-                v.motor_reports.push(r);
-            }
-        }
-
+        let c = chain.cycle(&band, &lines, &mut v);
+        let (out, sent) = (c.out, c.sent);
         // the drives answer, off the measured path
         let d0 = now_ns();
-        plant.bus(&bus_tx, sent, !out.brake_release, &mut bus_rx);
+        plant.bus(&chain.bus_tx, sent, !out.brake_release, &mut chain.bus_rx);
         let drives_took = now_ns().saturating_sub(d0);
 
         // what the cycle did
-        if out.state == SafetyState::Armed {
-            if v.armed_at_s.is_none() {
-                v.armed_at_s = Some(since_s);
-            } else if !was_armed {
-                v.rearmed += 1;
-            }
-        }
+        v.saw(&out, &plant, since_s, was_armed);
         was_armed = out.state == SafetyState::Armed;
-        if v.drives_enabled_at_s.is_none()
-            && plant
-                .drives
-                .iter()
-                .all(|d| d.state() == PowerState::OperationEnabled)
-        {
-            v.drives_enabled_at_s = Some(since_s);
-        }
         if measuring {
             cycles += 1;
             drives_ns += drives_took;
-            v.allocations += allocations;
+            v.allocations += c.allocations;
             // the sample reached the wheels: its origin rode the command into the frames
-            if intent_stamp != 0 && state.header.origin_ns == origin && !bus_tx.is_empty() {
-                e2e.push(sent.saturating_sub(origin));
+            if c.intent_stamp != 0 && c.origin_of_frames == c.origin && !chain.bus_tx.is_empty() {
+                e2e.push(sent.saturating_sub(c.origin));
                 let [h1, h2, h3] = &mut hops;
-                h1.push(intent_stamp.saturating_sub(origin));
-                h2.push(drive_stamp.saturating_sub(intent_stamp));
-                h3.push(sent.saturating_sub(drive_stamp));
+                h1.push(c.intent_stamp.saturating_sub(c.origin));
+                h2.push(c.drive_stamp.saturating_sub(c.intent_stamp));
+                h3.push(sent.saturating_sub(c.drive_stamp));
             }
-            if !bus_tx.is_empty() {
+            if !chain.bus_tx.is_empty() {
                 out_ns.push(sent);
             }
-            if out.state == SafetyState::Armed {
-                v.armed_cycles += 1;
-            }
-            if out.mode == DriveMode::Drive && (out.v_mps != 0.0 || out.omega_radps != 0.0) {
-                v.motion_cycles += 1;
-            }
-            if bus_tx.iter().any(
-                |f| matches!(cia402::decode(f), Some(Message::Rpdo1 { target, .. }) if target != 0),
-            ) {
-                v.moving_target_cycles += 1;
-            }
-            for d in &plant.drives {
-                v.max_wheel_mps = v.max_wheel_mps.max(d.speed_mps().abs());
-            }
+            v.measured(&out, &chain.bus_tx, &plant);
         }
         last_out = Some(out);
 
@@ -736,14 +596,103 @@ fn run(settings: &Settings, cfg: &Config) -> Result<Run, String> {
     v.drives_us_per_cycle = drives_ns as f64 / 1e3 / cycles.max(1) as f64;
     v.final_wheel_mps = [plant.drives[0].speed_mps(), plant.drives[1].speed_mps()];
     v.last = last_out;
-    v.refused = [&torso_rx, &intent_rx, &switches_rx, &wheels_rx, &drive_rx]
-        .iter()
-        .map(|c| c.refused())
-        .sum();
+    v.refused = chain.refused();
 
-    let (output_jitter, gaps) = jitter(&out_ns, period_ns);
+    let mut report = chain_report(settings, measured_s, cycles, e2e, hops, &out_ns, period_ns);
+    report.processes = vec![cost("inproc", before, after, cycles)];
+    let report = report.total();
+    Ok(Run { report, verdict: v })
+}
+
+/// The user, on what the supervisor did last cycle: relaxed for the first second and until
+/// armed, then leaning; after a stop with a latched fault, relaxed, pressing reset now and
+/// then. Returns the band's voltages and the switch lines.
+fn user(
+    plant: &mut Plant,
+    cfg: &Config,
+    last_out: Option<&Output>,
+    since_s: f64,
+    deadline: u64,
+    v: &mut Verdict,
+) -> ([f64; CHANNELS], Lines) {
+    let state = last_out.map_or(SafetyState::Inhibited, |o| o.state);
+    let lean = since_s >= 1.0 && state == SafetyState::Armed;
+    if lean && v.lean_at_s.is_none() {
+        v.lean_at_s = Some(since_s);
+    }
+    let latched = last_out.is_some_and(|o| o.latched_faults != 0);
+    let reset =
+        latched && state == SafetyState::Inhibited && (deadline / 100_000_000).is_multiple_of(2);
+    let band = plant.band_mv(
+        if lean { &LEAN } else { &RELAXED },
+        &cfg.calibration,
+        &cfg.sensors,
+    );
+    let lines = Lines {
+        lever_locked: true,
+        standing: true,
+        sitting: false,
+        reset,
+        emergency: false,
+        // the brake follows the supervisor's release line
+        brake_engaged: !last_out.is_some_and(|o| o.brake_release),
+    };
+    (band, lines)
+}
+
+impl Verdict {
+    /// When the supervisor armed (again) and when the drives were first enabled.
+    fn saw(&mut self, out: &Output, plant: &Plant, since_s: f64, was_armed: bool) {
+        if out.state == SafetyState::Armed {
+            if self.armed_at_s.is_none() {
+                self.armed_at_s = Some(since_s);
+            } else if !was_armed {
+                self.rearmed += 1;
+            }
+        }
+        if self.drives_enabled_at_s.is_none()
+            && plant
+                .drives
+                .iter()
+                .all(|d| d.state() == PowerState::OperationEnabled)
+        {
+            self.drives_enabled_at_s = Some(since_s);
+        }
+    }
+
+    /// What a measured cycle commanded: armed, motion, a moving target on the bus, the
+    /// wheels' speed.
+    fn measured(&mut self, out: &Output, bus_tx: &[CanFrame], plant: &Plant) {
+        if out.state == SafetyState::Armed {
+            self.armed_cycles += 1;
+        }
+        if out.mode == DriveMode::Drive && (out.v_mps != 0.0 || out.omega_radps != 0.0) {
+            self.motion_cycles += 1;
+        }
+        if bus_tx.iter().any(
+            |f| matches!(cia402::decode(f), Some(Message::Rpdo1 { target, .. }) if target != 0),
+        ) {
+            self.moving_target_cycles += 1;
+        }
+        for d in &plant.drives {
+            self.max_wheel_mps = self.max_wheel_mps.max(d.speed_mps().abs());
+        }
+    }
+}
+
+/// The figures of the measured cycles.
+fn chain_report(
+    settings: &Settings,
+    measured_s: f64,
+    cycles: u64,
+    mut e2e: Vec<u64>,
+    mut hops: [Vec<u64>; 3],
+    out_ns: &[u64],
+    period_ns: u64,
+) -> ChainReport {
+    let (output_jitter, gaps) = jitter(out_ns, period_ns);
     let [h1, h2, h3] = &mut hops;
-    let report = ChainReport {
+    ChainReport {
         chain: "inproc".into(),
         rate_hz: settings.rate_hz,
         channels: CHANNELS,
@@ -759,11 +708,179 @@ fn run(settings: &Settings, cfg: &Config) -> Result<Run, String> {
         ],
         output_jitter,
         gaps_over_two_periods: gaps,
-        processes: vec![cost("inproc", before, after, cycles)],
         ..ChainReport::default()
     }
-    .total();
-    Ok(Run { report, verdict: v })
+}
+
+/// The four cores and their seals, chained by calls; the bus both ways.
+struct Chain {
+    // sensors (sim backend): the emulated board read through the real driver
+    adc: EmulatedAdc,
+    acq: Acquisition,
+    torso_tx: Stamper,
+    switches_tx: Stamper,
+    // intent
+    torso_rx: Check,
+    mapper: Mapper,
+    intent_tx: Stamper,
+    // safety
+    intent_rx: Check,
+    switches_rx: Check,
+    wheels_rx: Check,
+    sup: Supervisor,
+    inputs: Inputs,
+    drive_tx: Stamper,
+    // motor
+    drive_rx: Check,
+    driver: Driver,
+    wheels_tx: Stamper,
+    cmd: Option<DriveCommand>,
+    wheels: Option<WheelState>,
+    bus_tx: Vec<CanFrame>,
+    bus_rx: Vec<CanFrame>,
+}
+
+/// What one cycle of the chain did, with its stamps [ns].
+struct Stamps {
+    out: Output,
+    /// The torso sample's stamp: the chain's origin.
+    origin: u64,
+    /// 0 if the sample was not mapped.
+    intent_stamp: u64,
+    drive_stamp: u64,
+    /// The frames handed to the bus.
+    sent: u64,
+    /// The origin the wheel state (and so the frames) carried.
+    origin_of_frames: u64,
+    allocations: u64,
+}
+
+impl Chain {
+    fn new(settings: &Settings, cfg: &Config) -> Result<Chain, String> {
+        let key = qolo_mesh::generate_command_key()?;
+        let all = settings.seal_all.then_some(&key);
+        let gate = |on: bool| Check(on.then(|| Gate::new(key.clone())));
+        let timeout_us = (cfg.sensors.adc_timeout_ms * 1e3) as u32;
+        Ok(Chain {
+            adc: EmulatedAdc::new(&cfg.sensors.adc, timeout_us)?,
+            acq: Acquisition::new(cfg.sensors.clone(), cfg.calibration.clone()),
+            torso_tx: Stamper::new(1, all),
+            switches_tx: Stamper::new(2, all),
+            torso_rx: gate(settings.seal_all),
+            mapper: Mapper::for_mesh(cfg),
+            intent_tx: Stamper::new(3, all),
+            intent_rx: gate(settings.seal_all),
+            switches_rx: gate(settings.seal_all),
+            wheels_rx: gate(settings.seal_all),
+            sup: Supervisor::new(cfg.safety.clone()),
+            inputs: Inputs::default(),
+            drive_tx: Stamper::new(4, Some(&key)),
+            drive_rx: gate(true),
+            driver: Driver::new(cfg.motor.clone()),
+            wheels_tx: Stamper::new(5, all),
+            cmd: None,
+            wheels: None,
+            bus_tx: Vec::with_capacity(64),
+            bus_rx: Vec::with_capacity(256),
+        })
+    }
+
+    /// Samples the seal checks refused.
+    fn refused(&self) -> u32 {
+        [
+            &self.torso_rx,
+            &self.intent_rx,
+            &self.switches_rx,
+            &self.wheels_rx,
+            &self.drive_rx,
+        ]
+        .iter()
+        .map(|c| c.refused())
+        .sum()
+    }
+
+    /// One cycle from the band's voltages and the lines to the frames on the bus (the
+    /// answers of the last cycle received first).
+    fn cycle(&mut self, band: &[f64; CHANNELS], lines: &Lines, v: &mut Verdict) -> Stamps {
+        let allocations_before = qolo_mesh::alloc::allocations();
+
+        // sensors: stamped when woken, before the sweep (as the sensors process does)
+        let origin = now_ns();
+        self.adc.set_inputs_mv(band);
+        let mut torso = match self.adc.sweep() {
+            Ok(codes) => self.acq.torso(&codes),
+            Err(_) => TorsoSample {
+                adc_status: AdcStatus::Timeout as u8,
+                ..TorsoSample::default()
+            },
+        };
+        self.torso_tx.publish(&mut torso, origin);
+        let mut switches = self.acq.switches(lines, origin);
+        self.switches_tx.publish(&mut switches, origin);
+
+        // intent
+        let mut intent_stamp = 0;
+        if self.torso_rx.admit(&torso) {
+            let m = self
+                .mapper
+                .step(&torso.pressure, torso.valid_mask, torso.header.stamp_ns);
+            let mut intent = m.intent(torso.header.stamp_ns);
+            intent_stamp = now_ns();
+            self.intent_tx.publish(&mut intent, intent_stamp);
+            if self.intent_rx.admit(&intent) {
+                self.inputs.intent = Some(intent);
+            }
+        }
+
+        // safety: the switches of this cycle, the wheel feedback of the last
+        if self.switches_rx.admit(&switches) {
+            self.inputs.switches = Some(switches);
+        }
+        if let Some(w) = self.wheels.take() {
+            if self.wheels_rx.admit(&w) {
+                self.inputs.wheels = Some(w);
+            }
+        }
+        let out = self.sup.step(&self.inputs, now_ns());
+        let mut drive = out.drive_command();
+        let drive_stamp = now_ns();
+        self.drive_tx.publish(&mut drive, drive_stamp);
+
+        // motor: only a command with the supervisor's seal moves a wheel
+        if self.drive_rx.admit(&drive) {
+            self.cmd = Some(drive);
+        }
+        let start = now_ns();
+        for f in &self.bus_rx {
+            self.driver.receive(&Received::Frame(*f), start);
+        }
+        self.bus_rx.clear();
+        let (frames, mut state) = self.driver.step(self.cmd.as_ref(), start);
+        self.bus_tx.clear();
+        self.bus_tx.extend_from_slice(frames);
+        for _ in 0..self.bus_tx.len() {
+            self.driver.sent(&Ok(()));
+        }
+        state.refused_commands = self.drive_rx.refused();
+        let sent = now_ns();
+        let allocations = qolo_mesh::alloc::allocations().saturating_sub(allocations_before);
+        self.wheels_tx.publish(&mut state, sent);
+        self.wheels = Some(state);
+        while let Some(r) = self.driver.take_report() {
+            if v.motor_reports.len() < 8 {
+                v.motor_reports.push(r);
+            }
+        }
+        Stamps {
+            out,
+            origin,
+            intent_stamp,
+            drive_stamp,
+            sent,
+            origin_of_frames: self.wheels.map_or(0, |w| w.header.origin_ns),
+            allocations,
+        }
+    }
 }
 
 #[cfg(test)]
