@@ -190,25 +190,49 @@ fn run(args: &Args) -> Result<MeshRun, String> {
         .map_err(|e| format!("{}: cannot create: {e}", log_dir.display()))?;
     let config_path = log_dir.join("config.toml");
     let cfg = config_at(&args.config, args.rate_hz, &config_path)?;
-    let period_ns = cfg.mesh.period_ns();
+    let instance = format!("bench{pid}");
+    let (up, ready_s) = launch(args, &config_path, &log_dir, &instance)?;
+    eprintln!(
+        "qolo-bench-mesh: {} Hz: mesh ready in {:.2} s; warm-up {} s, then {} s measured",
+        args.rate_hz, ready_s, args.warmup_s, args.duration_s
+    );
+    let heard = listen(args, &cfg, &instance, up.0.id())?;
+    // our node is gone first, so that nothing of the instance is alive when it is cleaned
+    drop(up);
+    let (report, unmatched) = report(args, &cfg, heard);
+    Ok(MeshRun {
+        report,
+        ready_s: Some(ready_s),
+        unmatched,
+        log_dir,
+    })
+}
+
+/// Starts `qolo up` on the bench's scenario and waits for it to say the mesh is ready;
+/// returns it and the time it took [s].
+fn launch(
+    args: &Args,
+    config_path: &Path,
+    log_dir: &Path,
+    instance: &str,
+) -> Result<(Launched, f64), String> {
     let scenario = args.scenario.clone().unwrap_or_else(|| {
         PathBuf::from(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/scenarios/drive-in-circles.toml"
         ))
     });
-    let instance = format!("bench{pid}");
     let total_s = args.warmup_s + args.duration_s + 30.0;
     let mut cmd = Command::new(bin_dir()?.join("qolo"));
     cmd.arg("up")
         .arg("--config")
-        .arg(&config_path)
-        .args(["--instance", &instance])
+        .arg(config_path)
+        .args(["--instance", instance])
         .arg("--scenario")
         .arg(&scenario)
         .args(["--duration-s", &format!("{total_s}")])
         .arg("--log-dir")
-        .arg(&log_dir)
+        .arg(log_dir)
         .args(["--status-every-s", "0"])
         .env_remove("QOLO_CONFIG")
         .stdin(Stdio::null())
@@ -226,7 +250,7 @@ fn run(args: &Args) -> Result<MeshRun, String> {
         .spawn()
         .map_err(|e| format!("cannot start qolo up: {e}"))?;
     let stdout = child.stdout.take();
-    let up = Launched(child, instance.clone());
+    let up = Launched(child, instance.to_string());
     // `qolo up` says when the plant first stepped with every control process running
     let (ready_tx, ready_rx) = mpsc::channel::<f64>();
     if let Some(out) = stdout {
@@ -243,22 +267,39 @@ fn run(args: &Args) -> Result<MeshRun, String> {
             }
         });
     }
-    let ready_s = ready_rx.recv_timeout(Duration::from_secs(30)).ok();
-    if ready_s.is_none() {
-        return Err(format!(
+    match ready_rx.recv_timeout(Duration::from_secs(30)) {
+        Ok(s) => Ok((up, s)),
+        Err(_) => Err(format!(
             "the mesh was not ready within 30 s (see {})",
             log_dir.join("up.stderr").display()
-        ));
+        )),
     }
-    eprintln!(
-        "qolo-bench-mesh: {} Hz: mesh ready in {:.2} s; warm-up {} s, then {} s measured",
-        args.rate_hz,
-        ready_s.unwrap_or(0.0),
-        args.warmup_s,
-        args.duration_s
-    );
+}
+
+/// What the monitor heard: each stage's (origin, stamp) pairs, and the processes' CPU at
+/// the start and the end of the measured window.
+struct Heard {
+    /// The window [ns, CLOCK_MONOTONIC].
+    window: (u64, u64),
+    torso: Vec<(u64, u64)>,
+    intent: Vec<(u64, u64)>,
+    drive: Vec<(u64, u64)>,
+    wheels: Vec<(u64, u64)>,
+    before: Vec<(u32, String, ProcSnapshot)>,
+    after: Vec<(u32, String, ProcSnapshot)>,
+}
+
+/// Joins the instance as a monitor (one more subscriber on the four control topics, nobody
+/// woken) and takes every stage's stamps through the warm-up and the measured window.
+fn listen(
+    args: &Args,
+    cfg: &qolo_config::Config,
+    instance: &str,
+    up_pid: u32,
+) -> Result<Heard, String> {
+    let pid = std::process::id();
     let mesh =
-        Mesh::join(&format!("bench{pid}"), &instance, &cfg.mesh).map_err(|e| e.to_string())?;
+        Mesh::join(&format!("bench{pid}"), instance, &cfg.mesh).map_err(|e| e.to_string())?;
     let mut torso_rx = mesh
         .monitor_subscriber::<TorsoSample>(64)
         .map_err(|e| e.to_string())?;
@@ -274,35 +315,37 @@ fn run(args: &Args) -> Result<MeshRun, String> {
     let t0 = now_ns() + (args.warmup_s * 1e9) as u64;
     let t1 = t0 + (args.duration_s * 1e9) as u64;
     let expect = (args.duration_s * args.rate_hz) as usize + 64;
-    let mut torso: Vec<(u64, u64)> = Vec::with_capacity(expect);
-    let mut intent: Vec<(u64, u64)> = Vec::with_capacity(expect);
-    let mut drive: Vec<(u64, u64)> = Vec::with_capacity(expect);
-    let mut wheels: Vec<(u64, u64)> = Vec::with_capacity(expect);
+    let mut h = Heard {
+        window: (t0, t1),
+        torso: Vec::with_capacity(expect),
+        intent: Vec::with_capacity(expect),
+        drive: Vec::with_capacity(expect),
+        wheels: Vec::with_capacity(expect),
+        before: Vec::new(),
+        after: Vec::new(),
+    };
     fn take<T: Topic>(v: &mut Vec<(u64, u64)>, m: &T) {
         v.push((m.header().origin_ns, m.header().stamp_ns));
     }
-    let mut before: Vec<(u32, String, ProcSnapshot)> = Vec::new();
-    let mut after: Vec<(u32, String, ProcSnapshot)> = Vec::new();
+    let procs = || -> Vec<(u32, String, ProcSnapshot)> {
+        children(up_pid)
+            .into_iter()
+            .filter_map(|(p, n)| snapshot(p).map(|s| (p, n, s)))
+            .collect()
+    };
     let mut next_progress = now_ns() + 1_000_000_000;
-    let up_pid = up.0.id();
     while mesh.running() {
         std::thread::sleep(Duration::from_millis(4));
         let now = now_ns();
-        torso_rx.drain(|m| torso.push((m.header.stamp_ns, m.header.stamp_ns)));
-        intent_rx.drain(|m| take(&mut intent, m));
-        drive_rx.drain(|m| take(&mut drive, m));
-        wheels_rx.drain(|m| take(&mut wheels, m));
-        if before.is_empty() && now >= t0 {
-            before = children(up_pid)
-                .into_iter()
-                .filter_map(|(p, n)| snapshot(p).map(|s| (p, n, s)))
-                .collect();
+        torso_rx.drain(|m| h.torso.push((m.header.stamp_ns, m.header.stamp_ns)));
+        intent_rx.drain(|m| take(&mut h.intent, m));
+        drive_rx.drain(|m| take(&mut h.drive, m));
+        wheels_rx.drain(|m| take(&mut h.wheels, m));
+        if h.before.is_empty() && now >= t0 {
+            h.before = procs();
         }
         if now >= t1 {
-            after = children(up_pid)
-                .into_iter()
-                .filter_map(|(p, n)| snapshot(p).map(|s| (p, n, s)))
-                .collect();
+            h.after = procs();
             break;
         }
         if now >= next_progress {
@@ -320,13 +363,16 @@ fn run(args: &Args) -> Result<MeshRun, String> {
     if std::io::stderr().is_terminal() {
         eprintln!();
     }
-    if after.is_empty() {
+    if h.after.is_empty() {
         return Err("interrupted before the end of the run".into());
     }
-    // our node goes first, so that nothing of the instance is alive when it is cleaned
-    drop((torso_rx, intent_rx, drive_rx, wheels_rx, mesh));
-    drop(up);
-    // every stage keeps the torso stamp as the origin: match on it
+    Ok(h)
+}
+
+/// The figures of the measured window: every stage keeps the torso stamp as the origin, so
+/// each sample is matched on it. Returns the report and the samples no stage matched.
+fn report(args: &Args, cfg: &qolo_config::Config, h: Heard) -> (ChainReport, u64) {
+    let (t0, t1) = h.window;
     let in_window = |t: u64| (t0..t1).contains(&t);
     let first = |v: &[(u64, u64)]| {
         let mut m: HashMap<u64, u64> = HashMap::with_capacity(v.len());
@@ -335,11 +381,11 @@ fn run(args: &Args) -> Result<MeshRun, String> {
         }
         m
     };
-    let (intent_at, drive_at, wheels_at) = (first(&intent), first(&drive), first(&wheels));
+    let (intent_at, drive_at, wheels_at) = (first(&h.intent), first(&h.drive), first(&h.wheels));
     let (mut e2e, mut h1, mut h2, mut h3) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut cycles = 0u64;
     let mut unmatched = 0u64;
-    for (_, origin) in torso.iter().filter(|(_, t)| in_window(*t)) {
+    for (_, origin) in h.torso.iter().filter(|(_, t)| in_window(*t)) {
         cycles += 1;
         match (
             intent_at.get(origin),
@@ -355,17 +401,19 @@ fn run(args: &Args) -> Result<MeshRun, String> {
             _ => unmatched += 1,
         }
     }
-    let mut frames: Vec<u64> = wheels
+    let mut frames: Vec<u64> = h
+        .wheels
         .iter()
         .map(|(_, t)| *t)
         .filter(|t| in_window(*t))
         .collect();
     frames.sort_unstable();
-    let (output_jitter, gaps) = jitter(&frames, period_ns);
-    let processes = before
+    let (output_jitter, gaps) = jitter(&frames, cfg.mesh.period_ns());
+    let processes = h
+        .before
         .iter()
         .filter_map(|(p, n, b)| {
-            after
+            h.after
                 .iter()
                 .find(|(q, _, _)| q == p)
                 .map(|(_, _, a)| cost(n, *b, *a, cycles))
@@ -395,10 +443,5 @@ fn run(args: &Args) -> Result<MeshRun, String> {
         ..ChainReport::default()
     }
     .total();
-    Ok(MeshRun {
-        report,
-        ready_s,
-        unmatched,
-        log_dir,
-    })
+    (report, unmatched)
 }
