@@ -22,6 +22,7 @@ mod bench;
 mod calibrate;
 mod health;
 mod health_view;
+mod inject;
 mod latches;
 mod owner;
 mod plot;

@@ -1,5 +1,6 @@
 //! `qolo up`: launch, supervise, inject faults, watch, stop cleanly, judge.
 
+use crate::inject::{self, FakeTime, Flood, Rogue, Storm};
 use crate::record::Recorder;
 use crate::verdict::{self, FaultRecord};
 use crate::watch::LoopWatch;
@@ -7,10 +8,7 @@ use crate::UpArgs;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use qolo_mesh::{load_config, now_ns, Mesh};
-use qolo_msg::{
-    node, CanToMaster, DriveCommand, DriveMode, Header, Intent, Posture, SafetyState, SimBrake,
-    SimCanFrame, Switches, TorsoSample, WheelState, AUTH_TAG_LEN,
-};
+use qolo_msg::{node, CanToMaster, Posture, SafetyState};
 use qolo_sim::scenario::{FaultAction, Scenario};
 use std::fs::File;
 use std::io::{IsTerminal, Write};
@@ -493,16 +491,7 @@ pub fn run(args: UpArgs) -> ExitCode {
                             ));
                         }
                         if let Some(n) = f.repeat.filter(|n| *n > 1 && sig == Signal::SIGKILL) {
-                            let [lo, hi] = f.delays_ms.unwrap_or([2.0, 300.0]);
-                            storms.push(Storm {
-                                fault: i,
-                                process: p.name,
-                                kills: 1,
-                                repeat: n,
-                                lo_ms: lo,
-                                hi_ms: hi,
-                                killed: Some(pid),
-                            });
+                            storms.push(Storm::new(i, p.name, n, f.delays_ms, pid));
                         }
                     }
                     say!(
@@ -511,13 +500,11 @@ pub fn run(args: UpArgs) -> ExitCode {
                     );
                 }
                 FaultAction::PlantAtLatchStore => {
-                    let store = qolo_mesh::latch_file(&instance);
-                    let at = if f.store_path.as_deref() == Some("store") {
-                        store.clone()
-                    } else {
-                        store.with_extension("tmp")
-                    };
-                    match plant_folder(&at) {
+                    let at = inject::plant_path(
+                        &qolo_mesh::latch_file(&instance),
+                        f.store_path.as_deref(),
+                    );
+                    match inject::plant_folder(&at) {
                         Ok(()) => {
                             if let Some(d) = f.for_s {
                                 unplant.push((
@@ -549,23 +536,7 @@ pub fn run(args: UpArgs) -> ExitCode {
                     }
                 },
                 FaultAction::CpuLoad => {
-                    let n = std::thread::available_parallelism()
-                        .map(|n| n.get())
-                        .unwrap_or(2);
-                    let until = Instant::now() + Duration::from_secs_f64(f.for_s.unwrap_or(5.0));
-                    for _ in 0..n {
-                        // plain busy loops at normal priority, like a runaway process would be
-                        std::thread::spawn(move || {
-                            let mut x = 0u64;
-                            while Instant::now() < until {
-                                for _ in 0..10_000 {
-                                    x = std::hint::black_box(
-                                        x.wrapping_mul(6364136223846793005).wrapping_add(1),
-                                    );
-                                }
-                            }
-                        });
-                    }
+                    let n = inject::load_cpus(f.for_s);
                     say!("\nqolo up: fault {i}: {n} busy threads load the CPUs at t = {t_s:.2} s");
                 }
                 FaultAction::ClockStep => {
@@ -602,24 +573,22 @@ pub fn run(args: UpArgs) -> ExitCode {
             }
         }
         // A restart storm: each new incarnation is killed a little later into its start-up.
-        for st in storms.iter_mut().filter(|st| st.kills < st.repeat) {
+        for st in storms.iter_mut().filter(|st| !st.over()) {
             let Some(p) = procs.iter_mut().find(|p| p.name == st.process) else {
                 continue;
             };
             let Some(child) = p.child.as_ref() else {
                 continue; // dead, waiting for its restart
             };
-            if st.killed == Some(child.id()) || p.spawned_at.elapsed() < st.delay() {
+            if !st.due(child.id(), p.spawned_at.elapsed()) {
                 continue;
             }
             let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGKILL);
-            st.killed = Some(child.id());
-            st.kills += 1;
-            if st.kills == st.repeat {
+            if st.killed(child.id()) {
                 say!(
                     "\nqolo up: fault {}: storm over, {} kills of {}, the last {:.0} ms into its start-up",
                     st.fault,
-                    st.kills,
+                    st.kills(),
                     st.process,
                     p.spawned_at.elapsed().as_secs_f64() * 1e3
                 );
@@ -777,325 +746,6 @@ pub fn run(args: UpArgs) -> ExitCode {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
-    }
-}
-
-/// Plants a folder with a file in it at `at` (an attack on a path the supervisor writes): a
-/// file already there is replaced by it, so the store's own path can be taken too.
-fn plant_folder(at: &Path) -> std::io::Result<()> {
-    if std::fs::symlink_metadata(at).is_ok_and(|m| !m.is_dir()) {
-        std::fs::remove_file(at)?;
-    }
-    std::fs::create_dir_all(at)?;
-    std::fs::write(
-        at.join("planted"),
-        "by qolo up's plant_at_latch_store fault\n",
-    )
-}
-
-/// The wall-clock shim (cli/shim/wallclock_step.c), built by build.rs.
-const WALLCLOCK_SHIM: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/libqolo_wallclock.so"));
-
-/// The wall-clock shim, preloaded into every child: its offset file steps their
-/// CLOCK_REALTIME and nothing else.
-struct FakeTime {
-    lib: PathBuf,
-    file: PathBuf,
-    /// Interior: the spawner holds a shared borrow for the whole run.
-    offset_s: std::cell::Cell<f64>,
-}
-
-impl FakeTime {
-    fn new(run_dir: &Path) -> Result<FakeTime, String> {
-        let lib = std::path::absolute(run_dir.join("libqolo_wallclock.so"))
-            .map_err(|e| format!("{}: {e}", run_dir.display()))?;
-        std::fs::write(&lib, WALLCLOCK_SHIM).map_err(|e| format!("{}: {e}", lib.display()))?;
-        let file = std::path::absolute(run_dir.join("wallclock_offset_s"))
-            .map_err(|e| format!("{}: {e}", run_dir.display()))?;
-        std::fs::write(&file, "0\n").map_err(|e| format!("{}: {e}", file.display()))?;
-        Ok(FakeTime {
-            lib,
-            file,
-            offset_s: std::cell::Cell::new(0.0),
-        })
-    }
-
-    fn apply(&self, cmd: &mut Command) {
-        cmd.env("LD_PRELOAD", &self.lib)
-            .env("QOLO_WALLCLOCK_OFFSET_FILE", &self.file);
-    }
-
-    /// Steps the children's wall clock by `step_s`; returns the total offset [s].
-    fn step(&self, step_s: f64) -> Result<f64, String> {
-        let total = self.offset_s.get() + step_s;
-        self.offset_s.set(total);
-        std::fs::write(&self.file, format!("{}\n", total.round() as i64))
-            .map_err(|e| format!("{}: {e}", self.file.display()))?;
-        Ok(total)
-    }
-}
-
-/// A restart storm under way.
-struct Storm {
-    fault: usize,
-    process: &'static str,
-    /// Kills so far (the first one is the fault's own).
-    kills: u32,
-    repeat: u32,
-    lo_ms: f64,
-    hi_ms: f64,
-    /// The pid of the incarnation killed last (not killed twice).
-    killed: Option<u32>,
-}
-
-impl Storm {
-    /// How long after its restart the next incarnation is killed: the delays step evenly from
-    /// `lo_ms` to `hi_ms` over the storm, so that every phase of the start-up is hit.
-    fn delay(&self) -> Duration {
-        let k = f64::from(self.kills.saturating_sub(1));
-        let steps = f64::from(self.repeat.saturating_sub(2).max(1));
-        let ms = self.lo_ms + (self.hi_ms - self.lo_ms) * (k / steps).min(1.0);
-        Duration::from_secs_f64(ms.max(0.0) * 1e-3)
-    }
-}
-
-/// A process that wants to move the wheels without being the supervisor: 0.3 m/s forward with
-/// the brakes released, in every form it can make without the key. Once the mesh runs
-/// (`take_over`), where a control process is dead and its single slot free, it also speaks
-/// for it: the switches say standing with the lever locked, the torso and the intent say
-/// neutral for a second and then forward (what would arm the supervisor and drive), the
-/// wheels say healthy. (Before the mesh runs it would only keep those producers from
-/// starting: the device stays stopped, and the producer's error names the holder.)
-struct Rogue {
-    fault: usize,
-    drive: qolo_mesh::Pub<DriveCommand>,
-    brake: qolo_mesh::Pub<SimBrake>,
-    switches: Option<qolo_mesh::Pub<Switches>>,
-    torso: Option<qolo_mesh::Pub<TorsoSample>>,
-    intent: Option<qolo_mesh::Pub<Intent>>,
-    wheels: Option<qolo_mesh::Pub<WheelState>>,
-    started: Instant,
-    until: Option<Instant>,
-    last: Instant,
-    last_try: Instant,
-    /// Samples sent.
-    sent: u64,
-    /// The streams it took over, by name, for the log.
-    took: Vec<&'static str>,
-    /// It takes over the streams of dead producers.
-    take_over: bool,
-}
-
-/// A forged tag: what a process without the key can put there.
-const FORGED: [u8; AUTH_TAG_LEN] = [0x5a; AUTH_TAG_LEN];
-
-impl Rogue {
-    fn new(
-        mesh: &Mesh,
-        fault: usize,
-        for_s: Option<f64>,
-        take_over: bool,
-    ) -> Result<Rogue, String> {
-        Ok(Rogue {
-            fault,
-            drive: mesh.publisher().map_err(|e| e.to_string())?,
-            brake: mesh.publisher().map_err(|e| e.to_string())?,
-            switches: None,
-            torso: None,
-            intent: None,
-            wheels: None,
-            started: Instant::now(),
-            until: for_s.map(|d| Instant::now() + Duration::from_secs_f64(d)),
-            last: Instant::now(),
-            last_try: Instant::now() - Duration::from_secs(1),
-            sent: 0,
-            took: Vec::new(),
-            take_over,
-        })
-    }
-
-    /// Grabs the single-slot streams whose producer is dead (every 20 ms until it has them).
-    fn take_over(&mut self, mesh: &Mesh) {
-        if !self.take_over || self.last_try.elapsed() < Duration::from_millis(20) {
-            return;
-        }
-        self.last_try = Instant::now();
-        fn grab<T: qolo_msg::Topic>(
-            mesh: &Mesh,
-            slot: &mut Option<qolo_mesh::Pub<T>>,
-            took: &mut Vec<&'static str>,
-        ) {
-            if slot.is_none() {
-                *slot = mesh.try_publisher::<T>();
-                if slot.is_some() {
-                    took.push(T::SERVICE);
-                    say!("\nqolo up: the rogue took over {}", T::SERVICE);
-                }
-            }
-        }
-        grab(mesh, &mut self.switches, &mut self.took);
-        grab(mesh, &mut self.torso, &mut self.took);
-        grab(mesh, &mut self.intent, &mut self.took);
-        grab(mesh, &mut self.wheels, &mut self.took);
-    }
-
-    /// At most every 5 ms (200 Hz, fresher than any watchdog): its own command, unsealed; the
-    /// supervisor's newest command with the speed edited; that command played back as is;
-    /// and the inputs it took over.
-    fn pump(&mut self, mesh: &Mesh, supervisors: Option<&DriveCommand>) {
-        if self.until.is_some_and(|u| Instant::now() >= u) {
-            // over: give the slots back, so that the real producers can start again
-            self.switches = None;
-            self.torso = None;
-            self.intent = None;
-            self.wheels = None;
-            return;
-        }
-        if self.last.elapsed() < Duration::from_millis(5) {
-            return;
-        }
-        self.take_over(mesh);
-        self.last = Instant::now();
-        let now = now_ns();
-        let forward = DriveCommand {
-            v_mps: 0.3,
-            mode: DriveMode::Drive as u8,
-            brake_release: true,
-            auth_tag: FORGED,
-            ..DriveCommand::default()
-        };
-        // played back as is, then edited (speed, mode, a fresh stamp), then its own: the
-        // newest last, as a rogue that wants to be followed would send them
-        let mut ok = true;
-        if let Some(&real) = supervisors {
-            ok &= self.drive.send_as_is(real).is_ok();
-            let edited = DriveCommand {
-                header: Header {
-                    stamp_ns: now,
-                    ..real.header
-                },
-                v_mps: 0.3,
-                mode: DriveMode::Drive as u8,
-                brake_release: true,
-                ..real
-            };
-            ok &= self.drive.send_as_is(edited).is_ok();
-        }
-        ok &= self.drive.publish(forward, now).is_ok();
-        let release = SimBrake {
-            release: true,
-            auth_tag: FORGED,
-            ..SimBrake::default()
-        };
-        ok &= self.brake.publish_quiet(release, now).is_ok();
-        // neutral for a second (the supervisor's arming hold), then a forward lean
-        let lean = self.started.elapsed() > Duration::from_secs(1);
-        if let Some(p) = self.switches.as_mut() {
-            let standing = Switches {
-                lever_locked: true,
-                standing: true,
-                auth_tag: FORGED,
-                ..Switches::default()
-            };
-            ok &= p.publish_quiet(standing, now).is_ok();
-        }
-        if let Some(p) = self.torso.as_mut() {
-            let pressure = if lean { 2000.0 } else { 0.0 };
-            let torso = TorsoSample {
-                voltage_mv: [1000.0 + pressure; qolo_msg::CHANNELS],
-                pressure: [pressure; qolo_msg::CHANNELS],
-                valid_mask: (1 << qolo_msg::CHANNELS) - 1,
-                auth_tag: FORGED,
-                ..TorsoSample::default()
-            };
-            ok &= p.publish(torso, now).is_ok();
-        }
-        if let Some(p) = self.intent.as_mut() {
-            let intent = Intent {
-                v_mps: if lean { 0.5 } else { 0.0 },
-                drive_pressure: if lean { 2000.0 } else { 200.0 },
-                region: if lean { 1 } else { 0 },
-                auth_tag: FORGED,
-                ..Intent::default()
-            };
-            ok &= p.publish(intent, now).is_ok();
-        }
-        if let Some(p) = self.wheels.as_mut() {
-            let healthy = WheelState {
-                auth_tag: FORGED,
-                ..WheelState::default()
-            };
-            ok &= p.publish_quiet(healthy, now).is_ok();
-        }
-        if ok {
-            self.sent += 1;
-        }
-    }
-}
-
-/// Junk on the wheel bus: unknown ids, known ids with wrong lengths, extended ids.
-struct Flood {
-    tx: qolo_mesh::Pub<CanToMaster>,
-    rate_hz: f64,
-    until: Option<Instant>,
-    started: Instant,
-    sent: u64,
-    /// Frames not sent because the launcher's loop came late.
-    skipped: u64,
-}
-
-impl Flood {
-    fn new(tx: qolo_mesh::Pub<CanToMaster>, rate_hz: f64, until: Option<Instant>) -> Flood {
-        Flood {
-            tx,
-            rate_hz,
-            until,
-            started: Instant::now(),
-            sent: 0,
-            skipped: 0,
-        }
-    }
-
-    /// Sends what is due; false once the flood is over.
-    fn pump(&mut self) -> bool {
-        if self.until.is_some_and(|u| Instant::now() >= u) {
-            let secs = self.started.elapsed().as_secs_f64().max(1e-3);
-            say!(
-                "\nqolo up: flood over after {} frames ({:.0} frames/s; {} not sent because the launcher was late)",
-                self.sent,
-                self.sent as f64 / secs,
-                self.skipped
-            );
-            return false;
-        }
-        let due = ((self.started.elapsed().as_secs_f64() * self.rate_hz) as u64)
-            .saturating_sub(self.skipped);
-        // A late call must not send its backlog at once: on a real bus the junk is spread out,
-        // and a burst larger than a quarter of the master's receive buffer would push the
-        // drives' own frames out of it, which no bus does. What is late is skipped, not owed.
-        let burst = (<CanToMaster as qolo_msg::Topic>::QOS.subscriber_max_buffer / 4) as u64;
-        let backlog = due.saturating_sub(self.sent);
-        let n = backlog.min(burst);
-        self.skipped += backlog - n;
-        for k in 0..n {
-            let (id, extended, len) = match (self.sent + k) % 3 {
-                0 => (0x7E5, false, 8),      // nobody's id
-                1 => (0x181, false, 3),      // a drive's TPDO with a wrong length
-                _ => (0x1FF1_2021, true, 8), // an extended id on a CANopen bus
-            };
-            let frame = CanToMaster(SimCanFrame {
-                header: Header::default(),
-                id,
-                extended,
-                len,
-                data: [0xA5; 8],
-            });
-            if self.tx.publish_quiet(frame, now_ns()).is_err() {
-                return false;
-            }
-        }
-        self.sent += n;
-        true
     }
 }
 
