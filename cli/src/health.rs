@@ -334,176 +334,13 @@ pub fn judge(
     doctor: Vec<Check>,
 ) -> Report {
     let mut problems = Vec::new();
-    let hb_dead_ns = (HEARTBEAT_PERIODS_DEAD * 1e9 / exp.heartbeat_hz) as u64;
-    let mut names: Vec<String> = exp.nodes.iter().map(|n| n.to_string()).collect();
-    for n in obs.nodes.keys() {
-        if !names.contains(n) {
-            names.push(n.clone());
-        }
-    }
-    let mut nodes = Vec::new();
-    for name in names {
-        let expected = exp.nodes.contains(&name.as_str());
-        let seen = obs.nodes.get(&name);
-        let r = match seen {
-            None => NodeReport {
-                node: name.clone(),
-                alive: false,
-                pid: 0,
-                restarts: 0,
-                build: String::new(),
-                build_mismatch: false,
-                state: "no heartbeat".into(),
-                heartbeat_age_ms: None,
-                cycle_hz: None,
-                deadline_misses: 0,
-                cycle_mean_us: 0.0,
-                cycle_max_us: 0.0,
-                latency_p50_us: 0.0,
-                latency_p99_us: 0.0,
-                latency_max_us: 0.0,
-                lost_samples: 0,
-            },
-            Some(s) => {
-                let hb = &s.last;
-                let age_ns = now_ns.saturating_sub(hb.header.stamp_ns);
-                let pid_alive = obs.live.iter().any(|(p, _)| *p == hb.pid);
-                let dt_ns = hb.header.stamp_ns.saturating_sub(s.first.header.stamp_ns);
-                let build = String::from_utf8_lossy(&hb.build)
-                    .trim_end_matches('\0')
-                    .to_string();
-                NodeReport {
-                    node: name.clone(),
-                    alive: age_ns <= hb_dead_ns && pid_alive,
-                    pid: hb.pid,
-                    restarts: s.restarts,
-                    build_mismatch: build != exp.build,
-                    build,
-                    state: hb
-                        .node_state()
-                        .map(|s| s.name().to_string())
-                        .unwrap_or_else(|| hb.state.to_string()),
-                    heartbeat_age_ms: Some(ms(age_ns)),
-                    cycle_hz: (dt_ns > 0).then(|| {
-                        hb.cycles.saturating_sub(s.first.cycles) as f64 / (dt_ns as f64 / 1e9)
-                    }),
-                    deadline_misses: hb.deadline_misses,
-                    cycle_mean_us: us(hb.cycle_mean_ns),
-                    cycle_max_us: us(hb.cycle_max_ns),
-                    latency_p50_us: us(hb.latency_p50_ns),
-                    latency_p99_us: us(hb.latency_p99_ns),
-                    latency_max_us: us(hb.latency_max_ns),
-                    lost_samples: hb.lost_samples,
-                }
-            }
-        };
-        if expected && !r.alive {
-            problems.push(match seen {
-                None => format!(
-                    "{name}: dead (no heartbeat in {:.1} s)",
-                    window_ns as f64 / 1e9
-                ),
-                Some(s) => format!(
-                    "{name}: dead (pid {} {}, last heartbeat {:.0} ms ago)",
-                    s.last.pid,
-                    if obs.live.iter().any(|(p, _)| *p == s.last.pid) {
-                        "alive but silent"
-                    } else {
-                        "gone"
-                    },
-                    r.heartbeat_age_ms.unwrap_or(0.0)
-                ),
-            });
-        } else if r.alive {
-            if r.restarts > 0 {
-                problems.push(format!(
-                    "{name}: restarted {} time(s) in the window",
-                    r.restarts
-                ));
-            }
-            if r.build_mismatch {
-                problems.push(format!(
-                    "{name}: build {} where this qolo is {}",
-                    r.build, exp.build
-                ));
-            }
-            if r.state != NodeState::Running.name() {
-                problems.push(format!("{name}: {}", r.state));
-            }
-        }
-        nodes.push(r);
-    }
-    let mut topics = Vec::new();
-    for (topic, sim_only) in tapped_topics() {
-        if topic == Heartbeat::SERVICE || (sim_only && !exp.sim) {
-            continue;
-        }
-        let t = obs.topics.get(topic).cloned().unwrap_or_default();
-        let span_ns = t.last_stamp_ns.saturating_sub(t.first_stamp_ns);
-        let rate_hz = if t.count > 1 && span_ns > 0 {
-            (t.count - 1) as f64 / (span_ns as f64 / 1e9)
-        } else {
-            0.0
-        };
-        let last_age_ns = (t.count > 0).then(|| now_ns.saturating_sub(t.last_stamp_ns));
-        let fresh = last_age_ns.is_some_and(|a| a <= exp.silent_ns);
-        let in_band = (rate_hz / exp.rate_hz - 1.0).abs() <= RATE_BAND;
-        let r = TopicReport {
-            topic,
-            rate_hz,
-            expected_hz: exp.rate_hz,
-            jitter_rms_ms: if t.count > 1 {
-                (t.sq_jitter_ns2 / (t.count - 1) as f64).sqrt() / 1e6
-            } else {
-                0.0
-            },
-            jitter_max_ms: ms(t.max_jitter_ns),
-            last_age_ms: last_age_ns.map(ms),
-            ok: fresh && in_band,
-        };
-        if !fresh {
-            problems.push(match r.last_age_ms {
-                None => format!("{topic}: silent"),
-                Some(a) => format!("{topic}: silent for {a:.0} ms"),
-            });
-        } else if !in_band {
-            problems.push(format!(
-                "{topic}: {:.1} Hz, outside {:.0} Hz +- {:.0} %",
-                rate_hz,
-                exp.rate_hz,
-                RATE_BAND * 100.0
-            ));
-        }
-        topics.push(r);
-    }
+    let nodes = judge_nodes(obs, exp, window_ns, now_ns, &mut problems);
+    let topics = judge_topics(obs, exp, now_ns, &mut problems);
     if let Some(s) = &obs.status {
-        for f in names_of(s.latched_faults, &fault::NAMES) {
-            problems.push(format!(
-                "safety: fault {f} latched (reset input with neutral intent clears it)"
-            ));
-        }
-        for f in names_of(s.active_faults & !s.latched_faults, &fault::NAMES) {
-            problems.push(format!("safety: fault {f} active"));
-        }
+        safety_problems(s, &mut problems);
     }
     if let Some(w) = &obs.wheels {
-        let bus = w.bus();
-        if bus != Some(BusState::ErrorActive) {
-            problems.push(format!(
-                "motor: CAN bus {} (tx errors {}, error frames {})",
-                bus.map_or("?", BusState::name),
-                w.tx_errors,
-                w.bus_errors
-            ));
-        }
-        for (side, wheel) in ["left", "right"].iter().zip(w.wheel.iter()) {
-            if wheel.fault || wheel.stale {
-                problems.push(format!(
-                    "motor: {side} drive {}",
-                    if wheel.fault { "in fault" } else { "silent" }
-                ));
-            }
-        }
+        motor_problems(w, &mut problems);
     }
     for c in &doctor {
         if c.level == "fail" {
@@ -516,21 +353,254 @@ pub fn judge(
         problems,
         nodes,
         topics,
-        safety: obs.status.as_ref().map(|s| {
-            let mut v = json::encode(s);
-            if let Some(o) = v.as_object_mut() {
-                o.remove("auth_tag");
-            }
-            v
-        }),
-        wheels: obs.wheels.as_ref().map(|w| {
-            let mut v = json::encode(w);
-            if let Some(o) = v.as_object_mut() {
-                o.remove("auth_tag");
-            }
-            v
-        }),
+        safety: obs.status.as_ref().map(unsealed),
+        wheels: obs.wheels.as_ref().map(unsealed),
         doctor,
+    }
+}
+
+/// A message as recorded, without its seal: a report shows what it said, not its tag.
+fn unsealed<T: Recorded>(m: &T) -> Value {
+    let mut v = json::encode(m);
+    if let Some(o) = v.as_object_mut() {
+        o.remove("auth_tag");
+    }
+    v
+}
+
+/// Every expected node, then every other that sent a heartbeat; their problems in that order.
+fn judge_nodes(
+    obs: &Observed,
+    exp: &Expected,
+    window_ns: u64,
+    now_ns: u64,
+    problems: &mut Vec<String>,
+) -> Vec<NodeReport> {
+    let mut names: Vec<String> = exp.nodes.iter().map(|n| n.to_string()).collect();
+    for n in obs.nodes.keys() {
+        if !names.contains(n) {
+            names.push(n.clone());
+        }
+    }
+    let mut nodes = Vec::new();
+    for name in names {
+        let seen = obs.nodes.get(&name);
+        let r = match seen {
+            None => NodeReport::unheard(&name),
+            Some(s) => NodeReport::heard(&name, s, obs, exp, now_ns),
+        };
+        problems.extend(node_problems(&name, seen, &r, obs, exp, window_ns));
+        nodes.push(r);
+    }
+    nodes
+}
+
+impl NodeReport {
+    /// A node no heartbeat was heard from.
+    fn unheard(name: &str) -> NodeReport {
+        NodeReport {
+            node: name.to_string(),
+            alive: false,
+            pid: 0,
+            restarts: 0,
+            build: String::new(),
+            build_mismatch: false,
+            state: "no heartbeat".into(),
+            heartbeat_age_ms: None,
+            cycle_hz: None,
+            deadline_misses: 0,
+            cycle_mean_us: 0.0,
+            cycle_max_us: 0.0,
+            latency_p50_us: 0.0,
+            latency_p99_us: 0.0,
+            latency_max_us: 0.0,
+            lost_samples: 0,
+        }
+    }
+
+    /// A node as its newest heartbeat says, alive while that is recent and its pid lives.
+    fn heard(name: &str, s: &NodeSeen, obs: &Observed, exp: &Expected, now_ns: u64) -> NodeReport {
+        let hb_dead_ns = (HEARTBEAT_PERIODS_DEAD * 1e9 / exp.heartbeat_hz) as u64;
+        let hb = &s.last;
+        let age_ns = now_ns.saturating_sub(hb.header.stamp_ns);
+        let pid_alive = obs.live.iter().any(|(p, _)| *p == hb.pid);
+        let dt_ns = hb.header.stamp_ns.saturating_sub(s.first.header.stamp_ns);
+        let build = String::from_utf8_lossy(&hb.build)
+            .trim_end_matches('\0')
+            .to_string();
+        NodeReport {
+            node: name.to_string(),
+            alive: age_ns <= hb_dead_ns && pid_alive,
+            pid: hb.pid,
+            restarts: s.restarts,
+            build_mismatch: build != exp.build,
+            build,
+            state: hb
+                .node_state()
+                .map(|s| s.name().to_string())
+                .unwrap_or_else(|| hb.state.to_string()),
+            heartbeat_age_ms: Some(ms(age_ns)),
+            cycle_hz: (dt_ns > 0)
+                .then(|| hb.cycles.saturating_sub(s.first.cycles) as f64 / (dt_ns as f64 / 1e9)),
+            deadline_misses: hb.deadline_misses,
+            cycle_mean_us: us(hb.cycle_mean_ns),
+            cycle_max_us: us(hb.cycle_max_ns),
+            latency_p50_us: us(hb.latency_p50_ns),
+            latency_p99_us: us(hb.latency_p99_ns),
+            latency_max_us: us(hb.latency_max_ns),
+            lost_samples: hb.lost_samples,
+        }
+    }
+}
+
+/// An expected node that is dead is its one problem; a live node (expected or not) has one
+/// for each restart count, foreign build and state other than running.
+fn node_problems(
+    name: &str,
+    seen: Option<&NodeSeen>,
+    r: &NodeReport,
+    obs: &Observed,
+    exp: &Expected,
+    window_ns: u64,
+) -> Vec<String> {
+    let mut problems = Vec::new();
+    let expected = exp.nodes.contains(&name);
+    if expected && !r.alive {
+        problems.push(match seen {
+            None => format!(
+                "{name}: dead (no heartbeat in {:.1} s)",
+                window_ns as f64 / 1e9
+            ),
+            Some(s) => format!(
+                "{name}: dead (pid {} {}, last heartbeat {:.0} ms ago)",
+                s.last.pid,
+                if obs.live.iter().any(|(p, _)| *p == s.last.pid) {
+                    "alive but silent"
+                } else {
+                    "gone"
+                },
+                r.heartbeat_age_ms.unwrap_or(0.0)
+            ),
+        });
+    } else if r.alive {
+        if r.restarts > 0 {
+            problems.push(format!(
+                "{name}: restarted {} time(s) in the window",
+                r.restarts
+            ));
+        }
+        if r.build_mismatch {
+            problems.push(format!(
+                "{name}: build {} where this qolo is {}",
+                r.build, exp.build
+            ));
+        }
+        if r.state != NodeState::Running.name() {
+            problems.push(format!("{name}: {}", r.state));
+        }
+    }
+    problems
+}
+
+/// Every tapped topic but the heartbeats (and the sim's, without the sim), in the contract's
+/// order.
+fn judge_topics(
+    obs: &Observed,
+    exp: &Expected,
+    now_ns: u64,
+    problems: &mut Vec<String>,
+) -> Vec<TopicReport> {
+    let mut topics = Vec::new();
+    for (topic, sim_only) in tapped_topics() {
+        if topic == Heartbeat::SERVICE || (sim_only && !exp.sim) {
+            continue;
+        }
+        let t = obs.topics.get(topic).cloned().unwrap_or_default();
+        let (r, problem) = judge_topic(topic, &t, exp, now_ns);
+        problems.extend(problem);
+        topics.push(r);
+    }
+    topics
+}
+/// One topic's rate, jitter and age; its problem: silent (never heard, or for longer than
+/// the freshness limit), else a rate outside the band.
+fn judge_topic(
+    topic: &'static str,
+    t: &TopicSeen,
+    exp: &Expected,
+    now_ns: u64,
+) -> (TopicReport, Option<String>) {
+    let span_ns = t.last_stamp_ns.saturating_sub(t.first_stamp_ns);
+    let rate_hz = if t.count > 1 && span_ns > 0 {
+        (t.count - 1) as f64 / (span_ns as f64 / 1e9)
+    } else {
+        0.0
+    };
+    let last_age_ns = (t.count > 0).then(|| now_ns.saturating_sub(t.last_stamp_ns));
+    let fresh = last_age_ns.is_some_and(|a| a <= exp.silent_ns);
+    let in_band = (rate_hz / exp.rate_hz - 1.0).abs() <= RATE_BAND;
+    let r = TopicReport {
+        topic,
+        rate_hz,
+        expected_hz: exp.rate_hz,
+        jitter_rms_ms: if t.count > 1 {
+            (t.sq_jitter_ns2 / (t.count - 1) as f64).sqrt() / 1e6
+        } else {
+            0.0
+        },
+        jitter_max_ms: ms(t.max_jitter_ns),
+        last_age_ms: last_age_ns.map(ms),
+        ok: fresh && in_band,
+    };
+    let problem = if !fresh {
+        Some(match r.last_age_ms {
+            None => format!("{topic}: silent"),
+            Some(a) => format!("{topic}: silent for {a:.0} ms"),
+        })
+    } else if !in_band {
+        Some(format!(
+            "{topic}: {:.1} Hz, outside {:.0} Hz +- {:.0} %",
+            rate_hz,
+            exp.rate_hz,
+            RATE_BAND * 100.0
+        ))
+    } else {
+        None
+    };
+    (r, problem)
+}
+
+/// The supervisor's faults: the latched ones (with how to clear them), then the others
+/// active.
+fn safety_problems(s: &SafetyStatus, problems: &mut Vec<String>) {
+    for f in names_of(s.latched_faults, &fault::NAMES) {
+        problems.push(format!(
+            "safety: fault {f} latched (reset input with neutral intent clears it)"
+        ));
+    }
+    for f in names_of(s.active_faults & !s.latched_faults, &fault::NAMES) {
+        problems.push(format!("safety: fault {f} active"));
+    }
+}
+
+/// The motor's CAN bus when it is not error active, then each drive in fault or silent.
+fn motor_problems(w: &WheelState, problems: &mut Vec<String>) {
+    let bus = w.bus();
+    if bus != Some(BusState::ErrorActive) {
+        problems.push(format!(
+            "motor: CAN bus {} (tx errors {}, error frames {})",
+            bus.map_or("?", BusState::name),
+            w.tx_errors,
+            w.bus_errors
+        ));
+    }
+    for (side, wheel) in ["left", "right"].iter().zip(w.wheel.iter()) {
+        if wheel.fault || wheel.stale {
+            problems.push(format!(
+                "motor: {side} drive {}",
+                if wheel.fault { "in fault" } else { "silent" }
+            ));
+        }
     }
 }
 

@@ -216,10 +216,21 @@ fn stdin_hung_up() -> bool {
     }
 }
 
+/// A problem, a dead node, a topic not ok, a failed check.
+fn bad() -> Style {
+    Style::default().fg(Color::Red).add_modifier(Modifier::BOLD)
+}
+/// Healthy, no problem.
+fn good() -> Style {
+    Style::default().fg(Color::Green)
+}
+/// The title and the tables' headers.
+fn head() -> Style {
+    Style::default().add_modifier(Modifier::BOLD)
+}
+
+/// One window's report: title, problems, nodes, topics, the device, the doctor, top down.
 fn draw(f: &mut ratatui::Frame, r: &Report) {
-    let bad = Style::default().fg(Color::Red).add_modifier(Modifier::BOLD);
-    let good = Style::default().fg(Color::Green);
-    let head = Style::default().add_modifier(Modifier::BOLD);
     let [title, problems, nodes, topics, state, doctor] = Layout::vertical([
         Constraint::Length(1),
         Constraint::Length((r.problems.len().clamp(1, 6) + 2) as u16),
@@ -229,30 +240,46 @@ fn draw(f: &mut ratatui::Frame, r: &Report) {
         Constraint::Min(3),
     ])
     .areas(f.area());
+    f.render_widget(title_line(r), title);
+    f.render_widget(problems_list(r), problems);
+    f.render_widget(nodes_table(r), nodes);
+    f.render_widget(topics_table(r), topics);
     f.render_widget(
-        Paragraph::new(Line::from(vec![
-            Span::styled(format!("qolo health  instance {}  ", r.instance), head),
-            if r.healthy {
-                Span::styled("HEALTHY", good)
-            } else {
-                Span::styled("NOT HEALTHY", bad)
-            },
-            Span::raw("   (q quits)"),
-        ])),
-        title,
+        Paragraph::new(vec![Line::raw(safety_line(r)), Line::raw(wheels_line(r))])
+            .block(Block::bordered().title("device")),
+        state,
     );
+    f.render_widget(doctor_list(r), doctor);
+}
+
+/// The instance and the verdict.
+fn title_line(r: &Report) -> Paragraph<'static> {
+    Paragraph::new(Line::from(vec![
+        Span::styled(format!("qolo health  instance {}  ", r.instance), head()),
+        if r.healthy {
+            Span::styled("HEALTHY", good())
+        } else {
+            Span::styled("NOT HEALTHY", bad())
+        },
+        Span::raw("   (q quits)"),
+    ]))
+}
+
+/// One line a problem, or "none".
+fn problems_list(r: &Report) -> Paragraph<'static> {
     let lines: Vec<Line> = if r.problems.is_empty() {
-        vec![Line::styled("none", good)]
+        vec![Line::styled("none", good())]
     } else {
         r.problems
             .iter()
-            .map(|p| Line::styled(p.clone(), bad))
+            .map(|p| Line::styled(p.clone(), bad()))
             .collect()
     };
-    f.render_widget(
-        Paragraph::new(lines).block(Block::bordered().title("problems")),
-        problems,
-    );
+    Paragraph::new(lines).block(Block::bordered().title("problems"))
+}
+
+/// One row a node, a dead one in red.
+fn nodes_table(r: &Report) -> Table<'static> {
     let rows = r.nodes.iter().map(|n| {
         Row::new(vec![
             n.node.clone(),
@@ -274,44 +301,45 @@ fn draw(f: &mut ratatui::Frame, r: &Report) {
             ),
             n.lost_samples.to_string(),
         ])
-        .style(if n.alive { Style::default() } else { bad })
+        .style(if n.alive { Style::default() } else { bad() })
     });
-    f.render_widget(
-        Table::new(
-            rows,
-            [
-                Constraint::Length(8),
-                Constraint::Length(6),
-                Constraint::Length(8),
-                Constraint::Length(4),
-                Constraint::Length(12),
-                Constraint::Length(8),
-                Constraint::Length(7),
-                Constraint::Length(7),
-                Constraint::Length(16),
-                Constraint::Length(22),
-                Constraint::Length(6),
-            ],
-        )
-        .header(
-            Row::new(vec![
-                "node",
-                "state",
-                "pid",
-                "rst",
-                "heartbeat",
-                "age",
-                "cyc Hz",
-                "misses",
-                "cycle mean/max",
-                "latency p50/p99/max",
-                "lost",
-            ])
-            .style(head),
-        )
-        .block(Block::bordered().title("nodes")),
-        nodes,
-    );
+    Table::new(
+        rows,
+        [
+            Constraint::Length(8),
+            Constraint::Length(6),
+            Constraint::Length(8),
+            Constraint::Length(4),
+            Constraint::Length(12),
+            Constraint::Length(8),
+            Constraint::Length(7),
+            Constraint::Length(7),
+            Constraint::Length(16),
+            Constraint::Length(22),
+            Constraint::Length(6),
+        ],
+    )
+    .header(
+        Row::new(vec![
+            "node",
+            "state",
+            "pid",
+            "rst",
+            "heartbeat",
+            "age",
+            "cyc Hz",
+            "misses",
+            "cycle mean/max",
+            "latency p50/p99/max",
+            "lost",
+        ])
+        .style(head()),
+    )
+    .block(Block::bordered().title("nodes"))
+}
+
+/// One row a topic, one not ok in red.
+fn topics_table(r: &Report) -> Table<'static> {
     let rows = r.topics.iter().map(|t| {
         Row::new(vec![
             t.topic.to_string(),
@@ -321,53 +349,46 @@ fn draw(f: &mut ratatui::Frame, r: &Report) {
             format!("{:.3} ms", t.jitter_max_ms),
             format!("{} ms", opt(t.last_age_ms, 1)),
         ])
-        .style(if t.ok { Style::default() } else { bad })
+        .style(if t.ok { Style::default() } else { bad() })
     });
-    f.render_widget(
-        Table::new(
-            rows,
-            [
-                Constraint::Length(24),
-                Constraint::Length(8),
-                Constraint::Length(7),
-                Constraint::Length(11),
-                Constraint::Length(11),
-                Constraint::Length(10),
-            ],
-        )
-        .header(
-            Row::new(vec![
-                "topic",
-                "Hz",
-                "expect",
-                "jitter rms",
-                "jitter max",
-                "last age",
-            ])
-            .style(head),
-        )
-        .block(Block::bordered().title("topics")),
-        topics,
-    );
-    f.render_widget(
-        Paragraph::new(vec![Line::raw(safety_line(r)), Line::raw(wheels_line(r))])
-            .block(Block::bordered().title("device")),
-        state,
-    );
+    Table::new(
+        rows,
+        [
+            Constraint::Length(24),
+            Constraint::Length(8),
+            Constraint::Length(7),
+            Constraint::Length(11),
+            Constraint::Length(11),
+            Constraint::Length(10),
+        ],
+    )
+    .header(
+        Row::new(vec![
+            "topic",
+            "Hz",
+            "expect",
+            "jitter rms",
+            "jitter max",
+            "last age",
+        ])
+        .style(head()),
+    )
+    .block(Block::bordered().title("topics"))
+}
+
+/// One line a check of the doctor, coloured by its level.
+fn doctor_list(r: &Report) -> Paragraph<'static> {
     let lines: Vec<Line> = r
         .doctor
         .iter()
         .map(|c| {
             let style = match c.level {
-                "fail" => bad,
+                "fail" => bad(),
                 "warn" => Style::default().fg(Color::Yellow),
                 _ => Style::default(),
             };
             Line::styled(format!("[{}] {}: {}", c.level, c.check, c.detail), style)
         })
         .collect();
-    f.render_widget(
-        Paragraph::new(lines).block(Block::bordered().title("doctor")),
-        doctor,
-    );
+    Paragraph::new(lines).block(Block::bordered().title("doctor"))
 }

@@ -236,8 +236,12 @@ fn fault_onsets(rec: &Recording, clock: &Clock) -> Vec<(f64, String)> {
     out
 }
 
-fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
-    root.fill(&WHITE).map_err(e)?;
+/// Points kept of each series over time.
+const POINTS: usize = 3000;
+
+/// The run's time axis: its clock (from the first torso sample, else the first status) and
+/// its length [s], at least 1 s.
+fn time_axis(rec: &Recording) -> (Clock, f64) {
     let t0 = rec
         .torso
         .first()
@@ -254,6 +258,13 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
     .flatten()
     .map(|s| clock.s(s))
     .fold(1.0f64, f64::max);
+    (clock, t_max)
+}
+
+/// The title, five panels over time, and below them the path beside the summary.
+fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
+    root.fill(&WHITE).map_err(e)?;
+    let (clock, t_max) = time_axis(rec);
     let (title, body) = root.split_vertically(36);
     title
         .draw_text(
@@ -267,7 +278,31 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
     let [posture, pressure, intent, wheels, safety] = panels.as_slice() else {
         return Err("layout".into());
     };
-    let n = 3000;
+    posture_panel(posture, rec, &clock, t_max)?;
+    pressure_map(pressure, rec, &clock, t_max)?;
+    intent_panel(intent, rec, &clock, t_max)?;
+    wheels_panel(wheels, rec, &clock, t_max)?;
+    let onsets = fault_onsets(rec, &clock);
+    safety_panel(safety, rec, &clock, t_max)?;
+    fault_labels(safety, t_max, &onsets)?;
+    let (left, right) = bottom.split_horizontally(440);
+    path(&left, rec)?;
+    let lines_of_text = summary(rec, &clock, &onsets);
+    for (k, l) in lines_of_text.iter().enumerate() {
+        right
+            .draw_text(
+                l,
+                &("sans-serif", 16).into_font().color(&BLACK),
+                (20, 30 + 22 * k as i32),
+            )
+            .map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// The posture, and the four switches stacked above it (each high when on).
+fn posture_panel(area: &Area, rec: &Recording, clock: &Clock, t_max: f64) -> PlotResult {
     let sw = |f: fn(&Switches) -> bool, offset: f64| {
         thin(
             rec.switches
@@ -279,11 +314,11 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
                     )
                 })
                 .collect(),
-            n,
+            POINTS,
         )
     };
     lines(
-        posture,
+        area,
         "posture (0 unknown 1 seated 2 standing up 3 standing 4 sitting down) and switches (high = on)",
         "",
         t_max,
@@ -295,7 +330,7 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
                         .iter()
                         .map(|s| (clock.s(s.header.stamp_ns), s.posture as f64))
                         .collect(),
-                    n,
+                    POINTS,
                 ),
             ),
             ("lever locked", sw(|s| s.lever_locked, 5.0)),
@@ -303,10 +338,13 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
             ("sitting switch", sw(|s| s.sitting, 7.0)),
             ("brake engaged", sw(|s| s.brake_engaged, 8.0)),
         ],
-    )?;
-    pressure_map(pressure, rec, &clock, t_max)?;
+    )
+}
+
+/// The intent's speed and turn rate.
+fn intent_panel(area: &Area, rec: &Recording, clock: &Clock, t_max: f64) -> PlotResult {
     lines(
-        intent,
+        area,
         "intent",
         "",
         t_max,
@@ -318,7 +356,7 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
                         .iter()
                         .map(|i| (clock.s(i.header.stamp_ns), i.v_mps))
                         .collect(),
-                    n,
+                    POINTS,
                 ),
             ),
             (
@@ -328,11 +366,15 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
                         .iter()
                         .map(|i| (clock.s(i.header.stamp_ns), i.omega_radps))
                         .collect(),
-                    n,
+                    POINTS,
                 ),
             ),
         ],
-    )?;
+    )
+}
+
+/// Each wheel's commanded and measured ground speed.
+fn wheels_panel(area: &Area, rec: &Recording, clock: &Clock, t_max: f64) -> PlotResult {
     let wheel = |side: usize, measured: bool| {
         thin(
             rec.wheels
@@ -349,11 +391,11 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
                     ))
                 })
                 .collect(),
-            n,
+            POINTS,
         )
     };
     lines(
-        wheels,
+        area,
         "wheel ground speeds",
         "[m/s]",
         t_max,
@@ -363,12 +405,15 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
             ("right commanded", wheel(RIGHT, false)),
             ("right measured", wheel(RIGHT, true)),
         ],
-    )?;
-    let onsets = fault_onsets(rec, &clock);
+    )
+}
+
+/// The safety state, the supervisor's drive mode, and how many faults are active or latched.
+fn safety_panel(area: &Area, rec: &Recording, clock: &Clock, t_max: f64) -> PlotResult {
     let status_stamps: std::collections::HashSet<u64> =
         rec.status.iter().map(|s| s.header.stamp_ns).collect();
     lines(
-        safety,
+        area,
         "safety state (0 inhibited 1 arming 2 armed 3 stopping), drive mode (0 disabled 1 drive 2 controlled stop 3 quick stop), faults as they start",
         "",
         t_max,
@@ -380,7 +425,7 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
                         .iter()
                         .map(|s| (clock.s(s.header.stamp_ns), s.state as f64))
                         .collect(),
-                    n,
+                    POINTS,
                 ),
             ),
             (
@@ -393,7 +438,7 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
                         .filter(|d| status_stamps.contains(&d.header.stamp_ns))
                         .map(|d| (clock.s(d.header.stamp_ns), d.mode as f64 + 0.05))
                         .collect(),
-                    n,
+                    POINTS,
                 ),
             ),
             (
@@ -408,12 +453,15 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
                             )
                         })
                         .collect(),
-                    n,
+                    POINTS,
                 ),
             ),
         ],
-    )?;
-    // the fault names where they start, along the safety panel's top
+    )
+}
+
+/// The fault names where they start, along the safety panel's top (the first 12).
+fn fault_labels(safety: &Area, t_max: f64, onsets: &[(f64, String)]) -> PlotResult {
     let (w, _) = safety.dim_in_pixel();
     let plot_w = w as f64 - 60.0 - 16.0;
     for (k, (t, name)) in onsets.iter().take(12).enumerate() {
@@ -426,19 +474,6 @@ fn draw(root: &Area, rec: &Recording, name: &str) -> PlotResult {
             )
             .map_err(e)?;
     }
-    let (left, right) = bottom.split_horizontally(440);
-    path(&left, rec)?;
-    let lines_of_text = summary(rec, &clock, &onsets);
-    for (k, l) in lines_of_text.iter().enumerate() {
-        right
-            .draw_text(
-                l,
-                &("sans-serif", 16).into_font().color(&BLACK),
-                (20, 30 + 22 * k as i32),
-            )
-            .map_err(e)?;
-    }
-    root.present().map_err(e)?;
     Ok(())
 }
 

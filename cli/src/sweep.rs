@@ -135,6 +135,34 @@ pub fn run(args: SweepArgs) -> ExitCode {
     }
     let masses = steps(args.mass_min_kg, args.mass_max_kg, args.mass_step_kg);
     let heights = steps(args.height_min_m, args.height_max_m, args.height_step_m);
+    let grid = attempt_grid(&masses, &heights);
+    print_grids(&masses, &heights, &grid);
+    print_windows(&heights, &grid);
+    let drawn = drawn_users(&args);
+    if !drawn.is_empty() {
+        print_drawn(&drawn);
+    }
+    if let Some(path) = &args.json {
+        if let Err(e) = write_json(path, &grid) {
+            eprintln!("qolo sweep: {}: {e}", path.display());
+            return ExitCode::from(2);
+        }
+    }
+    match draw(&args, &masses, &heights, &grid, &drawn) {
+        Ok(()) => {
+            println!("picture: {}", args.out.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("qolo sweep: {}: {e}", args.out.display());
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// Every user of the grid tries, with 2 and with 3 springs; in the grid's order: spring set,
+/// then height, then mass. The progress goes to stderr, once a height.
+fn attempt_grid(masses: &[f64], heights: &[f64]) -> Vec<(u8, f64, f64, Attempt)> {
     let total = masses.len() * heights.len() * 2;
     eprintln!(
         "qolo sweep: {total} sit-to-stand and stand-to-sit attempts ({} masses x {} heights x 2 spring sets)",
@@ -143,14 +171,19 @@ pub fn run(args: SweepArgs) -> ExitCode {
     );
     let mut grid: Vec<(u8, f64, f64, Attempt)> = Vec::with_capacity(total);
     for springs in [2u8, 3] {
-        for &h in &heights {
-            for &m in &masses {
+        for &h in heights {
+            for &m in masses {
                 grid.push((springs, m, h, attempt(m, h, springs)));
             }
             eprint!("\r  {} of {total}", grid.len());
         }
     }
     eprintln!();
+    grid
+}
+
+/// The grid as a table of glyphs per spring set, masses down and heights across.
+fn print_grids(masses: &[f64], heights: &[f64], grid: &Grid) {
     // the grid's order: spring set, then height, then mass
     let cell = |springs: u8, mi: usize, hi: usize| {
         (usize::from(springs) - 2) * heights.len() * masses.len() + hi * masses.len() + mi
@@ -158,7 +191,7 @@ pub fn run(args: SweepArgs) -> ExitCode {
     for springs in [2u8, 3] {
         println!("\n{springs} springs: '#' stands up and sits down, 'u' stands up but cannot sit down, '.' cannot stand up");
         print!("{:>8}", "kg \\ m");
-        for h in &heights {
+        for h in heights {
             print!(" {h:>4.2}");
         }
         println!();
@@ -174,7 +207,11 @@ pub fn run(args: SweepArgs) -> ExitCode {
             println!();
         }
     }
-    // The window at the height nearest the study's mean.
+}
+
+/// The window of masses that stand up and sit down, at the height nearest the study's mean,
+/// beside the paper's.
+fn print_windows(heights: &[f64], grid: &Grid) {
     let mean_h = heights
         .iter()
         .copied()
@@ -185,7 +222,6 @@ pub fn run(args: SweepArgs) -> ExitCode {
         })
         .unwrap_or(study::HEIGHT_M.mean);
     println!();
-    let mut windows = Vec::new();
     for (springs, paper) in [(2u8, study::TWO_SPRINGS_KG), (3, study::THREE_SPRINGS_KG)] {
         let ok: Vec<f64> = grid
             .iter()
@@ -203,9 +239,13 @@ pub fn run(args: SweepArgs) -> ExitCode {
                 paper.0, paper.1
             ),
         }
-        windows.push((springs, window, paper));
     }
-    let drawn: Vec<(UserTraits, Attempt)> = if args.users > 0 {
+}
+
+/// The users drawn from the study's distributions, each with their attempt (none for
+/// `--users 0`).
+fn drawn_users(args: &SweepArgs) -> Vec<(UserTraits, Attempt)> {
+    if args.users > 0 {
         eprintln!(
             "qolo sweep: {} users drawn from the study's distributions (seeds {}..={})",
             args.users,
@@ -215,85 +255,86 @@ pub fn run(args: SweepArgs) -> ExitCode {
         population(args.users, args.seed)
     } else {
         Vec::new()
-    };
-    if !drawn.is_empty() {
-        let rise: Vec<f64> = drawn.iter().filter_map(|(_, a)| a.rise_s).collect();
-        let sit: Vec<f64> = drawn.iter().filter_map(|(_, a)| a.sit_s).collect();
-        // the lean measured when the knee started to move, as the study's markers did
-        let gamma: Vec<f64> = drawn.iter().filter_map(|(_, a)| a.rise_lean_deg).collect();
-        let beta: Vec<f64> = drawn.iter().filter_map(|(_, a)| a.sit_lean_deg).collect();
-        let stood = drawn.iter().filter(|(_, a)| a.stood).count();
-        let sat = drawn.iter().filter(|(_, a)| a.sat).count();
+    }
+}
+
+/// The drawn users' transition times and lean angles beside the paper's, then the first of
+/// them who could not complete both transitions.
+fn print_drawn(drawn: &[(UserTraits, Attempt)]) {
+    let rise: Vec<f64> = drawn.iter().filter_map(|(_, a)| a.rise_s).collect();
+    let sit: Vec<f64> = drawn.iter().filter_map(|(_, a)| a.sit_s).collect();
+    // the lean measured when the knee started to move, as the study's markers did
+    let gamma: Vec<f64> = drawn.iter().filter_map(|(_, a)| a.rise_lean_deg).collect();
+    let beta: Vec<f64> = drawn.iter().filter_map(|(_, a)| a.sit_lean_deg).collect();
+    let stood = drawn.iter().filter(|(_, a)| a.stood).count();
+    let sat = drawn.iter().filter(|(_, a)| a.sat).count();
+    println!(
+        "\n{} drawn users: {stood} stood up, {sat} sat down again",
+        drawn.len()
+    );
+    println!("{:<26} {:>16} {:>16}", "", "this plant", "paper (mean, sd)");
+    for (name, v, paper) in [
+        ("sit-to-stand time [s]", &rise, study::RISE_S),
+        ("stand-to-sit time [s]", &sit, study::SIT_S),
+        ("lean to rise, gamma [deg]", &gamma, study::GAMMA_DEG),
+        ("lean to sit, beta [deg]", &beta, study::BETA_DEG),
+    ] {
+        let got = spread(v)
+            .map(|s| format!("{:.2} +/- {:.2}", s.mean, s.sd))
+            .unwrap_or_else(|| "-".into());
         println!(
-            "\n{} drawn users: {stood} stood up, {sat} sat down again",
-            drawn.len()
+            "{name:<26} {got:>16} {:>16}",
+            format!("{} +/- {}", paper.mean, paper.sd)
         );
-        println!("{:<26} {:>16} {:>16}", "", "this plant", "paper (mean, sd)");
-        for (name, v, paper) in [
-            ("sit-to-stand time [s]", &rise, study::RISE_S),
-            ("stand-to-sit time [s]", &sit, study::SIT_S),
-            ("lean to rise, gamma [deg]", &gamma, study::GAMMA_DEG),
-            ("lean to sit, beta [deg]", &beta, study::BETA_DEG),
-        ] {
-            let got = spread(v)
-                .map(|s| format!("{:.2} +/- {:.2}", s.mean, s.sd))
-                .unwrap_or_else(|| "-".into());
-            println!(
-                "{name:<26} {got:>16} {:>16}",
-                format!("{} +/- {}", paper.mean, paper.sd)
-            );
-        }
-        let failed: Vec<String> = drawn
-            .iter()
-            .filter(|(_, a)| !(a.stood && a.sat))
-            .take(10)
-            .map(|(u, a)| {
-                format!(
-                    "  {:.1} kg, {:.2} m, {} springs: {}",
-                    u.mass_kg,
-                    u.height_m,
-                    u.springs,
-                    a.why.unwrap_or("did not finish")
-                )
-            })
-            .collect();
-        if !failed.is_empty() {
-            println!("users who could not complete both transitions (first 10):");
-            for f in failed {
-                println!("{f}");
-            }
-        }
     }
-    if let Some(path) = &args.json {
-        let rows: Vec<serde_json::Value> = grid
-            .iter()
-            .map(|(s, m, h, a)| {
-                serde_json::json!({
-                    "springs": s, "mass_kg": m, "height_m": h, "stood": a.stood,
-                    "sat": a.sat, "rise_s": a.rise_s, "sit_s": a.sit_s, "why": a.why,
-                })
-            })
-            .collect();
-        let text = serde_json::json!({ "grid": rows }).to_string();
-        if let Err(e) = std::fs::write(path, text) {
-            eprintln!("qolo sweep: {}: {e}", path.display());
-            return ExitCode::from(2);
-        }
-    }
-    match draw(&args, &masses, &heights, &grid, &drawn) {
-        Ok(()) => {
-            println!("picture: {}", args.out.display());
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("qolo sweep: {}: {e}", args.out.display());
-            ExitCode::from(2)
+    let failed: Vec<String> = drawn
+        .iter()
+        .filter(|(_, a)| !(a.stood && a.sat))
+        .take(10)
+        .map(|(u, a)| {
+            format!(
+                "  {:.1} kg, {:.2} m, {} springs: {}",
+                u.mass_kg,
+                u.height_m,
+                u.springs,
+                a.why.unwrap_or("did not finish")
+            )
+        })
+        .collect();
+    if !failed.is_empty() {
+        println!("users who could not complete both transitions (first 10):");
+        for f in failed {
+            println!("{f}");
         }
     }
 }
 
+/// Every attempt of the grid as JSON.
+fn write_json(path: &std::path::Path, grid: &Grid) -> std::io::Result<()> {
+    let rows: Vec<serde_json::Value> = grid
+        .iter()
+        .map(|(s, m, h, a)| {
+            serde_json::json!({
+                "springs": s, "mass_kg": m, "height_m": h, "stood": a.stood,
+                "sat": a.sat, "rise_s": a.rise_s, "sit_s": a.sit_s, "why": a.why,
+            })
+        })
+        .collect();
+    let text = serde_json::json!({ "grid": rows }).to_string();
+    std::fs::write(path, text)
+}
+
 type Grid = [(u8, f64, f64, Attempt)];
 
+/// The grid's extent in the picture: each cell centred on its mass and height.
+struct Extent {
+    half_m: f64,
+    half_h: f64,
+    m: std::ops::Range<f64>,
+    h: std::ops::Range<f64>,
+}
+
+/// The picture: each spring set's grid above, the drawn users' transition times below.
 fn draw(
     args: &SweepArgs,
     masses: &[f64],
@@ -308,57 +349,19 @@ fn draw(
     let panels = top.split_evenly((1, 2));
     let half_m = args.mass_step_kg / 2.0;
     let half_h = args.height_step_m / 2.0;
-    let (m_lo, m_hi) = (
-        masses.first().copied().unwrap_or(45.0) - half_m,
-        masses.last().copied().unwrap_or(100.0) + half_m,
-    );
-    let (h_lo, h_hi) = (
-        heights.first().copied().unwrap_or(1.5) - half_h,
-        heights.last().copied().unwrap_or(1.9) + half_h,
-    );
+    let extent = Extent {
+        half_m,
+        half_h,
+        m: masses.first().copied().unwrap_or(45.0) - half_m
+            ..masses.last().copied().unwrap_or(100.0) + half_m,
+        h: heights.first().copied().unwrap_or(1.5) - half_h
+            ..heights.last().copied().unwrap_or(1.9) + half_h,
+    };
     for (panel, (springs, paper)) in panels
         .iter()
         .zip([(2u8, study::TWO_SPRINGS_KG), (3, study::THREE_SPRINGS_KG)])
     {
-        let mut chart = ChartBuilder::on(panel)
-            .caption(
-                format!("{springs} gas springs: green stands up and sits down, orange cannot sit down, red cannot stand up; box: paper"),
-                ("sans-serif", 13),
-            )
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(m_lo..m_hi, h_lo..h_hi)
-            .map_err(|x| e(&x))?;
-        chart
-            .configure_mesh()
-            .x_desc("user mass [kg]")
-            .y_desc("user height [m]")
-            .draw()
-            .map_err(|x| e(&x))?;
-        chart
-            .draw_series(
-                grid.iter()
-                    .filter(|(s, ..)| *s == springs)
-                    .map(|(_, m, h, a)| {
-                        Rectangle::new(
-                            [(m - half_m, h - half_h), (m + half_m, h + half_h)],
-                            Cell::of(a).color().filled(),
-                        )
-                    }),
-            )
-            .map_err(|x| e(&x))?;
-        // The paper's window over the study's heights (mean +/- 2 sd).
-        let (y0, y1) = (
-            study::HEIGHT_M.mean - 2.0 * study::HEIGHT_M.sd,
-            study::HEIGHT_M.mean + 2.0 * study::HEIGHT_M.sd,
-        );
-        chart
-            .draw_series(std::iter::once(Rectangle::new(
-                [(paper.0, y0), (paper.1, y1)],
-                BLACK.stroke_width(3),
-            )))
-            .map_err(|x| e(&x))?;
+        grid_panel(panel, &extent, grid, springs, paper)?;
     }
     // Below: the drawn users' transition times beside the paper's mean and spread.
     let halves = bottom.split_evenly((1, 2));
@@ -377,53 +380,114 @@ fn draw(
             study::SIT_S,
         ),
     ]) {
-        let bins = 24usize;
-        let (t_lo, t_hi) = (0.0, 18.0);
-        let width = (t_hi - t_lo) / bins as f64;
-        let mut counts = vec![0u32; bins];
-        for t in &times {
-            let k = ((t - t_lo) / width).floor();
-            if k >= 0.0 {
-                if let Some(c) = counts.get_mut((k as usize).min(bins - 1)) {
-                    *c += 1;
-                }
-            }
-        }
-        let top_count = counts.iter().copied().max().unwrap_or(1).max(1);
-        let mut chart = ChartBuilder::on(area)
-            .caption(title, ("sans-serif", 13))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(t_lo..t_hi, 0.0..f64::from(top_count) * 1.15)
-            .map_err(|x| e(&x))?;
-        chart
-            .configure_mesh()
-            .x_desc("time [s]")
-            .y_desc("users")
-            .draw()
-            .map_err(|x| e(&x))?;
-        chart
-            .draw_series(counts.iter().enumerate().map(|(k, c)| {
-                let x0 = t_lo + k as f64 * width;
-                Rectangle::new(
-                    [(x0, 0.0), (x0 + width * 0.9, f64::from(*c))],
-                    RGBColor(31, 119, 180).filled(),
-                )
-            }))
-            .map_err(|x| e(&x))?;
-        let y = f64::from(top_count) * 1.1;
-        for x in [paper.mean - paper.sd, paper.mean, paper.mean + paper.sd] {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    [(x, 0.0), (x, y)],
-                    6,
-                    4,
-                    BLACK.stroke_width(2),
-                ))
-                .map_err(|x| e(&x))?;
-        }
+        times_panel(area, title, &times, paper)?;
     }
     root.present().map_err(|x| e(&x))?;
+    Ok(())
+}
+
+type SweepArea<'a> = DrawingArea<SVGBackend<'a>, plotters::coord::Shift>;
+
+/// One spring set's grid, a coloured cell a user, and the paper's window as a box.
+fn grid_panel(
+    panel: &SweepArea,
+    extent: &Extent,
+    grid: &Grid,
+    springs: u8,
+    paper: (f64, f64),
+) -> Result<(), String> {
+    let e = |x: &dyn std::fmt::Display| x.to_string();
+    let (half_m, half_h) = (extent.half_m, extent.half_h);
+    let mut chart = ChartBuilder::on(panel)
+        .caption(
+            format!("{springs} gas springs: green stands up and sits down, orange cannot sit down, red cannot stand up; box: paper"),
+            ("sans-serif", 13),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(extent.m.clone(), extent.h.clone())
+        .map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc("user mass [kg]")
+        .y_desc("user height [m]")
+        .draw()
+        .map_err(|x| e(&x))?;
+    chart
+        .draw_series(
+            grid.iter()
+                .filter(|(s, ..)| *s == springs)
+                .map(|(_, m, h, a)| {
+                    Rectangle::new(
+                        [(m - half_m, h - half_h), (m + half_m, h + half_h)],
+                        Cell::of(a).color().filled(),
+                    )
+                }),
+        )
+        .map_err(|x| e(&x))?;
+    // The paper's window over the study's heights (mean +/- 2 sd).
+    let (y0, y1) = (
+        study::HEIGHT_M.mean - 2.0 * study::HEIGHT_M.sd,
+        study::HEIGHT_M.mean + 2.0 * study::HEIGHT_M.sd,
+    );
+    chart
+        .draw_series(std::iter::once(Rectangle::new(
+            [(paper.0, y0), (paper.1, y1)],
+            BLACK.stroke_width(3),
+        )))
+        .map_err(|x| e(&x))?;
+    Ok(())
+}
+
+/// A histogram of transition times, 0 to 18 s, with the paper's mean and mean +/- sd dashed.
+fn times_panel(area: &SweepArea, title: &str, times: &[f64], paper: Spread) -> Result<(), String> {
+    let e = |x: &dyn std::fmt::Display| x.to_string();
+    let bins = 24usize;
+    let (t_lo, t_hi) = (0.0, 18.0);
+    let width = (t_hi - t_lo) / bins as f64;
+    let mut counts = vec![0u32; bins];
+    for t in times {
+        let k = ((t - t_lo) / width).floor();
+        if k >= 0.0 {
+            if let Some(c) = counts.get_mut((k as usize).min(bins - 1)) {
+                *c += 1;
+            }
+        }
+    }
+    let top_count = counts.iter().copied().max().unwrap_or(1).max(1);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 13))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(t_lo..t_hi, 0.0..f64::from(top_count) * 1.15)
+        .map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc("time [s]")
+        .y_desc("users")
+        .draw()
+        .map_err(|x| e(&x))?;
+    chart
+        .draw_series(counts.iter().enumerate().map(|(k, c)| {
+            let x0 = t_lo + k as f64 * width;
+            Rectangle::new(
+                [(x0, 0.0), (x0 + width * 0.9, f64::from(*c))],
+                RGBColor(31, 119, 180).filled(),
+            )
+        }))
+        .map_err(|x| e(&x))?;
+    let y = f64::from(top_count) * 1.1;
+    for x in [paper.mean - paper.sd, paper.mean, paper.mean + paper.sd] {
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(x, 0.0), (x, y)],
+                6,
+                4,
+                BLACK.stroke_width(2),
+            ))
+            .map_err(|x| e(&x))?;
+    }
     Ok(())
 }
