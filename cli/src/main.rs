@@ -18,20 +18,16 @@ macro_rules! say_inline {
     }};
 }
 
-mod bench;
-mod calibrate;
-mod health;
-mod health_view;
 mod inject;
-mod latches;
-mod owner;
-mod plot;
+mod launch;
+mod observe;
 mod record;
-mod replay;
-mod sweep;
-mod up;
+mod tools;
 mod verdict;
-mod watch;
+
+use launch::{latches, up};
+use observe::{health, plot, replay};
+use tools::{bench, calibrate, sweep};
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -71,7 +67,7 @@ enum Cmd {
     /// Own the instance on the device (qolo-mesh.service): make the command key once per
     /// boot, create and hold every service, and tell systemd it is ready. The control
     /// processes run as their own units around it.
-    Mesh(owner::MeshArgs),
+    Mesh(launch::mesh::MeshArgs),
     /// Attach to a running instance and judge its health: every node alive (heartbeat and
     /// iceoryx2 node), rates, jitter, latencies, the safety state and latched faults, the
     /// wheels and the CAN bus, and the machine under it (doctor). Exit 0 only when healthy.
@@ -194,7 +190,7 @@ fn main() -> ExitCode {
         Cmd::Up(args) => up::run(args),
         Cmd::Mesh(args) => {
             qolo_mesh::init_tracing("mesh");
-            owner::run(args)
+            launch::mesh::run(args)
         }
         Cmd::Calibrate(args) => calibrate::run(args),
         Cmd::Health(args) => health::health(args),

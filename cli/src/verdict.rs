@@ -834,7 +834,7 @@ pub struct Run<'a> {
     /// Why the run ended.
     pub outcome: &'a str,
     /// What the latch store held at start and was kept (not a fresh device), if anything.
-    pub inherited: Option<&'a crate::latches::Kept>,
+    pub inherited: Option<&'a crate::launch::latches::Kept>,
     /// The instance (for the command that clears what was inherited).
     pub instance: &'a str,
 }

@@ -6,9 +6,9 @@
 //! ([`Launch::finish`]). The fault injectors are in [`crate::inject`].
 
 use crate::inject::{self, FakeTime, Flood, Rogue, Storm};
+use crate::launch::stall_watchdog::LoopWatch;
 use crate::record::Recorder;
 use crate::verdict::{self, FaultRecord};
-use crate::watch::LoopWatch;
 use crate::UpArgs;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -146,11 +146,11 @@ fn prepare_instance(
     instance: &str,
     iox: &iceoryx2::config::Config,
     scenario: Option<&Scenario>,
-) -> Result<Option<crate::latches::Kept>, String> {
+) -> Result<Option<crate::launch::latches::Kept>, String> {
     qolo_mesh::cleanup_dead_nodes(iox);
     qolo_mesh::remove_instance_leftovers(instance);
     let fresh = scenario.is_some_and(|s| !s.keep_latches);
-    let kept = crate::latches::kept(instance);
+    let kept = crate::launch::latches::kept(instance);
     qolo_mesh::remove_private(instance, fresh);
     qolo_mesh::ensure_instance_dir(instance)?;
     // A child killed while creating a segment would leave its next opener waiting for ever.
@@ -216,7 +216,7 @@ struct Launch<'a> {
     started: Instant,
     faketime: Option<FakeTime>,
     run_dir: PathBuf,
-    inherited: Option<crate::latches::Kept>,
+    inherited: Option<crate::launch::latches::Kept>,
     credentials: PathBuf,
     _credentials: qolo_mesh::CredentialsGuard,
     cfg: qolo_config::Config,
@@ -868,7 +868,7 @@ impl<'a> Launch<'a> {
         // the key, and a latch store that holds nothing: a clean end leaves only what matters
         qolo_mesh::remove_credentials(&instance);
         qolo_mesh::remove_wake_words(&instance);
-        crate::latches::forget_if_empty(&instance);
+        crate::launch::latches::forget_if_empty(&instance);
         let _ = std::fs::remove_file(qolo_mesh::lock_path(&instance));
         watch.disarm();
         say!(

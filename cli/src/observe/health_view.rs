@@ -1,6 +1,6 @@
 //! How `qolo health` shows its report: as text lines, or as a live terminal view (ratatui).
 
-use crate::health::Report;
+use crate::observe::health::Report;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout};
 use ratatui::style::{Color, Modifier, Style};

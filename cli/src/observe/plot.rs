@@ -2,7 +2,7 @@
 //! intent, commanded and measured wheel speeds, the safety state and faults, and the base's
 //! path.
 
-use crate::replay::{self, Recording};
+use crate::observe::replay::{self, Recording};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use qolo_msg::*;

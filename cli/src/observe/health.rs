@@ -887,7 +887,7 @@ pub fn health(args: HealthArgs) -> ExitCode {
     let window = Duration::from_secs_f64(args.window_s.max(1.5 / cfg.mesh.heartbeat_hz));
     if args.watch {
         let instance = args.common.instance.clone();
-        return crate::health_view::watch(&mut |stop| {
+        return crate::observe::health_view::watch(&mut |stop| {
             // a monitor leaves with its instance's launcher: left attached, it would keep
             // the next launcher from starting (it refuses processes it does not own)
             let obs = mon.listen(window, stop);
@@ -936,7 +936,7 @@ pub fn health(args: HealthArgs) -> ExitCode {
             }
         }
     } else {
-        for line in crate::health_view::text(&report) {
+        for line in crate::observe::health_view::text(&report) {
             say!("{line}");
         }
     }
