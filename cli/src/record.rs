@@ -1,41 +1,11 @@
-//! What `qolo up` records of a run: enough to judge a scenario and to report rates.
+//! What `qolo up` records of a run: enough to judge a scenario and to report rates. The
+//! recording it hands on ([`Report`]) is declared beside the assertions judged on it
+//! (`qolo_sim::scenario::report`).
 
 use qolo_mesh::{Mesh, MeshError, Sub};
 use qolo_msg::*;
+use qolo_sim::scenario::{AllocationSample, Rate, Report};
 use std::collections::BTreeMap;
-
-/// Rate of one topic, from its sequence numbers and stamps.
-#[derive(Debug, Default, Clone, Copy)]
-pub struct Rate {
-    first: Option<(u64, u64, u64)>,
-    last: Option<(u64, u64, u64)>,
-    /// The longest silence between two samples [ns].
-    pub max_gap_ns: u64,
-}
-
-impl Rate {
-    fn observe(&mut self, h: &Header) {
-        if let Some((_, _, t)) = self.last {
-            self.max_gap_ns = self.max_gap_ns.max(h.stamp_ns.saturating_sub(t));
-        }
-        let v = (h.epoch, h.seq, h.stamp_ns);
-        match self.first {
-            Some((e, _, _)) if e == h.epoch => {}
-            _ => self.first = Some(v), // restarted publisher: measure the new run
-        }
-        self.last = Some(v);
-    }
-
-    /// Messages per second between the first and last sample of the current publisher.
-    pub fn hz(&self) -> f64 {
-        match (self.first, self.last) {
-            (Some((_, s0, t0)), Some((_, s1, t1))) if t1 > t0 => {
-                (s1 - s0) as f64 / ((t1 - t0) as f64 * 1e-9)
-            }
-            _ => 0.0,
-        }
-    }
-}
 
 /// The recording.
 pub struct Recorder {
@@ -248,45 +218,4 @@ impl Recorder {
             .collect(),
         }
     }
-}
-
-/// A finished recording.
-pub struct Report {
-    /// Every truth sample.
-    pub truth: Vec<SimTruth>,
-    /// Every drive command.
-    pub drive: Vec<DriveCommand>,
-    /// Stamps of every intent.
-    pub intent_stamps: Vec<u64>,
-    /// Every change of the safety status.
-    pub status_changes: Vec<SafetyStatus>,
-    /// Newest wheel state.
-    pub wheels: Option<WheelState>,
-    /// Per wheel state: its stamp and the largest speed commanded to an enabled drive [m/s].
-    pub commanded: Vec<(u64, f64)>,
-    /// Stamps at which the motor's own watchdog took over.
-    pub watchdog_onsets: Vec<u64>,
-    /// Newest heartbeat per node.
-    pub heartbeats: BTreeMap<String, Heartbeat>,
-    /// Every heartbeat's allocation count, with the scenario time it was received at.
-    pub allocations: Vec<AllocationSample>,
-    /// Rates per topic.
-    pub rates: BTreeMap<&'static str, Rate>,
-    /// Samples of the judged streams this recording never saw (gaps in their `seq`).
-    pub lost: BTreeMap<&'static str, u64>,
-}
-
-/// One heartbeat's allocation count.
-#[derive(Debug, Clone)]
-pub struct AllocationSample {
-    /// Node name.
-    pub node: String,
-    /// Scenario time when it was received [s].
-    pub t_s: f64,
-    /// The sender's pid (a restart starts counting anew).
-    pub pid: u32,
-    /// Allocations of the sender since its start, outside iceoryx2.
-    pub allocations: u64,
-    /// Allocations inside iceoryx2 since its start.
-    pub transport: u64,
 }
