@@ -21,9 +21,7 @@ macro_rules! say_inline {
 mod inject;
 mod launch;
 mod observe;
-mod record;
 mod tools;
-mod verdict;
 
 use launch::{latches, up};
 use observe::{health, plot, replay};

@@ -6,9 +6,9 @@
 //! ([`Launch::finish`]). The fault injectors are in [`crate::inject`].
 
 use crate::inject::{self, FakeTime, Flood, Rogue, Storm};
+use crate::launch::record::Recorder;
 use crate::launch::stall_watchdog::LoopWatch;
-use crate::record::Recorder;
-use crate::verdict::{self, FaultRecord};
+use crate::launch::verdict::{self, FaultRecord};
 use crate::UpArgs;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
