@@ -326,8 +326,16 @@ class Conformance:
             node.sdo[0x605A].raw = 6  # quick stop ramp, then stay in QUICK STOP ACTIVE
         except (SdoAbortedError, SdoCommunicationError) as e:
             self.notes["0x605A=6"] = str(e)
+        # Every TPDO that carries the statusword: canopen steps on whichever comes first (the
+        # predefined TPDO2 sends 0x6041 on change, before TPDO1's next SYNC), so watching TPDO1
+        # alone misses a state canopen saw and acted on within one SYNC period.
         path = []
-        node.tpdo[1].add_callback(lambda m: path.append(node.state) if not path or path[-1] != node.state else None)
+        def seen(_m):
+            if not path or path[-1] != node.state:
+                path.append(node.state)
+        for pdo in node.tpdo.map.values():
+            if pdo.enabled and any(v.index == 0x6041 for v in pdo):
+                pdo.add_callback(seen)
         try:
             node.state = "OPERATION ENABLED"
             ok = True
